@@ -113,7 +113,7 @@ impl Sim3 {
         let rho = w
             .lu()
             .solve(&self.translation)
-            .unwrap_or_else(|| self.translation);
+            .unwrap_or(self.translation);
         let mut xi = Vector7::zeros();
         xi.fixed_rows_mut::<3>(0).copy_from(&rho);
         xi.fixed_rows_mut::<3>(3).copy_from(&phi);
