@@ -1,0 +1,43 @@
+//! Sparse bundle adjustment for edgeslam2: local BA over a window of keyframes (local mapping)
+//! and global BA (edge).
+//!
+//! * [`Problem`] holds camera blocks, 3-D points and 2-D observations with a scalar information
+//!   weight each; cameras and points can be fixed (border keyframes of a local window).
+//! * Camera blocks implement [`CameraBlock`]: [`PoseCamera`] (SE(3) `camera_from_world` with fixed
+//!   pinhole intrinsics, left-perturbation updates, undistorted pixel observations) and
+//!   [`BalCamera`] (the 9-parameter "Bundle Adjustment in the Large" camera, intrinsics
+//!   optimised). The solver is monomorphised per block type.
+//! * [`solve`] runs Levenberg–Marquardt as Ceres does (trust-region update of the damping,
+//!   Jacobi scaling, function/gradient/parameter tolerances); each step eliminates the points
+//!   (3×3 blocks) by Schur complement and solves the reduced camera system with faer's Cholesky,
+//!   dense for small systems and sparse (AMD ordering) for large ones ([`LinearSolver`]).
+//! * [`RobustKernel::Huber`] down-weights outliers by IRLS, as Ceres and g2o do; afterwards
+//!   [`Problem::observation_errors`] / [`Problem::outliers`] give each observation's chi² and
+//!   depth for ORB-SLAM's outlier test (chi² > [`CHI2_2DOF_95`] or depth ≤ 0).
+//! * [`bal::load_bal`] reads BAL files; [`window`] reads and writes dumped local-BA windows;
+//!   [`synthetic`] makes local windows with known ground truth for tests and benchmarks.
+//!
+//! Gauge: monocular BA is invariant to a similarity transform of the whole scene. Fixing cameras
+//! removes that freedom (local BA fixes the keyframes that see the window's points but are not
+//! in it). Without fixed cameras (BAL) the normal equations are singular and the LM damping keeps
+//! them regular, exactly as in Ceres.
+//!
+//! Cost convention: `½ Σ ρ(chi²)` with `chi² = information · ‖predicted − measured‖²` (Ceres's).
+//! Everything runs on the calling thread unless [`SolverOptions::threads`] asks for more.
+
+pub mod bal;
+mod camera;
+mod error;
+mod linear;
+mod problem;
+mod robust;
+mod solver;
+pub mod synthetic;
+pub mod window;
+
+pub use camera::{BalCamera, CameraBlock, Linearisation, PoseCamera, Projection};
+pub use error::BaError;
+pub use linear::{DENSE_MAX_DIMENSION, LinearSolver};
+pub use problem::{BalProblem, Observation, ObservationError, PoseProblem, Problem};
+pub use robust::{CHI2_2DOF_95, HUBER_DELTA_MONOCULAR, RobustKernel};
+pub use solver::{SolverOptions, Summary, Termination, Timings, solve};

@@ -1,0 +1,778 @@
+//! Levenberg–Marquardt with the points eliminated by the Schur complement, following Ceres's
+//! trust-region minimiser (LEVENBERG_MARQUARDT, SPARSE_SCHUR, Jacobi scaling) step for step, so
+//! that its iterations and stopping rules can be compared with Ceres's.
+
+use std::time::{Duration, Instant};
+
+use faer::Par;
+use nalgebra::{Matrix2x3, Matrix3, SMatrix, SVector, Vector2, Vector3};
+
+use crate::camera::CameraBlock;
+use crate::error::BaError;
+use crate::linear::{BlockStructure, Factoriser, LinearSolver};
+use crate::problem::{Observation, Problem};
+use crate::robust::RobustKernel;
+
+// Ceres 2.2 defaults (Solver::Options and LevenbergMarquardtStrategy), kept so that iteration
+// counts compare one to one.
+/// A step is accepted when actual/predicted decrease exceeds this.
+const MIN_RELATIVE_DECREASE: f64 = 1e-3;
+const MAX_TRUST_REGION_RADIUS: f64 = 1e16;
+const MIN_TRUST_REGION_RADIUS: f64 = 1e-32;
+/// Clamp of the (Jacobi-scaled) `diag(JᵀJ)` used as the LM damping matrix.
+const MIN_LM_DIAGONAL: f64 = 1e-6;
+const MAX_LM_DIAGONAL: f64 = 1e32;
+const MAX_CONSECUTIVE_INVALID_STEPS: usize = 5;
+
+const NONE: u32 = u32::MAX;
+
+/// Solver settings; the defaults are Ceres's.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SolverOptions {
+    /// Maximum number of steps tried (accepted or rejected), Ceres's `max_num_iterations`.
+    pub max_iterations: usize,
+    /// Stop when `|Δcost| ≤ function_tolerance · cost`.
+    pub function_tolerance: f64,
+    /// Stop when the max norm of the (Jacobi-scaled) gradient is below this.
+    pub gradient_tolerance: f64,
+    /// Stop when `‖δx‖ ≤ parameter_tolerance · (‖x‖ + parameter_tolerance)`.
+    pub parameter_tolerance: f64,
+    /// Initial trust-region radius (`1/λ` of the Marquardt damping `λ·diag(JᵀJ)`).
+    pub initial_trust_region_radius: f64,
+    pub robust: RobustKernel,
+    pub linear_solver: LinearSolver,
+    /// Worker threads; 1 (the default) runs everything on the calling thread.
+    pub threads: usize,
+}
+
+impl Default for SolverOptions {
+    fn default() -> Self {
+        Self {
+            max_iterations: 50,
+            function_tolerance: 1e-6,
+            gradient_tolerance: 1e-10,
+            parameter_tolerance: 1e-8,
+            initial_trust_region_radius: 1e4,
+            robust: RobustKernel::None,
+            linear_solver: LinearSolver::Auto,
+            threads: 1,
+        }
+    }
+}
+
+impl SolverOptions {
+    fn validate(&self) -> Result<(), BaError> {
+        let positive = |name, value: f64| {
+            if value.is_finite() && value > 0.0 {
+                Ok(())
+            } else {
+                Err(BaError::BadOption {
+                    name,
+                    value,
+                    why: "must be finite and > 0",
+                })
+            }
+        };
+        positive("function_tolerance", self.function_tolerance)?;
+        positive("gradient_tolerance", self.gradient_tolerance)?;
+        positive("parameter_tolerance", self.parameter_tolerance)?;
+        positive(
+            "initial_trust_region_radius",
+            self.initial_trust_region_radius,
+        )?;
+        if !self.robust.is_valid() {
+            return Err(BaError::BadOption {
+                name: "robust",
+                value: match self.robust {
+                    RobustKernel::Huber { delta } => delta,
+                    RobustKernel::None => 0.0,
+                },
+                why: "Huber delta must be finite and > 0",
+            });
+        }
+        if self.threads == 0 {
+            return Err(BaError::BadOption {
+                name: "threads",
+                value: 0.0,
+                why: "must be at least 1",
+            });
+        }
+        Ok(())
+    }
+}
+
+/// Why the solver stopped.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Termination {
+    FunctionTolerance,
+    GradientTolerance,
+    ParameterTolerance,
+    MaxIterations,
+    MinTrustRegionRadius,
+    /// The linear system failed `MAX_CONSECUTIVE_INVALID_STEPS` times in a row.
+    TooManyInvalidSteps,
+    /// Everything is fixed: nothing to optimise.
+    NoVariables,
+}
+
+impl Termination {
+    /// True for the three tolerance criteria (Ceres's CONVERGENCE).
+    pub fn converged(&self) -> bool {
+        matches!(
+            self,
+            Termination::FunctionTolerance
+                | Termination::GradientTolerance
+                | Termination::ParameterTolerance
+                | Termination::MinTrustRegionRadius
+        )
+    }
+}
+
+/// Where the time went.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct Timings {
+    /// Layout, block structure and symbolic factorisation.
+    pub setup: Duration,
+    /// Residuals, Jacobians and the normal-equation blocks.
+    pub linearise: Duration,
+    /// Point elimination: building the reduced camera system and back substitution.
+    pub schur: Duration,
+    /// Cholesky factorisation and solve of the reduced camera system.
+    pub factorise: Duration,
+    /// Cost of candidate points.
+    pub evaluate: Duration,
+    pub total: Duration,
+}
+
+/// What a solve did.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Summary {
+    /// `½ Σ ρ(chi²)` before and after.
+    pub initial_cost: f64,
+    pub final_cost: f64,
+    /// Steps tried (Ceres's successful + unsuccessful steps, without iteration 0).
+    pub iterations: usize,
+    pub successful_steps: usize,
+    pub termination: Termination,
+    /// True when the reduced camera system was factorised densely.
+    pub dense: bool,
+    pub timings: Timings,
+}
+
+/// Fixed bookkeeping for one solve.
+struct Layout {
+    /// Variable index of each camera / point, or `NONE`.
+    camera_var: Vec<u32>,
+    point_var: Vec<u32>,
+    /// Observation indices grouped by point; within a point the observations by variable cameras
+    /// come first, ordered by camera.
+    order: Vec<u32>,
+    point_start: Vec<usize>,
+    /// How many of each point's observations are by variable cameras.
+    point_variable_count: Vec<u32>,
+    /// For every variable point, the S block of each pair `(i, k)`, `i < k`, of its
+    /// variable-camera observations, row-major over the strict upper triangle.
+    pair_start: Vec<usize>,
+    pair_block: Vec<u32>,
+    structure: BlockStructure,
+}
+
+impl Layout {
+    fn new<C, const D: usize>(problem: &Problem<C, D>) -> Self
+    where
+        C: CameraBlock<D>,
+    {
+        let (camera_fixed, point_fixed) = problem.fixed_flags();
+        let number = |fixed: &[bool]| -> (Vec<u32>, usize) {
+            let mut next = 0u32;
+            let vars = fixed
+                .iter()
+                .map(|&f| {
+                    if f {
+                        NONE
+                    } else {
+                        next += 1;
+                        next - 1
+                    }
+                })
+                .collect();
+            (vars, next as usize)
+        };
+        let (camera_var, n_cameras) = number(camera_fixed);
+        let (point_var, _) = number(point_fixed);
+        let observations = problem.observations();
+        let n_points = problem.points().len();
+
+        let mut count = vec![0usize; n_points + 1];
+        for o in observations {
+            count[o.point + 1] += 1;
+        }
+        for j in 0..n_points {
+            count[j + 1] += count[j];
+        }
+        let point_start = count.clone();
+        let mut order = vec![0u32; observations.len()];
+        let mut fill = count;
+        for (k, o) in observations.iter().enumerate() {
+            order[fill[o.point]] = k as u32;
+            fill[o.point] += 1;
+        }
+        let mut point_variable_count = vec![0u32; n_points];
+        for j in 0..n_points {
+            let list = &mut order[point_start[j]..point_start[j + 1]];
+            // Variable cameras first (by variable index), fixed ones (NONE) last.
+            list.sort_unstable_by_key(|&k| (camera_var[observations[k as usize].camera], k));
+            point_variable_count[j] = list
+                .iter()
+                .filter(|&&k| camera_var[observations[k as usize].camera] != NONE)
+                .count() as u32;
+        }
+
+        let mut pairs: Vec<(u32, u32)> = (0..n_cameras as u32).map(|a| (a, a)).collect();
+        let mut block_of = std::collections::HashMap::new();
+        let mut pair_start = Vec::with_capacity(n_points + 1);
+        let mut pair_block = Vec::new();
+        pair_start.push(0);
+        for j in 0..n_points {
+            if point_var[j] != NONE {
+                let m = point_variable_count[j] as usize;
+                let list = &order[point_start[j]..point_start[j] + m];
+                for i in 0..m {
+                    let a = camera_var[observations[list[i] as usize].camera];
+                    for &other in &list[i + 1..] {
+                        let b = camera_var[observations[other as usize].camera];
+                        let block = if a == b {
+                            a
+                        } else {
+                            *block_of.entry((a, b)).or_insert_with(|| {
+                                pairs.push((a, b));
+                                (pairs.len() - 1) as u32
+                            })
+                        };
+                        pair_block.push(block);
+                    }
+                }
+            }
+            pair_start.push(pair_block.len());
+        }
+        Self {
+            camera_var,
+            point_var,
+            order,
+            point_start,
+            point_variable_count,
+            pair_start,
+            pair_block,
+            structure: BlockStructure {
+                cameras: n_cameras,
+                pairs,
+            },
+        }
+    }
+}
+
+/// Linearisation of every observation (in `Layout::order`) and the normal-equation blocks.
+struct Linearised<const D: usize> {
+    residual: Vec<Vector2<f64>>,
+    /// `information · ρ'(chi²)`.
+    weight: Vec<f64>,
+    jc: Vec<SMatrix<f64, 2, D>>,
+    jp: Vec<Matrix2x3<f64>>,
+    /// `weight · Jpᵀ Jc` (3×D), the transposed camera–point coupling block.
+    wt: Vec<SMatrix<f64, 3, D>>,
+    u: Vec<SMatrix<f64, D, D>>,
+    gc: Vec<SVector<f64, D>>,
+    v: Vec<Matrix3<f64>>,
+    gp: Vec<Vector3<f64>>,
+    cost: f64,
+}
+
+impl<const D: usize> Linearised<D> {
+    fn new(n_obs: usize, n_cameras: usize, n_points: usize) -> Self {
+        Self {
+            residual: vec![Vector2::zeros(); n_obs],
+            weight: vec![0.0; n_obs],
+            jc: vec![SMatrix::zeros(); n_obs],
+            jp: vec![Matrix2x3::zeros(); n_obs],
+            wt: vec![SMatrix::zeros(); n_obs],
+            u: vec![SMatrix::zeros(); n_cameras],
+            gc: vec![SVector::zeros(); n_cameras],
+            v: vec![Matrix3::zeros(); n_points],
+            gp: vec![Vector3::zeros(); n_points],
+            cost: 0.0,
+        }
+    }
+}
+
+/// Scratch of one step computation.
+struct StepWork<const D: usize> {
+    blocks: Vec<SMatrix<f64, D, D>>,
+    rhs: Vec<f64>,
+    vinv: Vec<Matrix3<f64>>,
+    tt: Vec<SMatrix<f64, 3, D>>,
+    dc: Vec<SVector<f64, D>>,
+    dp: Vec<Vector3<f64>>,
+}
+
+fn linearise<C: CameraBlock<D>, const D: usize>(
+    layout: &Layout,
+    cameras: &[C],
+    points: &[Vector3<f64>],
+    observations: &[Observation],
+    kernel: RobustKernel,
+    lin: &mut Linearised<D>,
+) {
+    let prepared: Vec<C::Prepared> = cameras.iter().map(|c| c.prepare()).collect();
+    lin.u.iter_mut().for_each(|m| m.fill(0.0));
+    lin.gc.iter_mut().for_each(|m| m.fill(0.0));
+    lin.v.iter_mut().for_each(|m| m.fill(0.0));
+    lin.gp.iter_mut().for_each(|m| m.fill(0.0));
+    let mut cost = 0.0;
+    for (pos, &k) in layout.order.iter().enumerate() {
+        let o = &observations[k as usize];
+        let l = C::linearise(&prepared[o.camera], &points[o.point]);
+        let r = l.projection.predicted - o.measurement;
+        let chi2 = o.information * r.norm_squared();
+        cost += 0.5 * kernel.rho(chi2);
+        let w = o.information * kernel.weight(chi2);
+        lin.residual[pos] = r;
+        lin.weight[pos] = w;
+        lin.jc[pos] = l.camera;
+        lin.jp[pos] = l.point;
+        let a = layout.camera_var[o.camera];
+        let p = layout.point_var[o.point];
+        if a != NONE {
+            let a = a as usize;
+            lin.u[a].gemm_tr(w, &l.camera, &l.camera, 1.0);
+            lin.gc[a].gemv_tr(w, &l.camera, &r, 1.0);
+        }
+        if p != NONE {
+            let p = p as usize;
+            lin.v[p].gemm_tr(w, &l.point, &l.point, 1.0);
+            lin.gp[p].gemv_tr(w, &l.point, &r, 1.0);
+            if a != NONE {
+                lin.wt[pos].gemm_tr(w, &l.point, &l.camera, 0.0);
+            }
+        }
+    }
+    lin.cost = cost;
+}
+
+/// `½ Σ ρ(chi²)`, or +∞ if any residual is not finite.
+fn evaluate_cost<C: CameraBlock<D>, const D: usize>(
+    cameras: &[C],
+    points: &[Vector3<f64>],
+    observations: &[Observation],
+    kernel: RobustKernel,
+) -> f64 {
+    let prepared: Vec<C::Prepared> = cameras.iter().map(|c| c.prepare()).collect();
+    let mut cost = 0.0;
+    for o in observations {
+        let projection = C::project(&prepared[o.camera], &points[o.point]);
+        let chi2 = o.information * (projection.predicted - o.measurement).norm_squared();
+        cost += 0.5 * kernel.rho(chi2);
+    }
+    if cost.is_finite() {
+        cost
+    } else {
+        f64::INFINITY
+    }
+}
+
+/// Jacobi scaling `1/(1 + ‖column‖)` as Ceres computes it at iteration 0.
+fn jacobi_scaling<const D: usize>(
+    lin: &Linearised<D>,
+) -> (Vec<SVector<f64, D>>, Vec<Vector3<f64>>) {
+    let cameras = lin
+        .u
+        .iter()
+        .map(|u| SVector::from_fn(|i, _| 1.0 / (1.0 + u[(i, i)].sqrt())))
+        .collect();
+    let points = lin
+        .v
+        .iter()
+        .map(|v| Vector3::from_fn(|i, _| 1.0 / (1.0 + v[(i, i)].sqrt())))
+        .collect();
+    (cameras, points)
+}
+
+/// Ceres's LM damping of one unknown: the scaled column norm clamped, divided by the radius,
+/// expressed in the unscaled unknown.
+#[inline]
+fn damping(column_norm_squared: f64, scale: f64, radius: f64) -> f64 {
+    let s2 = scale * scale;
+    (s2 * column_norm_squared).clamp(MIN_LM_DIAGONAL, MAX_LM_DIAGONAL) / (s2 * radius)
+}
+
+fn gradient_max_norm<const D: usize>(
+    lin: &Linearised<D>,
+    scale_c: &[SVector<f64, D>],
+    scale_p: &[Vector3<f64>],
+) -> f64 {
+    let cameras = lin
+        .gc
+        .iter()
+        .zip(scale_c)
+        .map(|(g, s)| g.component_mul(s).amax());
+    let points = lin
+        .gp
+        .iter()
+        .zip(scale_p)
+        .map(|(g, s)| g.component_mul(s).amax());
+    cameras.chain(points).fold(0.0, f64::max)
+}
+
+/// The damped Gauss–Newton step for trust-region radius `radius`, by Schur complement on the
+/// points. Returns the model cost decrease, or `None` when the linear system is not positive
+/// definite (an invalid step, as Ceres's LINEAR_SOLVER_FAILURE).
+#[allow(clippy::too_many_arguments)]
+fn compute_step<const D: usize>(
+    layout: &Layout,
+    observations: &[Observation],
+    lin: &Linearised<D>,
+    scale_c: &[SVector<f64, D>],
+    scale_p: &[Vector3<f64>],
+    radius: f64,
+    work: &mut StepWork<D>,
+    factoriser: &mut Factoriser,
+    timings: &mut Timings,
+) -> Option<f64> {
+    let start = Instant::now();
+    let n_cameras = layout.structure.cameras;
+    for block in work.blocks.iter_mut().skip(n_cameras) {
+        block.fill(0.0);
+    }
+    for (a, (u, scale)) in lin.u.iter().zip(scale_c).enumerate() {
+        let mut block = *u;
+        for i in 0..D {
+            block[(i, i)] += damping(u[(i, i)], scale[i], radius);
+            work.rhs[a * D + i] = -lin.gc[a][i];
+        }
+        work.blocks[a] = block;
+    }
+    for (j, &p) in layout.point_var.iter().enumerate() {
+        if p == NONE {
+            continue;
+        }
+        let p = p as usize;
+        let mut v = lin.v[p];
+        for i in 0..3 {
+            v[(i, i)] += damping(lin.v[p][(i, i)], scale_p[p][i], radius);
+        }
+        let vinv = v.try_inverse()?;
+        work.vinv[p] = vinv;
+        let start_pos = layout.point_start[j];
+        let m = layout.point_variable_count[j] as usize;
+        let gp = lin.gp[p];
+        for pos in start_pos..start_pos + m {
+            let tt = vinv * lin.wt[pos];
+            let a = layout.camera_var[observations[layout.order[pos] as usize].camera] as usize;
+            let mut rhs = SVector::<f64, D>::from_column_slice(&work.rhs[a * D..a * D + D]);
+            rhs.gemv_tr(1.0, &tt, &gp, 1.0);
+            work.rhs[a * D..a * D + D].copy_from_slice(rhs.as_slice());
+            work.blocks[a].gemm_tr(-1.0, &tt, &lin.wt[pos], 1.0);
+            work.tt[pos] = tt;
+        }
+        let mut pair = layout.pair_start[j];
+        for i in 0..m {
+            let tt = &work.tt[start_pos + i];
+            for k in i + 1..m {
+                let block = layout.pair_block[pair] as usize;
+                pair += 1;
+                let wt_k = &lin.wt[start_pos + k];
+                if block < n_cameras {
+                    // Two observations of the point by the same camera: both off-diagonal
+                    // terms land in the diagonal block.
+                    let product = tt.tr_mul(wt_k);
+                    work.blocks[block] -= product + product.transpose();
+                } else {
+                    work.blocks[block].gemm_tr(-1.0, tt, wt_k, 1.0);
+                }
+            }
+        }
+    }
+    timings.schur += start.elapsed();
+
+    let start = Instant::now();
+    let solved = factoriser.solve::<D>(&layout.structure, &work.blocks, &mut work.rhs);
+    timings.factorise += start.elapsed();
+    if !solved || !work.rhs.iter().all(|v| v.is_finite()) {
+        return None;
+    }
+
+    let start = Instant::now();
+    for a in 0..n_cameras {
+        work.dc[a] = SVector::from_column_slice(&work.rhs[a * D..a * D + D]);
+    }
+    for (j, &p) in layout.point_var.iter().enumerate() {
+        if p == NONE {
+            continue;
+        }
+        let p = p as usize;
+        let mut b = -lin.gp[p];
+        let start_pos = layout.point_start[j];
+        let m = layout.point_variable_count[j] as usize;
+        for pos in start_pos..start_pos + m {
+            let a = layout.camera_var[observations[layout.order[pos] as usize].camera] as usize;
+            b -= lin.wt[pos] * work.dc[a];
+        }
+        work.dp[p] = work.vinv[p] * b;
+    }
+    // Model decrease −(Jδ)ᵀ(r + Jδ/2) of the weighted (IRLS-corrected) residuals.
+    let mut model = 0.0;
+    for (pos, &k) in layout.order.iter().enumerate() {
+        let o = &observations[k as usize];
+        let mut jd = Vector2::zeros();
+        let a = layout.camera_var[o.camera];
+        if a != NONE {
+            jd += lin.jc[pos] * work.dc[a as usize];
+        }
+        let p = layout.point_var[o.point];
+        if p != NONE {
+            jd += lin.jp[pos] * work.dp[p as usize];
+        }
+        model -= lin.weight[pos] * jd.dot(&(lin.residual[pos] + 0.5 * jd));
+    }
+    timings.schur += start.elapsed();
+    if model.is_finite() { Some(model) } else { None }
+}
+
+fn parameter_norm<C: CameraBlock<D>, const D: usize>(
+    cameras: &[C],
+    points: &[Vector3<f64>],
+    layout: &Layout,
+) -> f64 {
+    let c: f64 = cameras
+        .iter()
+        .zip(&layout.camera_var)
+        .filter(|(_, v)| **v != NONE)
+        .map(|(c, _)| c.parameter_norm_squared())
+        .sum();
+    let p: f64 = points
+        .iter()
+        .zip(&layout.point_var)
+        .filter(|(_, v)| **v != NONE)
+        .map(|(p, _)| p.norm_squared())
+        .sum();
+    (c + p).sqrt()
+}
+
+fn first_non_finite_observation<C: CameraBlock<D>, const D: usize>(
+    problem: &Problem<C, D>,
+) -> Option<usize> {
+    problem
+        .observation_errors()
+        .iter()
+        .position(|e| !e.chi2.is_finite())
+}
+
+/// Minimises `½ Σ ρ(chi²)` over the problem's free cameras and points, in place.
+///
+/// On return the problem holds the best estimate found (Ceres semantics: a final candidate that
+/// triggers a tolerance is not taken).
+pub fn solve<C: CameraBlock<D>, const D: usize>(
+    problem: &mut Problem<C, D>,
+    options: &SolverOptions,
+) -> Result<Summary, BaError> {
+    options.validate()?;
+    problem.validate()?;
+    if options.threads > 1 {
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(options.threads)
+            .build()
+            .map_err(|_| BaError::BadOption {
+                name: "threads",
+                value: options.threads as f64,
+                why: "could not start that many worker threads",
+            })?;
+        let par = Par::rayon(options.threads);
+        return pool.install(|| solve_with(problem, options, par));
+    }
+    solve_with(problem, options, Par::Seq)
+}
+
+fn solve_with<C: CameraBlock<D>, const D: usize>(
+    problem: &mut Problem<C, D>,
+    options: &SolverOptions,
+    par: Par,
+) -> Result<Summary, BaError> {
+    let start = Instant::now();
+    let mut timings = Timings::default();
+    let layout = Layout::new(problem);
+    let n_cameras = layout.structure.cameras;
+    let n_points = layout.point_var.iter().filter(|&&v| v != NONE).count();
+    let n_obs = problem.observations().len();
+    let kernel = options.robust;
+
+    let mut factoriser = Factoriser::new::<D>(&layout.structure, options.linear_solver, par)
+        .ok_or(BaError::BadOption {
+            name: "linear_solver",
+            value: (n_cameras * D) as f64,
+            why: "faer's symbolic factorisation of the reduced camera system failed",
+        })?;
+    let mut lin = Linearised::<D>::new(n_obs, n_cameras, n_points);
+    let mut work = StepWork::<D> {
+        blocks: vec![SMatrix::zeros(); layout.structure.pairs.len()],
+        rhs: vec![0.0; n_cameras * D],
+        vinv: vec![Matrix3::zeros(); n_points],
+        tt: vec![SMatrix::zeros(); n_obs],
+        dc: vec![SVector::zeros(); n_cameras],
+        dp: vec![Vector3::zeros(); n_points],
+    };
+    timings.setup = start.elapsed();
+
+    let t = Instant::now();
+    {
+        let observations = problem.observations();
+        linearise(
+            &layout,
+            problem.cameras(),
+            problem.points(),
+            observations,
+            kernel,
+            &mut lin,
+        );
+    }
+    timings.linearise += t.elapsed();
+    if !lin.cost.is_finite() {
+        let observation = first_non_finite_observation(problem).unwrap_or(0);
+        let o = problem.observations()[observation];
+        return Err(BaError::NonFiniteInitialResidual {
+            observation,
+            camera: o.camera,
+            point: o.point,
+        });
+    }
+    let initial_cost = lin.cost;
+    let mut summary = Summary {
+        initial_cost,
+        final_cost: initial_cost,
+        iterations: 0,
+        successful_steps: 0,
+        termination: Termination::MaxIterations,
+        dense: factoriser.is_dense(),
+        timings,
+    };
+    if n_cameras == 0 && n_points == 0 {
+        summary.termination = Termination::NoVariables;
+        summary.timings.total = start.elapsed();
+        return Ok(summary);
+    }
+
+    let (scale_c, scale_p) = jacobi_scaling(&lin);
+    let mut radius = options.initial_trust_region_radius;
+    let mut decrease_factor = 2.0;
+    let mut consecutive_invalid = 0;
+    let mut x_norm = parameter_norm(problem.cameras(), problem.points(), &layout);
+    let mut candidate_cameras = problem.cameras().to_vec();
+    let mut candidate_points = problem.points().to_vec();
+
+    let termination = 'outer: {
+        if gradient_max_norm(&lin, &scale_c, &scale_p) <= options.gradient_tolerance {
+            break 'outer Termination::GradientTolerance;
+        }
+        loop {
+            if summary.iterations >= options.max_iterations {
+                break 'outer Termination::MaxIterations;
+            }
+            summary.iterations += 1;
+            let model_decrease = compute_step(
+                &layout,
+                problem.observations(),
+                &lin,
+                &scale_c,
+                &scale_p,
+                radius,
+                &mut work,
+                &mut factoriser,
+                &mut timings,
+            )
+            .filter(|&m| m > 0.0);
+            let Some(model_decrease) = model_decrease else {
+                consecutive_invalid += 1;
+                if consecutive_invalid >= MAX_CONSECUTIVE_INVALID_STEPS {
+                    break 'outer Termination::TooManyInvalidSteps;
+                }
+                radius /= decrease_factor;
+                decrease_factor *= 2.0;
+                if radius <= MIN_TRUST_REGION_RADIUS {
+                    break 'outer Termination::MinTrustRegionRadius;
+                }
+                continue;
+            };
+            consecutive_invalid = 0;
+
+            let t = Instant::now();
+            let mut step_norm_squared = 0.0;
+            for (i, camera) in problem.cameras().iter().enumerate() {
+                let a = layout.camera_var[i];
+                if a != NONE {
+                    let delta = &work.dc[a as usize];
+                    step_norm_squared += delta.norm_squared();
+                    candidate_cameras[i] = camera.retract(delta);
+                }
+            }
+            for (j, point) in problem.points().iter().enumerate() {
+                let p = layout.point_var[j];
+                if p != NONE {
+                    let delta = &work.dp[p as usize];
+                    step_norm_squared += delta.norm_squared();
+                    candidate_points[j] = point + delta;
+                }
+            }
+            let candidate_cost = evaluate_cost(
+                &candidate_cameras,
+                &candidate_points,
+                problem.observations(),
+                kernel,
+            );
+            timings.evaluate += t.elapsed();
+
+            let tolerance = options.parameter_tolerance;
+            if step_norm_squared.sqrt() <= tolerance * (x_norm + tolerance) {
+                break 'outer Termination::ParameterTolerance;
+            }
+            let cost_change = lin.cost - candidate_cost;
+            if cost_change.abs() <= options.function_tolerance * lin.cost {
+                break 'outer Termination::FunctionTolerance;
+            }
+            let relative_decrease = cost_change / model_decrease;
+            if relative_decrease > MIN_RELATIVE_DECREASE {
+                summary.successful_steps += 1;
+                {
+                    let (cameras, points) = problem.parameters_mut();
+                    cameras.clone_from_slice(&candidate_cameras);
+                    points.copy_from_slice(&candidate_points);
+                }
+                x_norm = parameter_norm(problem.cameras(), problem.points(), &layout);
+                let t = Instant::now();
+                linearise(
+                    &layout,
+                    problem.cameras(),
+                    problem.points(),
+                    problem.observations(),
+                    kernel,
+                    &mut lin,
+                );
+                timings.linearise += t.elapsed();
+                let factor = 1.0 - (2.0 * relative_decrease - 1.0).powi(3);
+                radius = (radius / factor.max(1.0 / 3.0)).min(MAX_TRUST_REGION_RADIUS);
+                decrease_factor = 2.0;
+                if gradient_max_norm(&lin, &scale_c, &scale_p) <= options.gradient_tolerance {
+                    break 'outer Termination::GradientTolerance;
+                }
+            } else {
+                radius /= decrease_factor;
+                decrease_factor *= 2.0;
+            }
+            if radius <= MIN_TRUST_REGION_RADIUS {
+                break 'outer Termination::MinTrustRegionRadius;
+            }
+        }
+    };
+    summary.termination = termination;
+    summary.final_cost = lin.cost;
+    timings.total = start.elapsed();
+    summary.timings = timings;
+    Ok(summary)
+}
