@@ -9,7 +9,10 @@ use plotters::prelude::*;
 
 use crate::{EvalError, Trajectory};
 
-const TOP_VIEW_SIZE: (u32, u32) = (1000, 900);
+/// Width of the top view; its height follows the data's aspect ratio within these bounds.
+const TOP_VIEW_WIDTH: u32 = 1200;
+const TOP_VIEW_MIN_HEIGHT: u32 = 600;
+const TOP_VIEW_MAX_HEIGHT: u32 = 1200;
 const TIME_PLOT_SIZE: (u32, u32) = (1200, 550);
 const MARGIN: u32 = 20;
 const X_LABEL_AREA: u32 = 55;
@@ -130,13 +133,22 @@ pub fn trajectory_top_view_with(
     let gt_2d = project(&gt);
     let est_2d = project(&est);
 
+    let fixed_height = 2 * MARGIN + X_LABEL_AREA + CAPTION_HEIGHT;
+    let plot_width = TOP_VIEW_WIDTH - 2 * MARGIN - Y_LABEL_AREA;
+    let (x0, x1) = padded_range(gt_2d.iter().chain(&est_2d).map(|p| p.0), 0.05);
+    let (y0, y1) = padded_range(gt_2d.iter().chain(&est_2d).map(|p| p.1), 0.05);
+    let wanted = (plot_width as f64 * (y1 - y0) / (x1 - x0)).round() as u32 + fixed_height;
+    let size = (
+        TOP_VIEW_WIDTH,
+        wanted.clamp(TOP_VIEW_MIN_HEIGHT, TOP_VIEW_MAX_HEIGHT),
+    );
     let (x_range, y_range) = equal_aspect_ranges(
         gt_2d.iter().chain(&est_2d),
-        TOP_VIEW_SIZE.0 - 2 * MARGIN - Y_LABEL_AREA,
-        TOP_VIEW_SIZE.1 - 2 * MARGIN - X_LABEL_AREA - CAPTION_HEIGHT,
+        plot_width,
+        size.1 - fixed_height,
     );
     let err = plot_error(path);
-    let root = BitMapBackend::new(path, TOP_VIEW_SIZE).into_drawing_area();
+    let root = BitMapBackend::new(path, size).into_drawing_area();
     root.fill(&WHITE).map_err(&err)?;
     let mut chart = chart_builder(&root, title)
         .build_cartesian_2d(x_range, y_range)
@@ -238,7 +250,7 @@ pub fn error_over_time(
     let mut chart = chart_builder(&root, title)
         .build_cartesian_2d(x_min..x_max, 0.0..y_max)
         .map_err(&err)?;
-    time_mesh(&mut chart, "error (m)").map_err(&err)?;
+    time_mesh(&mut chart, "time since start (s)", "error (m)").map_err(&err)?;
     let colour = SERIES_COLOURS[0];
     chart
         .draw_series(LineSeries::new(
@@ -308,7 +320,7 @@ pub fn series_over_time(
     let mut chart = chart_builder(&root, title)
         .build_cartesian_2d(x_min..x_max, y_min..y_max)
         .map_err(&err)?;
-    time_mesh(&mut chart, y_label).map_err(&err)?;
+    time_mesh(&mut chart, "time (s)", y_label).map_err(&err)?;
     for (i, (name, points)) in finite.iter().enumerate() {
         let colour = SERIES_COLOURS[i % SERIES_COLOURS.len()];
         chart
@@ -348,11 +360,12 @@ type Chart<'a, 'b> = ChartContext<
 
 fn time_mesh<'a, 'b: 'a>(
     chart: &mut Chart<'a, 'b>,
+    x_label: &str,
     y_label: &str,
 ) -> Result<(), DrawingAreaErrorKind<<BitMapBackend<'static> as DrawingBackend>::ErrorType>> {
     chart
         .configure_mesh()
-        .x_desc("time since start (s)")
+        .x_desc(x_label)
         .y_desc(y_label)
         .label_style((FONT, 16))
         .axis_desc_style((FONT, 18))
@@ -512,12 +525,12 @@ mod tests {
         assert!(x.start <= 0.0 && x.end >= 10.0 && y.start <= 0.0 && y.end >= 1.0);
     }
 
-    fn assert_png(path: &Path, size: (u32, u32)) {
+    fn png_size(path: &Path) -> (u32, u32) {
         let bytes = std::fs::read(path).unwrap();
         assert_eq!(&bytes[..8], b"\x89PNG\r\n\x1a\n");
         let width = u32::from_be_bytes(bytes[16..20].try_into().unwrap());
         let height = u32::from_be_bytes(bytes[20..24].try_into().unwrap());
-        assert_eq!((width, height), size);
+        (width, height)
     }
 
     #[test]
@@ -527,13 +540,21 @@ mod tests {
         let est = ring(10.3, 4.8, 80);
         let top = dir.path().join("top.png");
         trajectory_top_view(&top, &est, &gt, "top view").unwrap();
-        assert_png(&top, TOP_VIEW_SIZE);
+        // A 2:1 ring: the height follows the aspect ratio.
+        let (width, height) = png_size(&top);
+        assert_eq!(width, TOP_VIEW_WIDTH);
+        let plot_height = (height - 2 * MARGIN - X_LABEL_AREA - CAPTION_HEIGHT) as f64;
+        let plot_width = (TOP_VIEW_WIDTH - 2 * MARGIN - Y_LABEL_AREA) as f64;
+        assert!(
+            (plot_width / plot_height - 2.0).abs() < 0.1,
+            "{width}x{height}"
+        );
         let errors: Vec<f64> = (0..80)
             .map(|i| 0.1 + 0.05 * (i as f64 * 0.2).sin())
             .collect();
         let over_time = dir.path().join("ate.png");
         error_over_time(&over_time, &gt.stamps, &errors, "ATE").unwrap();
-        assert_png(&over_time, TIME_PLOT_SIZE);
+        assert_eq!(png_size(&over_time), TIME_PLOT_SIZE);
         let a: Vec<(f64, f64)> = (0..50)
             .map(|i| (i as f64 * 0.1, 20.0 + (i % 7) as f64))
             .collect();
@@ -542,7 +563,7 @@ mod tests {
             .collect();
         let series = dir.path().join("latency.png");
         series_over_time(&series, "latency", "ms", &[("tracking", &a), ("sync", &b)]).unwrap();
-        assert_png(&series, TIME_PLOT_SIZE);
+        assert_eq!(png_size(&series), TIME_PLOT_SIZE);
 
         let empty = Trajectory::default();
         assert!(trajectory_top_view(dir.path().join("e.png"), &empty, &empty, "e").is_err());
