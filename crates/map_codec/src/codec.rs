@@ -1,0 +1,1157 @@
+//! The container and the section coders.
+//!
+//! Layout (all integers little-endian):
+//!
+//! ```text
+//! 0   magic "ES2M"
+//! 4   format version (u16) = 1
+//! 6   flags (u16): bit 0 quantised, bit 1 trimmed
+//! 8   CRC-32 (u32) of every byte of the container except these four
+//! 12  section count (u16), reserved (u16) = 0
+//! 16  section table: per section kind (u8), 3 reserved zero bytes, length (u32)
+//! ..  section payloads, in table order
+//! ```
+//!
+//! Sections, in this order: `meta`, `keyframes`, `point_ids` (plain varints and raw fields),
+//! `positions`, `observations` (range-coded), `root_descriptors` (32 raw bytes per point),
+//! `residuals`, `keypoints` (range-coded), then an optional `padding` section (see
+//! [`MAX_DECODED_BYTES_PER_INPUT_BYTE`]).
+
+use nalgebra::{Isometry3, Quaternion, Translation3, UnitQuaternion, Vector4};
+
+use crate::bytes::{ByteReader, ByteWriter};
+use crate::coords::{FloatModel, QuantModel, quantise};
+use crate::descriptors::{
+    ResidualModels, breadth_first, parent_from_symbol, parent_symbol, spanning_tree,
+};
+use crate::entropy::{Reader, UIntModel, Writer, unzigzag, zigzag};
+use crate::error::{DecodeError, DecodeErrorKind, EncodeError};
+use crate::model::{
+    CovisibilityEdge, Descriptor, Feature, Keyframe, MapPoint, ObservationIndex, Submap, xor,
+};
+
+pub const MAGIC: [u8; 4] = *b"ES2M";
+pub const FORMAT_VERSION: u16 = 1;
+const HEADER_BYTES: usize = 16;
+const TABLE_ENTRY_BYTES: usize = 8;
+const MAX_SECTIONS: usize = 16;
+const FLAG_QUANTISED: u16 = 1;
+const FLAG_TRIMMED: u16 = 2;
+const KNOWN_FLAGS: u16 = FLAG_QUANTISED | FLAG_TRIMMED;
+
+/// The decoder refuses containers whose declared counts would need more memory than this many
+/// bytes per input byte (plus [`DECODE_SLACK_BYTES`]); the encoder pads the rare submap that
+/// compresses better than that. Realistic submaps decode to ≈ 4–6× their encoded size (see the
+/// benchmark), so the limit leaves a wide margin while capping what garbage can make us allocate.
+pub const MAX_DECODED_BYTES_PER_INPUT_BYTE: u64 = 64;
+/// Fixed allowance on top of the proportional limit, so tiny submaps need no padding.
+pub const DECODE_SLACK_BYTES: u64 = 64 * 1024;
+
+/// Sections of the container.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+#[repr(u8)]
+pub enum SectionKind {
+    Meta = 1,
+    Keyframes = 2,
+    PointIds = 3,
+    Positions = 4,
+    Observations = 5,
+    RootDescriptors = 6,
+    Residuals = 7,
+    Keypoints = 8,
+    Padding = 0xFF,
+}
+
+const REQUIRED_SECTIONS: [SectionKind; 8] = [
+    SectionKind::Meta,
+    SectionKind::Keyframes,
+    SectionKind::PointIds,
+    SectionKind::Positions,
+    SectionKind::Observations,
+    SectionKind::RootDescriptors,
+    SectionKind::Residuals,
+    SectionKind::Keypoints,
+];
+
+impl SectionKind {
+    pub fn name(self) -> &'static str {
+        match self {
+            SectionKind::Meta => "meta",
+            SectionKind::Keyframes => "keyframes",
+            SectionKind::PointIds => "point_ids",
+            SectionKind::Positions => "positions",
+            SectionKind::Observations => "observations",
+            SectionKind::RootDescriptors => "root_descriptors",
+            SectionKind::Residuals => "residuals",
+            SectionKind::Keypoints => "keypoints",
+            SectionKind::Padding => "padding",
+        }
+    }
+
+    fn from_u8(v: u8) -> Option<Self> {
+        Some(match v {
+            1 => SectionKind::Meta,
+            2 => SectionKind::Keyframes,
+            3 => SectionKind::PointIds,
+            4 => SectionKind::Positions,
+            5 => SectionKind::Observations,
+            6 => SectionKind::RootDescriptors,
+            7 => SectionKind::Residuals,
+            8 => SectionKind::Keypoints,
+            0xFF => SectionKind::Padding,
+            _ => return None,
+        })
+    }
+}
+
+/// Quantisation grid steps of the optional lossy mode. Each decoded value is within half a step
+/// of the original (plus f32 rounding of the result for f32 fields); rotations within
+/// [`QuantisationSteps::max_rotation_error_rad`].
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct QuantisationSteps {
+    /// Map point positions (metres, per axis).
+    pub position_m: f64,
+    /// Keyframe translations (metres, per axis).
+    pub translation_m: f64,
+    /// Components of the keyframe rotation quaternion (unitless).
+    pub quaternion: f64,
+    /// Keypoint coordinates (pixels).
+    pub keypoint_px: f64,
+}
+
+impl QuantisationSteps {
+    /// Bound on the rotation angle error: each quaternion component is off by at most h/2, so
+    /// the quaternion by at most h (2-norm) and by at most 2h after renormalisation, which is a
+    /// rotation angle of at most 4·asin(h).
+    pub fn max_rotation_error_rad(&self) -> f64 {
+        4.0 * self.quaternion.min(1.0).asin()
+    }
+
+    fn validate(&self) -> Result<(), EncodeError> {
+        for (field, step) in [
+            ("position", self.position_m),
+            ("translation", self.translation_m),
+            ("quaternion", self.quaternion),
+            ("keypoint", self.keypoint_px),
+        ] {
+            if !(step.is_finite() && step > 0.0) {
+                return Err(EncodeError::InvalidStep { field, step });
+            }
+        }
+        if self.quaternion > MAX_QUATERNION_STEP {
+            return Err(EncodeError::InvalidStep {
+                field: "quaternion",
+                step: self.quaternion,
+            });
+        }
+        Ok(())
+    }
+}
+
+/// Coarsest quaternion step accepted: beyond it the renormalised quaternion is meaningless.
+const MAX_QUATERNION_STEP: f64 = 0.1;
+
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub enum Precision {
+    /// Bit-exact f32 keypoints and positions, f64 poses.
+    #[default]
+    Lossless,
+    Quantised(QuantisationSteps),
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct CodecConfig {
+    pub precision: Precision,
+}
+
+/// Encodes a submap. The decoded submap equals `submap.streamlined()` (lossless mode).
+pub fn encode(submap: &Submap, config: &CodecConfig) -> Result<Vec<u8>, EncodeError> {
+    let canonical = submap.streamlined()?;
+    let index = canonical.observation_index()?;
+    Ok(encode_canonical(&canonical, &index, config, false, false)?.0)
+}
+
+/// Encodes a streamlined submap; with `metered`, also returns each point's encoded length in
+/// bytes (`L_p` of the trimming weight: its id, position, descriptor, observations).
+pub(crate) fn encode_canonical(
+    s: &Submap,
+    index: &ObservationIndex,
+    config: &CodecConfig,
+    metered: bool,
+    trimmed: bool,
+) -> Result<(Vec<u8>, Vec<f64>), EncodeError> {
+    for (what, count) in [
+        ("keyframes", s.keyframes.len()),
+        ("map points", s.points.len()),
+        ("observations", index.refs.len()),
+        (
+            "covisibility edges",
+            s.keyframes.iter().map(|k| k.covisibility.len()).sum(),
+        ),
+    ] {
+        if count > u32::MAX as usize {
+            return Err(EncodeError::TooLarge { what, count });
+        }
+    }
+    let steps = match config.precision {
+        Precision::Lossless => None,
+        Precision::Quantised(q) => {
+            q.validate()?;
+            Some(q)
+        }
+    };
+
+    let meta = encode_meta(s, index, steps);
+    let keyframes = encode_keyframes(s, steps)?;
+
+    let mut point_ids = ByteWriter::default();
+    let mut roots = ByteWriter::default();
+    let mut positions = Writer::new("positions", metered);
+    let mut observations = Writer::new("observations", metered);
+    let mut residuals = Writer::new("residuals", metered);
+    let mut keypoints = Writer::new("keypoints", metered);
+    let mut models = PointModels::default();
+    let mut costs = Vec::with_capacity(if metered { s.points.len() } else { 0 });
+    let mut scratch = PointScratch::default();
+    let mut prev = PointState::default();
+
+    for (p, point) in s.points.iter().enumerate() {
+        let before = [
+            positions.cost_bits(),
+            observations.cost_bits(),
+            residuals.cost_bits(),
+            keypoints.cost_bits(),
+        ];
+        let id_bytes_before = point_ids.buf.len();
+        match prev.id {
+            None => point_ids.varint(point.id),
+            Some(prev_id) => point_ids.varint(point.id - prev_id - 1),
+        }
+        prev.id = Some(point.id);
+        roots.bytes(&point.descriptor);
+
+        // Position.
+        for a in 0..3 {
+            match steps {
+                None => models.position_f[a].encode(
+                    &mut positions,
+                    point.position[a],
+                    prev.position[a],
+                )?,
+                Some(q) => {
+                    let v = quantise(point.position[a] as f64, q.position_m, "position")?;
+                    models.position_q[a].encode(&mut positions, v, prev.position_q[a])?;
+                    prev.position_q[a] = v;
+                }
+            }
+        }
+        prev.position = point.position;
+
+        // Observation structure.
+        let refs = index.of_point(p);
+        let n = refs.len();
+        models.count.encode(&mut observations, n as u64)?;
+        if n > 0 {
+            let first = refs[0].keyframe as i64;
+            models
+                .first_keyframe
+                .encode(&mut observations, zigzag(first - prev.first_keyframe))?;
+            prev.first_keyframe = first;
+            for w in refs.windows(2) {
+                models.keyframe_gap.encode(
+                    &mut observations,
+                    (w[1].keyframe - w[0].keyframe - 1) as u64,
+                )?;
+            }
+        }
+
+        // Descriptors: spanning tree, parents, residuals in breadth-first order.
+        scratch.descriptors.clear();
+        scratch.keypoints.clear();
+        for r in refs {
+            let f = &s.keyframes[r.keyframe as usize].features[r.feature as usize];
+            scratch.descriptors.push(f.descriptor);
+            scratch.keypoints.push(f.keypoint);
+        }
+        spanning_tree(
+            &point.descriptor,
+            &scratch.descriptors,
+            &mut scratch.parent,
+            &mut scratch.prim,
+        );
+        if n >= 2 {
+            for j in 1..=n as u32 {
+                models.parent.encode(
+                    &mut observations,
+                    parent_symbol(j, scratch.parent[j as usize]),
+                )?;
+            }
+        }
+        breadth_first(
+            &scratch.parent,
+            &mut scratch.order,
+            &mut scratch.first_child,
+            &mut scratch.next_sibling,
+        );
+        for &node in &scratch.order {
+            let parent = scratch.parent[node as usize];
+            let parent_descriptor = if parent == 0 {
+                &point.descriptor
+            } else {
+                &scratch.descriptors[parent as usize - 1]
+            };
+            let residual = xor(&scratch.descriptors[node as usize - 1], parent_descriptor);
+            models
+                .residual
+                .encode(&mut residuals, &residual, parent == 0)?;
+        }
+
+        // Keypoints, each predicted from the previous observation of the same point.
+        for j in 0..n {
+            let kp = scratch.keypoints[j];
+            let (pred, pred_q, stream) = if j == 0 {
+                (prev.first_keypoint, prev.first_keypoint_q, 0)
+            } else {
+                (scratch.keypoints[j - 1], scratch.keypoints_q[j - 1], 1)
+            };
+            match steps {
+                None => {
+                    for a in 0..2 {
+                        models.keypoint_f[stream][a].encode(&mut keypoints, kp[a], pred[a])?;
+                    }
+                }
+                Some(q) => {
+                    let mut kq = [0i64; 2];
+                    for a in 0..2 {
+                        kq[a] = quantise(kp[a] as f64, q.keypoint_px, "keypoint")?;
+                        models.keypoint_q[stream][a].encode(&mut keypoints, kq[a], pred_q[a])?;
+                    }
+                    if j == 0 {
+                        scratch.keypoints_q.clear();
+                    }
+                    scratch.keypoints_q.push(kq);
+                }
+            }
+            if steps.is_none() {
+                if j == 0 {
+                    scratch.keypoints_q.clear();
+                }
+                scratch.keypoints_q.push([0, 0]);
+            }
+        }
+        if n > 0 {
+            prev.first_keypoint = scratch.keypoints[0];
+            prev.first_keypoint_q = scratch.keypoints_q[0];
+        }
+
+        if metered {
+            let after = [
+                positions.cost_bits(),
+                observations.cost_bits(),
+                residuals.cost_bits(),
+                keypoints.cost_bits(),
+            ];
+            let coded: f64 = after.iter().zip(before).map(|(a, b)| a - b).sum();
+            let plain = (point_ids.buf.len() - id_bytes_before + 32) as f64;
+            costs.push(coded / 8.0 + plain);
+        }
+    }
+
+    let sections: Vec<(SectionKind, Vec<u8>)> = vec![
+        (SectionKind::Meta, meta),
+        (SectionKind::Keyframes, keyframes),
+        (SectionKind::PointIds, point_ids.buf),
+        (SectionKind::Positions, positions.finish()?),
+        (SectionKind::Observations, observations.finish()?),
+        (SectionKind::RootDescriptors, roots.buf),
+        (SectionKind::Residuals, residuals.finish()?),
+        (SectionKind::Keypoints, keypoints.finish()?),
+    ];
+    let mut flags = 0;
+    if steps.is_some() {
+        flags |= FLAG_QUANTISED;
+    }
+    if trimmed {
+        flags |= FLAG_TRIMMED;
+    }
+    let counts = Counts::of(s, index);
+    Ok((assemble(flags, sections, &counts), costs))
+}
+
+#[derive(Default)]
+struct PointScratch {
+    descriptors: Vec<Descriptor>,
+    keypoints: Vec<[f32; 2]>,
+    keypoints_q: Vec<[i64; 2]>,
+    parent: Vec<u32>,
+    prim: Vec<(u32, u32, bool)>,
+    order: Vec<u32>,
+    first_child: Vec<u32>,
+    next_sibling: Vec<u32>,
+}
+
+/// Predictions carried from one point to the next.
+#[derive(Default)]
+struct PointState {
+    id: Option<u64>,
+    position: [f32; 3],
+    position_q: [i64; 3],
+    first_keyframe: i64,
+    first_keypoint: [f32; 2],
+    first_keypoint_q: [i64; 2],
+}
+
+#[derive(Default)]
+struct PointModels {
+    position_f: [FloatModel; 3],
+    position_q: [QuantModel; 3],
+    count: UIntModel,
+    first_keyframe: UIntModel,
+    keyframe_gap: UIntModel,
+    parent: UIntModel,
+    residual: ResidualModels,
+    /// [first observation of a point / later ones][axis]
+    keypoint_f: [[FloatModel; 2]; 2],
+    keypoint_q: [[QuantModel; 2]; 2],
+}
+
+/// Element counts declared in the `meta` section.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct Counts {
+    pub keyframes: u64,
+    pub points: u64,
+    pub observations: u64,
+    pub covisibility_edges: u64,
+}
+
+impl Counts {
+    fn of(s: &Submap, index: &ObservationIndex) -> Counts {
+        Counts {
+            keyframes: s.keyframes.len() as u64,
+            points: s.points.len() as u64,
+            observations: index.refs.len() as u64,
+            covisibility_edges: s
+                .keyframes
+                .iter()
+                .map(|k| k.covisibility.len() as u64)
+                .sum(),
+        }
+    }
+
+    /// Upper estimate of the memory the decoder allocates for these counts.
+    fn decoded_bytes(&self) -> u64 {
+        use std::mem::size_of;
+        // Per observation: the feature plus the decoder's working arrays (keyframe index,
+        // parent, descriptor, keypoint).
+        let per_observation = (size_of::<Feature>() + 4 + 4 + 32 + 8) as u64;
+        let per_point = (size_of::<MapPoint>() + 4 + 16) as u64;
+        let per_keyframe = (size_of::<Keyframe>() + 8) as u64;
+        let per_edge = size_of::<CovisibilityEdge>() as u64;
+        self.observations
+            .saturating_mul(per_observation)
+            .saturating_add(self.points.saturating_mul(per_point))
+            .saturating_add(self.keyframes.saturating_mul(per_keyframe))
+            .saturating_add(self.covisibility_edges.saturating_mul(per_edge))
+    }
+}
+
+fn allowed_decoded_bytes(input_len: usize) -> u64 {
+    (input_len as u64)
+        .saturating_mul(MAX_DECODED_BYTES_PER_INPUT_BYTE)
+        .saturating_add(DECODE_SLACK_BYTES)
+}
+
+fn assemble(flags: u16, mut sections: Vec<(SectionKind, Vec<u8>)>, counts: &Counts) -> Vec<u8> {
+    let payload: usize = sections.iter().map(|(_, b)| b.len()).sum();
+    let mut total = HEADER_BYTES + TABLE_ENTRY_BYTES * sections.len() + payload;
+    let needed = counts.decoded_bytes();
+    if needed > allowed_decoded_bytes(total) {
+        // Pathologically compressible submap: pad so the decoder's memory bound admits it.
+        let with_table = total + TABLE_ENTRY_BYTES;
+        let mut pad = needed
+            .saturating_sub(DECODE_SLACK_BYTES)
+            .div_ceil(MAX_DECODED_BYTES_PER_INPUT_BYTE) as usize;
+        pad = pad.saturating_sub(with_table);
+        sections.push((SectionKind::Padding, vec![0u8; pad]));
+        total = with_table + pad;
+    }
+    let mut out = Vec::with_capacity(total);
+    out.extend_from_slice(&MAGIC);
+    out.extend_from_slice(&FORMAT_VERSION.to_le_bytes());
+    out.extend_from_slice(&flags.to_le_bytes());
+    out.extend_from_slice(&[0u8; 4]);
+    out.extend_from_slice(&(sections.len() as u16).to_le_bytes());
+    out.extend_from_slice(&0u16.to_le_bytes());
+    for (kind, bytes) in &sections {
+        out.push(*kind as u8);
+        out.extend_from_slice(&[0u8; 3]);
+        out.extend_from_slice(&(bytes.len() as u32).to_le_bytes());
+    }
+    for (_, bytes) in &sections {
+        out.extend_from_slice(bytes);
+    }
+    let crc = checksum(&out);
+    out[8..12].copy_from_slice(&crc.to_le_bytes());
+    out
+}
+
+fn checksum(bytes: &[u8]) -> u32 {
+    let mut h = crc32fast::Hasher::new();
+    h.update(&bytes[..8]);
+    h.update(&bytes[12..]);
+    h.finalize()
+}
+
+fn encode_meta(s: &Submap, index: &ObservationIndex, steps: Option<QuantisationSteps>) -> Vec<u8> {
+    let c = Counts::of(s, index);
+    let mut w = ByteWriter::default();
+    w.varint(s.agent_id as u64);
+    w.varint(s.map_id as u64);
+    w.varint(s.epoch);
+    w.varint(c.keyframes);
+    w.varint(c.points);
+    w.varint(c.observations);
+    w.varint(c.covisibility_edges);
+    match steps {
+        None => w.u8(0),
+        Some(q) => {
+            w.u8(1);
+            w.f64(q.position_m);
+            w.f64(q.translation_m);
+            w.f64(q.quaternion);
+            w.f64(q.keypoint_px);
+        }
+    }
+    w.buf
+}
+
+/// Smallest possible encoding of one keyframe in the `keyframes` section: id (1 byte), pose
+/// (7 varints of ≥ 1 byte when quantised), edge count (1 byte).
+const MIN_KEYFRAME_BYTES: u64 = 9;
+/// Smallest encoding of a covisibility edge: id delta and weight, one byte each.
+const MIN_EDGE_BYTES: u64 = 2;
+
+fn encode_keyframes(s: &Submap, steps: Option<QuantisationSteps>) -> Result<Vec<u8>, EncodeError> {
+    let mut w = ByteWriter::default();
+    let mut prev_id: Option<u64> = None;
+    let mut prev_q = [0i64; 7];
+    for kf in &s.keyframes {
+        match prev_id {
+            None => w.varint(kf.id),
+            Some(p) => w.varint(kf.id - p - 1),
+        }
+        prev_id = Some(kf.id);
+        let t = kf.camera_from_world.translation.vector;
+        let q = kf.camera_from_world.rotation.coords;
+        match steps {
+            None => {
+                for v in [q[0], q[1], q[2], q[3], t[0], t[1], t[2]] {
+                    w.f64(v);
+                }
+            }
+            Some(st) => {
+                // q and −q are the same rotation: keep w ≥ 0 so consecutive poses stay close.
+                let sign = if q[3] < 0.0 { -1.0 } else { 1.0 };
+                let values = [
+                    t[0] / st.translation_m,
+                    t[1] / st.translation_m,
+                    t[2] / st.translation_m,
+                    sign * q[0] / st.quaternion,
+                    sign * q[1] / st.quaternion,
+                    sign * q[2] / st.quaternion,
+                    sign * q[3] / st.quaternion,
+                ];
+                for (i, v) in values.iter().enumerate() {
+                    let field = if i < 3 { "translation" } else { "quaternion" };
+                    let step = if i < 3 {
+                        st.translation_m
+                    } else {
+                        st.quaternion
+                    };
+                    let qi = quantise(v * step, step, field)?;
+                    w.svarint(qi - prev_q[i]);
+                    prev_q[i] = qi;
+                }
+            }
+        }
+        w.varint(kf.covisibility.len() as u64);
+        let mut prev_edge: Option<u64> = None;
+        for e in &kf.covisibility {
+            match prev_edge {
+                None => w.svarint(e.keyframe_id.wrapping_sub(kf.id) as i64),
+                Some(p) => w.varint(e.keyframe_id - p),
+            }
+            prev_edge = Some(e.keyframe_id);
+            w.varint(e.weight as u64);
+        }
+    }
+    Ok(w.buf)
+}
+
+// ---------------------------------------------------------------------------------------------
+// Decoding
+
+struct Section<'a> {
+    kind: SectionKind,
+    offset: usize,
+    bytes: &'a [u8],
+}
+
+struct Container<'a> {
+    flags: u16,
+    sections: Vec<Section<'a>>,
+}
+
+impl<'a> Container<'a> {
+    fn section(&self, kind: SectionKind) -> Result<&Section<'a>, DecodeError> {
+        self.sections
+            .iter()
+            .find(|s| s.kind == kind)
+            .ok_or(DecodeError {
+                section: kind.name(),
+                offset: 0,
+                kind: DecodeErrorKind::MissingSection,
+            })
+    }
+}
+
+fn parse_container(bytes: &[u8]) -> Result<Container<'_>, DecodeError> {
+    let mut h = ByteReader::new(bytes, 0, "header");
+    let magic: [u8; 4] = h.array()?;
+    if magic != MAGIC {
+        return Err(DecodeError {
+            section: "header",
+            offset: 0,
+            kind: DecodeErrorKind::BadMagic,
+        });
+    }
+    let version = h.u16()?;
+    if version != FORMAT_VERSION {
+        return Err(h.error(DecodeErrorKind::UnsupportedVersion(version)));
+    }
+    let flags = h.u16()?;
+    let stored = h.u32()?;
+    let count = h.u16()? as usize;
+    let reserved = h.u16()?;
+    let computed = checksum(bytes);
+    if stored != computed {
+        return Err(DecodeError {
+            section: "header",
+            offset: 8,
+            kind: DecodeErrorKind::ChecksumMismatch { stored, computed },
+        });
+    }
+    if reserved != 0 || flags & !KNOWN_FLAGS != 0 {
+        return Err(h.error(DecodeErrorKind::BadSectionTable("reserved header bits set")));
+    }
+    if count > MAX_SECTIONS {
+        return Err(h.error(DecodeErrorKind::BadSectionTable("too many sections")));
+    }
+    let mut entries = Vec::with_capacity(count);
+    for _ in 0..count {
+        let kind_byte = h.u8()?;
+        let reserved: [u8; 3] = h.array()?;
+        let len = h.u32()? as usize;
+        let kind = SectionKind::from_u8(kind_byte)
+            .ok_or(h.error(DecodeErrorKind::BadSectionTable("unknown section kind")))?;
+        if reserved != [0; 3] {
+            return Err(h.error(DecodeErrorKind::BadSectionTable("reserved bytes set")));
+        }
+        entries.push((kind, len));
+    }
+    // Required sections in order, then at most one padding section.
+    let kinds: Vec<SectionKind> = entries.iter().map(|e| e.0).collect();
+    let ok = kinds.len() >= REQUIRED_SECTIONS.len()
+        && kinds[..REQUIRED_SECTIONS.len()] == REQUIRED_SECTIONS
+        && kinds[REQUIRED_SECTIONS.len()..]
+            .iter()
+            .all(|k| *k == SectionKind::Padding)
+        && kinds.len() <= REQUIRED_SECTIONS.len() + 1;
+    if !ok {
+        return Err(h.error(DecodeErrorKind::BadSectionTable(
+            "sections missing, repeated or out of order",
+        )));
+    }
+    let mut offset = HEADER_BYTES + TABLE_ENTRY_BYTES * count;
+    let mut sections = Vec::with_capacity(count);
+    for (kind, len) in entries {
+        let end = offset
+            .checked_add(len)
+            .filter(|&e| e <= bytes.len())
+            .ok_or(DecodeError {
+                section: kind.name(),
+                offset,
+                kind: DecodeErrorKind::Truncated {
+                    needed: (offset.saturating_add(len)).saturating_sub(bytes.len()),
+                },
+            })?;
+        sections.push(Section {
+            kind,
+            offset,
+            bytes: &bytes[offset..end],
+        });
+        offset = end;
+    }
+    if offset != bytes.len() {
+        return Err(DecodeError {
+            section: "header",
+            offset,
+            kind: DecodeErrorKind::TrailingBytes(bytes.len() - offset),
+        });
+    }
+    Ok(Container { flags, sections })
+}
+
+struct Meta {
+    agent_id: u32,
+    map_id: u32,
+    epoch: u64,
+    counts: Counts,
+    steps: Option<QuantisationSteps>,
+}
+
+fn parse_meta(c: &Container<'_>) -> Result<Meta, DecodeError> {
+    let s = c.section(SectionKind::Meta)?;
+    let mut r = ByteReader::new(s.bytes, s.offset, "meta");
+    let max32 = u32::MAX as u64;
+    let agent_id = r.varint_max(max32, "agent id")? as u32;
+    let map_id = r.varint_max(max32, "map id")? as u32;
+    let epoch = r.varint()?;
+    let counts = Counts {
+        keyframes: r.varint_max(max32, "keyframe count")?,
+        points: r.varint_max(max32, "map point count")?,
+        observations: r.varint_max(max32, "observation count")?,
+        covisibility_edges: r.varint_max(max32, "covisibility edge count")?,
+    };
+    let mode = r.u8()?;
+    let steps = match mode {
+        0 => None,
+        1 => {
+            let q = QuantisationSteps {
+                position_m: r.f64()?,
+                translation_m: r.f64()?,
+                quaternion: r.f64()?,
+                keypoint_px: r.f64()?,
+            };
+            if q.validate().is_err() {
+                return Err(r.error(DecodeErrorKind::OutOfRange {
+                    field: "quantisation step",
+                    value: 0,
+                }));
+            }
+            Some(q)
+        }
+        other => {
+            return Err(r.error(DecodeErrorKind::OutOfRange {
+                field: "precision mode",
+                value: other as u64,
+            }));
+        }
+    };
+    r.finish()?;
+    if steps.is_some() != (c.flags & FLAG_QUANTISED != 0) {
+        return Err(r.error(DecodeErrorKind::Inconsistent(
+            "quantised flag and precision mode disagree",
+        )));
+    }
+    Ok(Meta {
+        agent_id,
+        map_id,
+        epoch,
+        counts,
+        steps,
+    })
+}
+
+/// Rejects counts that the section sizes cannot hold or that need more memory than the input
+/// justifies, before anything is allocated from them.
+fn check_counts(c: &Container<'_>, input_len: usize, counts: &Counts) -> Result<(), DecodeError> {
+    let kf = c.section(SectionKind::Keyframes)?;
+    let roots = c.section(SectionKind::RootDescriptors)?;
+    let ids = c.section(SectionKind::PointIds)?;
+    let bad = |section: &Section<'_>, field: &'static str, value: u64| DecodeError {
+        section: section.kind.name(),
+        offset: section.offset,
+        kind: DecodeErrorKind::OutOfRange { field, value },
+    };
+    if counts.keyframes.saturating_mul(MIN_KEYFRAME_BYTES) > kf.bytes.len() as u64 {
+        return Err(bad(kf, "keyframe count", counts.keyframes));
+    }
+    if counts.covisibility_edges.saturating_mul(MIN_EDGE_BYTES) > kf.bytes.len() as u64 {
+        return Err(bad(
+            kf,
+            "covisibility edge count",
+            counts.covisibility_edges,
+        ));
+    }
+    if counts.points.saturating_mul(32) != roots.bytes.len() as u64 {
+        return Err(bad(roots, "map point count", counts.points));
+    }
+    if counts.points > ids.bytes.len() as u64 {
+        return Err(bad(ids, "map point count", counts.points));
+    }
+    if counts.observations > counts.keyframes.saturating_mul(counts.points) {
+        let obs = c.section(SectionKind::Observations)?;
+        return Err(bad(obs, "observation count", counts.observations));
+    }
+    let needed = counts.decoded_bytes();
+    let allowed = allowed_decoded_bytes(input_len);
+    if needed > allowed {
+        return Err(DecodeError {
+            section: "meta",
+            offset: c.section(SectionKind::Meta)?.offset,
+            kind: DecodeErrorKind::TooLarge { needed, allowed },
+        });
+    }
+    Ok(())
+}
+
+/// Decodes a container produced by [`encode`]. Never panics on arbitrary input; allocations
+/// are bounded by [`MAX_DECODED_BYTES_PER_INPUT_BYTE`] × input length + [`DECODE_SLACK_BYTES`].
+pub fn decode(bytes: &[u8]) -> Result<Submap, DecodeError> {
+    let c = parse_container(bytes)?;
+    let meta = parse_meta(&c)?;
+    let counts = meta.counts;
+    check_counts(&c, bytes.len(), &counts)?;
+    let n_kf = counts.keyframes as usize;
+    let n_points = counts.points as usize;
+    let n_obs = counts.observations as usize;
+
+    let mut keyframes = decode_keyframes(&c, &meta)?;
+
+    // Point ids.
+    let s = c.section(SectionKind::PointIds)?;
+    let mut r = ByteReader::new(s.bytes, s.offset, "point_ids");
+    let mut point_ids = Vec::with_capacity(n_points);
+    let mut prev: Option<u64> = None;
+    for _ in 0..n_points {
+        let v = r.varint()?;
+        let id = match prev {
+            None => v,
+            Some(p) => p
+                .checked_add(v)
+                .and_then(|x| x.checked_add(1))
+                .ok_or(r.error(DecodeErrorKind::UnsortedIds))?,
+        };
+        point_ids.push(id);
+        prev = Some(id);
+    }
+    r.finish()?;
+
+    let roots = c.section(SectionKind::RootDescriptors)?;
+    let mut positions = section_reader(&c, SectionKind::Positions)?;
+    let mut observations = section_reader(&c, SectionKind::Observations)?;
+    let mut residuals = section_reader(&c, SectionKind::Residuals)?;
+    let mut keypoints = section_reader(&c, SectionKind::Keypoints)?;
+    let mut models = PointModels::default();
+    let mut prev = PointState::default();
+    let mut scratch = PointScratch::default();
+    let mut points = Vec::with_capacity(n_points);
+    // Per observation, in point order: keyframe index, descriptor, keypoint.
+    let mut obs_keyframe: Vec<u32> = Vec::with_capacity(n_obs);
+    let mut obs_descriptor: Vec<Descriptor> = Vec::with_capacity(n_obs);
+    let mut obs_keypoint: Vec<[f32; 2]> = Vec::with_capacity(n_obs);
+    let mut per_keyframe = vec![0u32; n_kf];
+    let mut obs_offsets: Vec<u32> = Vec::with_capacity(n_points + 1);
+    obs_offsets.push(0);
+
+    for (p, &id) in point_ids.iter().enumerate() {
+        let mut descriptor = [0u8; 32];
+        descriptor.copy_from_slice(&roots.bytes[p * 32..p * 32 + 32]);
+        let mut position = [0f32; 3];
+        for (a, coordinate) in position.iter_mut().enumerate() {
+            *coordinate = match meta.steps {
+                None => models.position_f[a].decode(&mut positions, prev.position[a])?,
+                Some(q) => {
+                    let v = models.position_q[a].decode(&mut positions, prev.position_q[a])?;
+                    prev.position_q[a] = v;
+                    (v as f64 * q.position_m) as f32
+                }
+            };
+        }
+        prev.position = position;
+        points.push(MapPoint {
+            id,
+            position,
+            descriptor,
+        });
+
+        // Observation structure.
+        let remaining = (n_obs - obs_keyframe.len()) as u64;
+        let n = models
+            .count
+            .decode(&mut observations, 33, "observation count")?;
+        if n > remaining || n > n_kf as u64 {
+            return Err(observations.error(DecodeErrorKind::OutOfRange {
+                field: "observations of a map point",
+                value: n,
+            }));
+        }
+        let n = n as usize;
+        let start = obs_keyframe.len();
+        if n > 0 {
+            let delta = unzigzag(models.first_keyframe.decode(
+                &mut observations,
+                34,
+                "keyframe",
+            )?);
+            let mut k = prev.first_keyframe + delta;
+            prev.first_keyframe = k;
+            for j in 0..n {
+                if j > 0 {
+                    let gap = models
+                        .keyframe_gap
+                        .decode(&mut observations, 33, "keyframe gap")?;
+                    k = k.saturating_add(gap as i64).saturating_add(1);
+                }
+                if k < 0 || k >= n_kf as i64 {
+                    return Err(observations.error(DecodeErrorKind::OutOfRange {
+                        field: "keyframe index",
+                        value: k as u64,
+                    }));
+                }
+                obs_keyframe.push(k as u32);
+                per_keyframe[k as usize] += 1;
+            }
+        }
+        scratch.parent.clear();
+        scratch.parent.resize(n + 1, 0);
+        if n >= 2 {
+            for j in 1..=n as u32 {
+                let symbol = models.parent.decode(&mut observations, 34, "tree parent")?;
+                scratch.parent[j as usize] = parent_from_symbol(j, n as u32, symbol)
+                    .ok_or(observations.error(DecodeErrorKind::BadTree))?;
+            }
+        }
+        if !breadth_first(
+            &scratch.parent,
+            &mut scratch.order,
+            &mut scratch.first_child,
+            &mut scratch.next_sibling,
+        ) {
+            return Err(observations.error(DecodeErrorKind::BadTree));
+        }
+
+        // Descriptors in breadth-first order (a parent is always decoded before its children).
+        obs_descriptor.resize(start + n, [0u8; 32]);
+        for &node in &scratch.order {
+            let parent = scratch.parent[node as usize];
+            let residual = models.residual.decode(&mut residuals, parent == 0)?;
+            let parent_descriptor = if parent == 0 {
+                descriptor
+            } else {
+                obs_descriptor[start + parent as usize - 1]
+            };
+            obs_descriptor[start + node as usize - 1] = xor(&residual, &parent_descriptor);
+        }
+
+        // Keypoints.
+        for j in 0..n {
+            let (pred, pred_q, stream) = if j == 0 {
+                (prev.first_keypoint, prev.first_keypoint_q, 0)
+            } else {
+                (obs_keypoint[start + j - 1], scratch.keypoints_q[j - 1], 1)
+            };
+            let mut kp = [0f32; 2];
+            match meta.steps {
+                None => {
+                    for a in 0..2 {
+                        kp[a] = models.keypoint_f[stream][a].decode(&mut keypoints, pred[a])?;
+                    }
+                    if j == 0 {
+                        scratch.keypoints_q.clear();
+                    }
+                    scratch.keypoints_q.push([0, 0]);
+                }
+                Some(q) => {
+                    let mut kq = [0i64; 2];
+                    for a in 0..2 {
+                        kq[a] = models.keypoint_q[stream][a].decode(&mut keypoints, pred_q[a])?;
+                        kp[a] = (kq[a] as f64 * q.keypoint_px) as f32;
+                    }
+                    if j == 0 {
+                        scratch.keypoints_q.clear();
+                    }
+                    scratch.keypoints_q.push(kq);
+                }
+            }
+            obs_keypoint.push(kp);
+        }
+        if n > 0 {
+            prev.first_keypoint = obs_keypoint[start];
+            prev.first_keypoint_q = scratch.keypoints_q[0];
+        }
+        obs_offsets.push(obs_keyframe.len() as u32);
+    }
+    if obs_keyframe.len() != n_obs {
+        return Err(observations.error(DecodeErrorKind::Inconsistent(
+            "observation count differs from the meta section",
+        )));
+    }
+
+    // Features of each keyframe, in point order (= sorted by point id, as `streamlined`).
+    for (kf, &count) in keyframes.iter_mut().zip(&per_keyframe) {
+        kf.features.reserve_exact(count as usize);
+    }
+    for (p, point) in points.iter().enumerate() {
+        for i in obs_offsets[p] as usize..obs_offsets[p + 1] as usize {
+            keyframes[obs_keyframe[i] as usize].features.push(Feature {
+                keypoint: obs_keypoint[i],
+                descriptor: obs_descriptor[i],
+                point_id: Some(point.id),
+            });
+        }
+    }
+
+    Ok(Submap {
+        agent_id: meta.agent_id,
+        map_id: meta.map_id,
+        epoch: meta.epoch,
+        keyframes,
+        points,
+    })
+}
+
+fn section_reader(c: &Container<'_>, kind: SectionKind) -> Result<Reader, DecodeError> {
+    let s = c.section(kind)?;
+    Reader::new(s.bytes, kind.name(), s.offset)
+}
+
+fn decode_keyframes(c: &Container<'_>, meta: &Meta) -> Result<Vec<Keyframe>, DecodeError> {
+    let s = c.section(SectionKind::Keyframes)?;
+    let mut r = ByteReader::new(s.bytes, s.offset, "keyframes");
+    let n = meta.counts.keyframes as usize;
+    let mut keyframes = Vec::with_capacity(n);
+    let mut prev_id: Option<u64> = None;
+    let mut prev_q = [0i64; 7];
+    let mut edges_left = meta.counts.covisibility_edges;
+    for _ in 0..n {
+        let v = r.varint()?;
+        let id = match prev_id {
+            None => v,
+            Some(p) => p
+                .checked_add(v)
+                .and_then(|x| x.checked_add(1))
+                .ok_or(r.error(DecodeErrorKind::UnsortedIds))?,
+        };
+        prev_id = Some(id);
+        let camera_from_world = match meta.steps {
+            None => {
+                let mut v = [0f64; 7];
+                for x in &mut v {
+                    *x = r.f64()?;
+                }
+                let rotation = UnitQuaternion::new_unchecked(Quaternion::from(Vector4::new(
+                    v[0], v[1], v[2], v[3],
+                )));
+                Isometry3::from_parts(Translation3::new(v[4], v[5], v[6]), rotation)
+            }
+            Some(st) => {
+                let mut q = [0i64; 7];
+                for i in 0..7 {
+                    let d = r.svarint()?;
+                    q[i] = prev_q[i]
+                        .checked_add(d)
+                        .filter(|x| x.abs() < crate::coords::QUANT_LIMIT)
+                        .ok_or(r.error(DecodeErrorKind::OutOfRange {
+                            field: "quantised pose",
+                            value: d.unsigned_abs(),
+                        }))?;
+                    prev_q[i] = q[i];
+                }
+                let t = |i: usize| q[i] as f64 * st.translation_m;
+                let c = |i: usize| q[i] as f64 * st.quaternion;
+                let quaternion = Quaternion::from(Vector4::new(c(3), c(4), c(5), c(6)));
+                if quaternion.norm() < 0.5 {
+                    return Err(r.error(DecodeErrorKind::OutOfRange {
+                        field: "quaternion norm",
+                        value: 0,
+                    }));
+                }
+                Isometry3::from_parts(
+                    Translation3::new(t(0), t(1), t(2)),
+                    UnitQuaternion::new_normalize(quaternion),
+                )
+            }
+        };
+        let n_edges = r.varint()?;
+        if n_edges > edges_left {
+            return Err(r.error(DecodeErrorKind::OutOfRange {
+                field: "covisibility edges of a keyframe",
+                value: n_edges,
+            }));
+        }
+        edges_left -= n_edges;
+        let mut covisibility = Vec::with_capacity(n_edges as usize);
+        let mut prev_edge: Option<u64> = None;
+        for _ in 0..n_edges {
+            let keyframe_id = match prev_edge {
+                None => id.wrapping_add(r.svarint()? as u64),
+                Some(p) => p
+                    .checked_add(r.varint()?)
+                    .ok_or(r.error(DecodeErrorKind::UnsortedIds))?,
+            };
+            prev_edge = Some(keyframe_id);
+            let weight = r.varint_max(u32::MAX as u64, "covisibility weight")? as u32;
+            covisibility.push(CovisibilityEdge {
+                keyframe_id,
+                weight,
+            });
+        }
+        keyframes.push(Keyframe {
+            id,
+            camera_from_world,
+            features: Vec::new(),
+            covisibility,
+        });
+    }
+    if edges_left != 0 {
+        return Err(r.error(DecodeErrorKind::Inconsistent(
+            "covisibility edge count differs from the meta section",
+        )));
+    }
+    r.finish()?;
+    Ok(keyframes)
+}
+
+/// Bytes of one section.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct SectionSize {
+    pub kind: SectionKind,
+    pub name: &'static str,
+    pub bytes: usize,
+}
+
+/// What a container holds, without decoding its entropy-coded sections.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Stats {
+    pub total_bytes: usize,
+    /// Fixed header and section table.
+    pub header_bytes: usize,
+    pub sections: Vec<SectionSize>,
+    pub counts: Counts,
+    pub quantised: bool,
+    pub trimmed: bool,
+}
+
+/// Bytes per section of an encoded submap (checks the container and its checksum).
+pub fn stats(bytes: &[u8]) -> Result<Stats, DecodeError> {
+    let c = parse_container(bytes)?;
+    let meta = parse_meta(&c)?;
+    Ok(Stats {
+        total_bytes: bytes.len(),
+        header_bytes: HEADER_BYTES + TABLE_ENTRY_BYTES * c.sections.len(),
+        sections: c
+            .sections
+            .iter()
+            .map(|s| SectionSize {
+                kind: s.kind,
+                name: s.kind.name(),
+                bytes: s.bytes.len(),
+            })
+            .collect(),
+        counts: meta.counts,
+        quantised: c.flags & FLAG_QUANTISED != 0,
+        trimmed: c.flags & FLAG_TRIMMED != 0,
+    })
+}

@@ -1,0 +1,338 @@
+//! Observation descriptors of one map point as a minimum spanning tree (§III-C): node 0 is the
+//! point's representative descriptor, node `j ≥ 1` its `j`-th observation (keyframe order);
+//! edge weights are Hamming distances. Each observation is coded as the XOR residual to its
+//! tree parent, in breadth-first order from the root.
+
+use crate::entropy::{Bin, Reader, UIntModel, Writer};
+use crate::error::{DecodeError, DecodeErrorKind, EncodeError};
+use crate::model::{Descriptor, hamming};
+
+pub(crate) const DESCRIPTOR_BITS: u32 = 256;
+
+/// Prim's algorithm over `1 + observations.len()` nodes. `parent[j]` (for `j ≥ 1`) receives the
+/// parent of node `j`; `parent[0]` is unused. O(n²) distance evaluations, n = observations of one
+/// point (tens at most in practice; a point seen by 1000 keyframes costs ≈ 1 ms).
+pub(crate) fn spanning_tree(
+    root: &Descriptor,
+    observations: &[Descriptor],
+    parent: &mut Vec<u32>,
+    scratch: &mut Vec<(u32, u32, bool)>,
+) {
+    let n = observations.len();
+    parent.clear();
+    parent.resize(n + 1, 0);
+    // (best distance to the tree, best parent, in tree) for node j + 1.
+    scratch.clear();
+    scratch.extend(observations.iter().map(|d| (hamming(root, d), 0u32, false)));
+    for _ in 0..n {
+        let mut best = usize::MAX;
+        let mut best_distance = u32::MAX;
+        for (j, &(dist, _, in_tree)) in scratch.iter().enumerate() {
+            if !in_tree && dist < best_distance {
+                best_distance = dist;
+                best = j;
+            }
+        }
+        if best == usize::MAX {
+            break;
+        }
+        scratch[best].2 = true;
+        parent[best + 1] = scratch[best].1;
+        let added = observations[best];
+        for (k, entry) in scratch.iter_mut().enumerate() {
+            if !entry.2 {
+                let d = hamming(&added, &observations[k]);
+                if d < entry.0 {
+                    *entry = (d, best as u32 + 1, false);
+                }
+            }
+        }
+    }
+}
+
+/// Breadth-first order (children in increasing index) of the nodes `1..=n` of the tree given by
+/// `parent`. Returns false if some node is not reachable from the root (not a tree).
+pub(crate) fn breadth_first(
+    parent: &[u32],
+    order: &mut Vec<u32>,
+    first_child: &mut Vec<u32>,
+    next_sibling: &mut Vec<u32>,
+) -> bool {
+    const NONE: u32 = u32::MAX;
+    let nodes = parent.len();
+    first_child.clear();
+    first_child.resize(nodes, NONE);
+    next_sibling.clear();
+    next_sibling.resize(nodes, NONE);
+    for j in (1..nodes).rev() {
+        let p = parent[j] as usize;
+        next_sibling[j] = first_child[p];
+        first_child[p] = j as u32;
+    }
+    order.clear();
+    let mut head = 0usize;
+    let mut child = first_child[0];
+    loop {
+        while child != NONE {
+            order.push(child);
+            child = next_sibling[child as usize];
+        }
+        if head == order.len() {
+            break;
+        }
+        child = first_child[order[head] as usize];
+        head += 1;
+    }
+    order.len() + 1 == nodes
+}
+
+/// Symbol of the parent of node `j`: 0 for the root, else the signed offset `parent − j`
+/// folded to 1, 2, 3, … (+1, −1, +2, −2, …). Neighbouring keyframes see a point from similar
+/// viewpoints, so the parent is usually the previous or next observation.
+#[inline]
+pub(crate) fn parent_symbol(j: u32, parent: u32) -> u64 {
+    if parent == 0 {
+        0
+    } else {
+        let off = parent as i64 - j as i64;
+        if off > 0 {
+            (2 * off - 1) as u64
+        } else {
+            (-2 * off) as u64
+        }
+    }
+}
+
+/// Inverse of [`parent_symbol`]; `None` if the parent is not a node `1..=n` other than `j`.
+#[inline]
+pub(crate) fn parent_from_symbol(j: u32, n: u32, symbol: u64) -> Option<u32> {
+    if symbol == 0 {
+        return Some(0);
+    }
+    let off = if symbol % 2 == 1 {
+        symbol.div_ceil(2) as i64
+    } else {
+        -((symbol / 2) as i64)
+    };
+    let p = j as i64 + off;
+    (p >= 1 && p <= n as i64).then_some(p as u32)
+}
+
+/// Rice parameter for the next run length, from the expected gap when `ones` set bits remain
+/// among `max_gap + ones` positions (mean ≈ max_gap / (ones + 1), Rice k ≈ log2(mean · ln 2)).
+#[inline(always)]
+fn rice_k(max_gap: u32, ones: u32) -> u32 {
+    let t = (max_gap * 11) / (16 * (ones + 1));
+    if t == 0 { 0 } else { 31 - t.leading_zeros() }
+}
+
+const RICE_K_MAX: usize = 8;
+const PREFIX_CONTEXTS: usize = 3;
+
+/// Adaptive contexts of the residual coder.
+#[derive(Debug, Clone)]
+pub(crate) struct ResidualModels {
+    /// Hamming distance of the residual; context 0 when the parent is the root descriptor.
+    distance: [UIntModel; 2],
+    /// Unary prefix of the Rice code of run lengths, per Rice parameter and prefix position.
+    prefix: [[Bin; PREFIX_CONTEXTS]; RICE_K_MAX],
+}
+
+impl Default for ResidualModels {
+    fn default() -> Self {
+        ResidualModels {
+            distance: [UIntModel::default(), UIntModel::default()],
+            prefix: [[Bin::default(); PREFIX_CONTEXTS]; RICE_K_MAX],
+        }
+    }
+}
+
+#[inline(always)]
+fn words(d: &Descriptor) -> [u64; 4] {
+    let mut w = [0u64; 4];
+    for (i, wi) in w.iter_mut().enumerate() {
+        *wi = u64::from_le_bytes(crate::model::word(d, i));
+    }
+    w
+}
+
+impl ResidualModels {
+    pub(crate) fn encode(
+        &mut self,
+        w: &mut Writer,
+        residual: &Descriptor,
+        parent_is_root: bool,
+    ) -> Result<(), EncodeError> {
+        let words = words(residual);
+        let d: u32 = words.iter().map(|x| x.count_ones()).sum();
+        self.distance[!parent_is_root as usize].encode(w, d as u64)?;
+        let mut next = 0u32;
+        let mut ones = d;
+        for (i, &word) in words.iter().enumerate() {
+            let mut bits = word;
+            while bits != 0 {
+                let pos = 64 * i as u32 + bits.trailing_zeros();
+                bits &= bits - 1;
+                let slots = DESCRIPTOR_BITS - next;
+                if slots == ones {
+                    return Ok(());
+                }
+                let max_gap = slots - ones;
+                let gap = pos - next;
+                let k = rice_k(max_gap, ones);
+                let q = gap >> k;
+                let q_max = max_gap >> k;
+                let ctx = &mut self.prefix[k as usize];
+                for c in 0..q {
+                    w.bit(&mut ctx[(c as usize).min(PREFIX_CONTEXTS - 1)], true)?;
+                }
+                if q < q_max {
+                    w.bit(&mut ctx[(q as usize).min(PREFIX_CONTEXTS - 1)], false)?;
+                }
+                w.bypass((gap & ((1 << k) - 1)) as u64, k)?;
+                next = pos + 1;
+                ones -= 1;
+            }
+        }
+        Ok(())
+    }
+
+    pub(crate) fn decode(
+        &mut self,
+        r: &mut Reader,
+        parent_is_root: bool,
+    ) -> Result<Descriptor, DecodeError> {
+        let d = self.distance[!parent_is_root as usize].decode(r, 9, "hamming distance")? as u32;
+        if d > DESCRIPTOR_BITS {
+            return Err(r.error(DecodeErrorKind::OutOfRange {
+                field: "hamming distance",
+                value: d as u64,
+            }));
+        }
+        let mut words = [0u64; 4];
+        let mut next = 0u32;
+        let mut ones = d;
+        while ones > 0 {
+            let slots = DESCRIPTOR_BITS - next;
+            if slots == ones {
+                for pos in next..DESCRIPTOR_BITS {
+                    words[(pos / 64) as usize] |= 1 << (pos % 64);
+                }
+                break;
+            }
+            let max_gap = slots - ones;
+            let k = rice_k(max_gap, ones);
+            let q_max = max_gap >> k;
+            let ctx = &mut self.prefix[k as usize];
+            let mut q = 0u32;
+            while q < q_max && r.bit(&mut ctx[(q as usize).min(PREFIX_CONTEXTS - 1)])? {
+                q += 1;
+            }
+            let gap = (q << k) | r.bypass(k)? as u32;
+            if gap > max_gap {
+                return Err(r.error(DecodeErrorKind::OutOfRange {
+                    field: "residual run length",
+                    value: gap as u64,
+                }));
+            }
+            let pos = next + gap;
+            words[(pos / 64) as usize] |= 1 << (pos % 64);
+            next = pos + 1;
+            ones -= 1;
+        }
+        let mut out = [0u8; 32];
+        for (i, w) in words.iter().enumerate() {
+            out[i * 8..i * 8 + 8].copy_from_slice(&w.to_le_bytes());
+        }
+        Ok(out)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::model::xor;
+
+    fn descriptor(seed: u64) -> Descriptor {
+        let mut x = seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) | 1;
+        let mut d = [0u8; 32];
+        for b in &mut d {
+            x ^= x << 13;
+            x ^= x >> 7;
+            x ^= x << 17;
+            *b = x as u8;
+        }
+        d
+    }
+
+    #[test]
+    fn spanning_tree_is_minimal_on_a_chain() {
+        // root -> a -> b -> c, each one bit further: the MST is the chain.
+        let root = [0u8; 32];
+        let mut a = root;
+        a[0] = 1;
+        let mut b = a;
+        b[1] = 1;
+        let mut c = b;
+        c[2] = 1;
+        let obs = [c, a, b];
+        let (mut parent, mut scratch) = (Vec::new(), Vec::new());
+        spanning_tree(&root, &obs, &mut parent, &mut scratch);
+        assert_eq!(parent[1..], [3, 0, 2]);
+        let (mut order, mut fc, mut ns) = (Vec::new(), Vec::new(), Vec::new());
+        assert!(breadth_first(&parent, &mut order, &mut fc, &mut ns));
+        assert_eq!(order, [2, 3, 1]);
+    }
+
+    #[test]
+    fn breadth_first_rejects_cycles() {
+        let parent = [0, 2, 1, 0];
+        let (mut order, mut fc, mut ns) = (Vec::new(), Vec::new(), Vec::new());
+        assert!(!breadth_first(&parent, &mut order, &mut fc, &mut ns));
+    }
+
+    #[test]
+    fn parent_symbols_round_trip() {
+        for n in 1..8u32 {
+            for j in 1..=n {
+                for p in 0..=n {
+                    if p != j {
+                        let s = parent_symbol(j, p);
+                        assert_eq!(parent_from_symbol(j, n, s), Some(p));
+                    }
+                }
+            }
+        }
+        assert_eq!(parent_from_symbol(1, 3, 2), None);
+        assert_eq!(parent_from_symbol(3, 3, 1), None);
+    }
+
+    #[test]
+    fn residuals_round_trip_including_extremes() {
+        let mut residuals = vec![[0u8; 32], [0xFF; 32]];
+        let mut last = [0u8; 32];
+        last[31] = 0x80;
+        residuals.push(last);
+        for s in 0..300u64 {
+            let mut r = xor(&descriptor(s), &descriptor(s + 1000));
+            // sparsen to ~s % 40 bits
+            for (i, b) in r.iter_mut().enumerate() {
+                if !(i as u64 + s).is_multiple_of(5) {
+                    *b &= (s as u8).wrapping_mul(37) & 0x11;
+                }
+            }
+            residuals.push(r);
+        }
+        let mut models = ResidualModels::default();
+        let mut w = Writer::new("t", false);
+        for (i, r) in residuals.iter().enumerate() {
+            models.encode(&mut w, r, i % 2 == 0).unwrap();
+        }
+        let bytes = w.finish().unwrap();
+        let mut models = ResidualModels::default();
+        let mut rd = Reader::new(&bytes, "t", 0).unwrap();
+        for (i, r) in residuals.iter().enumerate() {
+            assert_eq!(&models.decode(&mut rd, i % 2 == 0).unwrap(), r);
+        }
+    }
+}

@@ -1,0 +1,50 @@
+//! # map_codec
+//!
+//! Turns a submap (keyframes, map points, observations) into bytes and back, following
+//! edgeSLAM2 §III-C "observation consistency based map streamlining":
+//!
+//! 1. Features that observe no map point are dropped ([`Submap::streamlined`]).
+//! 2. Per map point, a minimum spanning tree over its observation descriptors (Hamming
+//!    distances), rooted at the point's representative descriptor; each observation descriptor
+//!    is coded as the XOR residual to its tree parent, and the residual bits are entropy-coded
+//!    with an adaptive binary range coder (`constriction`).
+//! 3. Keypoints and positions are lossless f32 (poses f64) by default, coded against a
+//!    prediction; [`Precision::Quantised`] trades a stated error bound for size.
+//! 4. Optional map point trimming ([`trim`]): weight `W_p = (N_max − N_p)·L_p`, keep low weights,
+//!    restore until every keyframe keeps ≥ 40 points; the paper's greedy and an LP relaxation
+//!    (clarabel) are both run and the smaller result is kept.
+//!
+//! The container ([`codec`] module docs) is versioned and self-describing: header, section table
+//! with lengths, CRC-32. [`decode`] treats its input as untrusted: it never panics, every loop is
+//! bounded by validated counts, and allocations are bounded by the input length
+//! ([`MAX_DECODED_BYTES_PER_INPUT_BYTE`]).
+//!
+//! Round trip: `decode(&encode(&s, &cfg)?)? == s.streamlined()?` in lossless mode (keyframes,
+//! points and covisibility edges sorted by id, each keyframe's features sorted by point id).
+//!
+//! Size and speed are measured against [`to_raw_bytes`] (a documented fixed-width
+//! serialisation) and zstd level 19 of the same bytes: `cargo bench -p map_codec --bench codec`.
+//! [`testing`] builds realistic synthetic submaps.
+
+mod bytes;
+pub mod codec;
+mod coords;
+mod descriptors;
+mod entropy;
+pub mod error;
+pub mod model;
+pub mod raw;
+pub mod testing;
+pub mod trim;
+
+pub use codec::{
+    CodecConfig, Counts, DECODE_SLACK_BYTES, FORMAT_VERSION, MAX_DECODED_BYTES_PER_INPUT_BYTE,
+    Precision, QuantisationSteps, SectionKind, SectionSize, Stats, decode, encode, stats,
+};
+pub use error::{DecodeError, DecodeErrorKind, EncodeError, ModelError};
+pub use model::{
+    CovisibilityEdge, Descriptor, Feature, Keyframe, MapPoint, ObservationIndex, ObservationRef,
+    Submap, hamming,
+};
+pub use raw::{raw_len, to_raw_bytes};
+pub use trim::{TrimConfig, TrimMethod, TrimReport, encode_trimmed, trim};

@@ -1,0 +1,306 @@
+//! Round trips on synthetic submaps and property tests on random ones.
+
+use map_codec::testing::{SyntheticConfig, summarise, synthetic_submap};
+use map_codec::{
+    CodecConfig, CovisibilityEdge, Feature, Keyframe, MapPoint, Precision, QuantisationSteps,
+    Submap, TrimConfig, TrimMethod, decode, encode, encode_trimmed, hamming, stats, to_raw_bytes,
+};
+use nalgebra::{Isometry3, Translation3, UnitQuaternion};
+use proptest::prelude::*;
+
+fn small_synthetic(seed: u64) -> Submap {
+    synthetic_submap(&SyntheticConfig {
+        seed,
+        keyframes: 20,
+        scene_points: 4000,
+        ..SyntheticConfig::default()
+    })
+}
+
+#[test]
+fn synthetic_submaps_look_like_orb_maps() {
+    let s = small_synthetic(3);
+    let sum = summarise(&s.streamlined().unwrap());
+    println!("{sum:?}");
+    assert_eq!(sum.keyframes, 20);
+    assert!(sum.mean_observations_per_point > 2.0, "{sum:?}");
+    assert!(sum.mean_points_per_keyframe > 100.0, "{sum:?}");
+    assert!(
+        (5.0..=40.0).contains(&sum.mean_distance_to_point),
+        "{sum:?}"
+    );
+    assert!(
+        (5.0..=40.0).contains(&sum.mean_distance_between_observations),
+        "{sum:?}"
+    );
+    // Unassociated features exist and are dropped by streamlining.
+    assert!(
+        s.keyframes
+            .iter()
+            .any(|k| k.features.iter().any(|f| f.point_id.is_none()))
+    );
+}
+
+#[test]
+fn lossless_round_trip_is_exact_on_synthetic_submaps() {
+    for seed in [1, 2] {
+        let s = small_synthetic(seed);
+        let bytes = encode(&s, &CodecConfig::default()).unwrap();
+        let decoded = decode(&bytes).unwrap();
+        assert_eq!(decoded, s.streamlined().unwrap());
+        let raw = to_raw_bytes(&s).unwrap();
+        assert!(
+            bytes.len() * 2 < raw.len(),
+            "{} vs raw {}",
+            bytes.len(),
+            raw.len()
+        );
+        let st = stats(&bytes).unwrap();
+        assert_eq!(st.total_bytes, bytes.len());
+        assert_eq!(
+            st.header_bytes + st.sections.iter().map(|s| s.bytes).sum::<usize>(),
+            bytes.len()
+        );
+        assert_eq!(st.counts.points as usize, decoded.points.len());
+    }
+}
+
+#[test]
+fn quantised_round_trip_respects_the_stated_bounds() {
+    let s = small_synthetic(4).streamlined().unwrap();
+    let steps = QuantisationSteps {
+        position_m: 1e-3,
+        translation_m: 1e-4,
+        quaternion: 1e-5,
+        keypoint_px: 0.125,
+    };
+    let cfg = CodecConfig {
+        precision: Precision::Quantised(steps),
+    };
+    let bytes = encode(&s, &cfg).unwrap();
+    let lossless = encode(&s, &CodecConfig::default()).unwrap();
+    assert!(bytes.len() < lossless.len());
+    let d = decode(&bytes).unwrap();
+    assert_eq!(d.points.len(), s.points.len());
+    for (a, b) in s.points.iter().zip(&d.points) {
+        assert_eq!(a.id, b.id);
+        assert_eq!(a.descriptor, b.descriptor);
+        for i in 0..3 {
+            let tol = steps.position_m / 2.0 + f32::EPSILON as f64 * a.position[i].abs() as f64;
+            assert!(((a.position[i] - b.position[i]) as f64).abs() <= tol);
+        }
+    }
+    for (a, b) in s.keyframes.iter().zip(&d.keyframes) {
+        assert_eq!(a.id, b.id);
+        let dt = a.camera_from_world.translation.vector - b.camera_from_world.translation.vector;
+        assert!(dt.amax() <= steps.translation_m / 2.0 + 1e-12);
+        let angle = a
+            .camera_from_world
+            .rotation
+            .angle_to(&b.camera_from_world.rotation);
+        assert!(angle <= steps.max_rotation_error_rad(), "{angle}");
+        assert_eq!(a.features.len(), b.features.len());
+        for (fa, fb) in a.features.iter().zip(&b.features) {
+            assert_eq!(fa.descriptor, fb.descriptor);
+            assert_eq!(fa.point_id, fb.point_id);
+            for i in 0..2 {
+                let tol = steps.keypoint_px / 2.0 + 1e-4;
+                assert!(((fa.keypoint[i] - fb.keypoint[i]) as f64).abs() <= tol);
+            }
+        }
+    }
+}
+
+#[test]
+fn trimming_keeps_the_floor_and_shrinks_the_map() {
+    let s = small_synthetic(5);
+    let full = encode(&s, &CodecConfig::default()).unwrap();
+    for method in [TrimMethod::Greedy, TrimMethod::Lp, TrimMethod::Best] {
+        let cfg = TrimConfig {
+            method,
+            ..TrimConfig::default()
+        };
+        let (bytes, report) = encode_trimmed(&s, &cfg, &CodecConfig::default()).unwrap();
+        println!(
+            "{method:?}: {} -> {} bytes, {report:?}",
+            full.len(),
+            bytes.len()
+        );
+        assert!(bytes.len() < full.len());
+        let d = decode(&bytes).unwrap();
+        assert!(stats(&bytes).unwrap().trimmed);
+        for kf in &d.keyframes {
+            let before = s.keyframes.iter().find(|k| k.id == kf.id).unwrap();
+            let had = before
+                .features
+                .iter()
+                .filter(|f| f.point_id.is_some())
+                .count();
+            assert!(
+                kf.features.len() >= had.min(40),
+                "keyframe {} keeps {}",
+                kf.id,
+                kf.features.len()
+            );
+        }
+        if let (Some(g), Some(l)) = (&report.greedy, &report.lp) {
+            assert_eq!(bytes.len(), g.encoded_bytes.min(l.encoded_bytes));
+        }
+    }
+}
+
+#[test]
+fn encoder_rejects_inconsistent_submaps() {
+    let mut s = small_synthetic(6);
+    let pid = s.points[0].id;
+    s.points.push(s.points[0].clone());
+    assert!(encode(&s, &CodecConfig::default()).is_err());
+    let mut s = small_synthetic(6);
+    s.points.retain(|p| p.id != pid);
+    assert!(encode(&s, &CodecConfig::default()).is_err());
+    let mut s = small_synthetic(6);
+    let f = s.keyframes[0]
+        .features
+        .iter()
+        .find(|f| f.point_id.is_some())
+        .unwrap()
+        .clone();
+    s.keyframes[0].features.push(f);
+    assert!(encode(&s, &CodecConfig::default()).is_err());
+}
+
+#[test]
+fn corrupted_bytes_are_rejected_without_panicking() {
+    let s = small_synthetic(7);
+    let bytes = encode(&s, &CodecConfig::default()).unwrap();
+    // Checksum catches every single-byte change.
+    for i in (0..bytes.len()).step_by(bytes.len() / 97 + 1) {
+        let mut b = bytes.clone();
+        b[i] ^= 0x5A;
+        assert!(decode(&b).is_err(), "flip at {i} accepted");
+    }
+    // Truncations.
+    for len in [0, 3, 15, 16, 40, bytes.len() / 2, bytes.len() - 1] {
+        assert!(decode(&bytes[..len]).is_err());
+    }
+    // Wrong magic / version name the header.
+    let mut b = bytes.clone();
+    b[0] = b'X';
+    assert_eq!(decode(&b).unwrap_err().section, "header");
+}
+
+// ---- property tests on random submaps ----
+
+fn arb_descriptor() -> impl Strategy<Value = [u8; 32]> {
+    prop::array::uniform32(any::<u8>())
+}
+
+fn arb_f32() -> impl Strategy<Value = f32> {
+    prop_oneof![
+        any::<u32>().prop_map(f32::from_bits),
+        (0.0f32..2000.0),
+        (0u32..2000).prop_map(|v| v as f32),
+    ]
+}
+
+prop_compose! {
+    fn arb_submap()(
+        n_points in 0usize..40,
+        n_kf in 1usize..8,
+        seed_descs in prop::collection::vec(arb_descriptor(), 40),
+        flips in prop::collection::vec(prop::collection::vec(0u32..256, 0..50), 8 * 40),
+        kps in prop::collection::vec((arb_f32(), arb_f32()), 8 * 40),
+        observe in prop::collection::vec(any::<bool>(), 8 * 40),
+        ids in prop::collection::btree_set(any::<u64>(), 48),
+        positions in prop::collection::vec((arb_f32(), arb_f32(), arb_f32()), 40),
+        poses in prop::collection::vec((prop::array::uniform3(-100.0f64..100.0), prop::array::uniform3(-3.2f64..3.2)), 8),
+        edges in prop::collection::vec((any::<u64>(), any::<u32>()), 0..10),
+        meta in (any::<u32>(), any::<u32>(), any::<u64>()),
+    ) -> Submap {
+        let ids: Vec<u64> = ids.into_iter().collect();
+        let points: Vec<MapPoint> = (0..n_points).map(|p| MapPoint {
+            id: ids[p],
+            position: [positions[p].0, positions[p].1, positions[p].2],
+            descriptor: seed_descs[p],
+        }).collect();
+        let keyframes = (0..n_kf).map(|k| {
+            let mut features = Vec::new();
+            for p in 0..n_points {
+                let i = k * 40 + p;
+                if observe[i] {
+                    let mut d = seed_descs[p];
+                    for &b in &flips[i] { d[(b / 8) as usize] ^= 1 << (b % 8); }
+                    features.push(Feature { keypoint: [kps[i].0, kps[i].1], descriptor: d, point_id: Some(ids[p]) });
+                } else if i % 3 == 0 {
+                    features.push(Feature { keypoint: [kps[i].0, kps[i].1], descriptor: seed_descs[(p + 1) % 40], point_id: None });
+                }
+            }
+            let (t, r) = poses[k];
+            let mut covisibility: Vec<CovisibilityEdge> = edges.iter().skip(k).take(3)
+                .map(|&(id, w)| CovisibilityEdge { keyframe_id: id, weight: w }).collect();
+            covisibility.reverse();
+            Keyframe {
+                id: ids[40 + k],
+                camera_from_world: Isometry3::from_parts(
+                    Translation3::new(t[0], t[1], t[2]),
+                    UnitQuaternion::from_euler_angles(r[0], r[1], r[2])),
+                features,
+                covisibility,
+            }
+        }).collect();
+        Submap { agent_id: meta.0, map_id: meta.1, epoch: meta.2, keyframes, points }
+    }
+}
+
+/// Bit-level equality (f32 NaNs compare unequal with `==`).
+fn same(a: &Submap, b: &Submap) -> bool {
+    format!("{a:?}") == format!("{b:?}")
+        && a.points
+            .iter()
+            .zip(&b.points)
+            .all(|(x, y)| x.position.map(f32::to_bits) == y.position.map(f32::to_bits))
+        && a.keyframes.iter().zip(&b.keyframes).all(|(x, y)| {
+            x.features
+                .iter()
+                .zip(&y.features)
+                .all(|(f, g)| f.keypoint.map(f32::to_bits) == g.keypoint.map(f32::to_bits))
+        })
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig::with_cases(200))]
+
+    #[test]
+    fn random_submaps_round_trip_exactly(s in arb_submap()) {
+        let bytes = encode(&s, &CodecConfig::default()).unwrap();
+        let d = decode(&bytes).unwrap();
+        let expected = s.streamlined().unwrap();
+        prop_assert!(same(&d, &expected));
+        // Descriptors of every observation are bit-exact and at the expected distance.
+        for (ka, kb) in expected.keyframes.iter().zip(&d.keyframes) {
+            for (fa, fb) in ka.features.iter().zip(&kb.features) {
+                prop_assert_eq!(hamming(&fa.descriptor, &fb.descriptor), 0);
+            }
+        }
+    }
+
+    #[test]
+    fn decoding_arbitrary_bytes_never_panics(data in prop::collection::vec(any::<u8>(), 0..512)) {
+        let _ = decode(&data);
+        let _ = stats(&data);
+    }
+
+    #[test]
+    fn decoding_mutated_containers_never_panics(s in arb_submap(), pos in any::<prop::sample::Index>(), byte in any::<u8>()) {
+        let mut bytes = encode(&s, &CodecConfig::default()).unwrap();
+        let i = pos.index(bytes.len());
+        bytes[i] = byte;
+        // Recompute the checksum so the mutation reaches the section parsers.
+        let mut h = crc32fast::Hasher::new();
+        h.update(&bytes[..8]);
+        h.update(&bytes[12..]);
+        let crc = h.finalize();
+        bytes[8..12].copy_from_slice(&crc.to_le_bytes());
+        let _ = decode(&bytes);
+    }
+}
