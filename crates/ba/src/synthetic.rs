@@ -9,6 +9,7 @@ use rand::{Rng, RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
 use crate::camera::PoseCamera;
+use crate::error::BaError;
 use crate::problem::PoseProblem;
 
 /// ORB-SLAM's pyramid: 8 levels, scale factor 1.2; the pixel noise at level `l` is `1.2^l`
@@ -88,8 +89,9 @@ fn gaussian3(rng: &mut impl Rng, sigma: f64) -> Vector3<f64> {
     Vector3::new(gaussian(rng), gaussian(rng), gaussian(rng)) * sigma
 }
 
-/// Builds a window; the same seed gives the same window.
-pub fn local_window(config: &WindowConfig, seed: u64) -> SyntheticWindow {
+/// Builds a window; the same seed gives the same window. Fails only for a configuration with
+/// non-finite noise levels (the observation it would add is named).
+pub fn local_window(config: &WindowConfig, seed: u64) -> Result<SyntheticWindow, BaError> {
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
     let intrinsics = synthetic_intrinsics();
     let n_keyframes = config.fixed_keyframes + config.local_keyframes;
@@ -166,7 +168,8 @@ pub fn local_window(config: &WindowConfig, seed: u64) -> SyntheticWindow {
         true_points.push(world.coords);
         for (k, clean) in visible {
             let level = rng.random_range(0..PYRAMID_LEVELS);
-            let sigma = config.pixel_sigma * PYRAMID_SCALE.powi(level);
+            let level_scale = PYRAMID_SCALE.powi(level);
+            let sigma = config.pixel_sigma * level_scale;
             let is_outlier = rng.random::<f64>() < config.outlier_fraction;
             let measurement = if is_outlier {
                 let angle = rng.random_range(0.0..std::f64::consts::TAU);
@@ -175,19 +178,16 @@ pub fn local_window(config: &WindowConfig, seed: u64) -> SyntheticWindow {
             } else {
                 clean + Vector2::new(gaussian(&mut rng), gaussian(&mut rng)) * sigma
             };
-            // The measurement, information and index are all valid by construction.
-            if problem
-                .add_observation(k, index, measurement, 1.0 / (sigma * sigma))
-                .is_ok()
-            {
-                outlier.push(is_outlier);
-            }
+            // ORB-SLAM weighs a keypoint by 1/σ² of its level (σ = 1.2^level), whatever the
+            // actual noise.
+            problem.add_observation(k, index, measurement, 1.0 / (level_scale * level_scale))?;
+            outlier.push(is_outlier);
         }
     }
-    SyntheticWindow {
+    Ok(SyntheticWindow {
         problem,
         true_cameras,
         true_points,
         outlier,
-    }
+    })
 }

@@ -266,7 +266,7 @@ mod tests {
             points_per_keyframe: 10,
             ..WindowConfig::default()
         };
-        let window = local_window(&config, 3);
+        let window = local_window(&config, 3).unwrap();
         let text = format_window(&window.problem);
         let back = parse_window(&text, "window.txt").unwrap();
         assert_eq!(back.cameras(), window.problem.cameras());
