@@ -1,0 +1,318 @@
+//! Per-keypoint measurements: Harris response, intensity-centroid orientation and the rotated
+//! BRIEF descriptor with ORB's learned 256-pair pattern.
+
+use crate::image::GrayView;
+use crate::orb_pattern::ORB_PATTERN;
+use crate::simd::dispatch;
+
+/// A 256-bit binary descriptor.
+pub type Descriptor = [u8; 32];
+
+/// Radius of the orientation patch (ORB's 31x31 patch).
+pub const PATCH_RADIUS: usize = 15;
+/// Harris block half-size (7x7 block, as OpenCV's ORB) plus one for the Sobel operator.
+pub const HARRIS_RADIUS: usize = 3 + 1;
+/// Harris constant k, the value OpenCV's ORB uses.
+const HARRIS_K: f32 = 0.04;
+
+/// Largest |offset| a rotated pattern point can reach, rounded: max over the pattern of the
+/// point norm (18.4 for ORB's pattern), rounded up.
+pub fn pattern_radius() -> usize {
+    static RADIUS: std::sync::LazyLock<usize> = std::sync::LazyLock::new(compute_pattern_radius);
+    *RADIUS
+}
+
+fn compute_pattern_radius() -> usize {
+    let mut r2 = 0i32;
+    for p in ORB_PATTERN.iter() {
+        for (x, y) in [(p[0], p[1]), (p[2], p[3])] {
+            r2 = r2.max(x as i32 * x as i32 + y as i32 * y as i32);
+        }
+    }
+    ((r2 as f64).sqrt() + 0.5).ceil() as usize
+}
+
+/// Columns `-umax[v]..=umax[v]` of patch row `v` belong to the circular patch: the pixels within
+/// radius + 0.5 of the centre (symmetric under transposition by construction).
+fn patch_umax() -> [usize; PATCH_RADIUS + 1] {
+    let r = PATCH_RADIUS as f64 + 0.5;
+    std::array::from_fn(|v| ((r * r - (v * v) as f64).max(0.0)).sqrt().floor() as usize)
+}
+
+/// Harris corner response at (x, y) over a 7x7 block of Sobel gradients, scaled as OpenCV's ORB
+/// scales it. The caller guarantees HARRIS_RADIUS pixels of margin.
+#[inline(always)]
+fn harris_generic(image: GrayView<'_>, x: usize, y: usize) -> f32 {
+    let mut a = [0i32; 8];
+    let mut b = [0i32; 8];
+    let mut c = [0i32; 8];
+    for r in 0..7 {
+        let yy = y + r - 3;
+        let up = &image.row(yy - 1)[x - 4..x + 5];
+        let mid = &image.row(yy)[x - 4..x + 5];
+        let down = &image.row(yy + 1)[x - 4..x + 5];
+        for i in 0..7 {
+            // column x - 3 + i; its neighbours are at i and i + 2 in the 9-wide slices.
+            let dx = (up[i + 2] as i32 - up[i] as i32)
+                + 2 * (mid[i + 2] as i32 - mid[i] as i32)
+                + (down[i + 2] as i32 - down[i] as i32);
+            let dy = (down[i] as i32 + 2 * down[i + 1] as i32 + down[i + 2] as i32)
+                - (up[i] as i32 + 2 * up[i + 1] as i32 + up[i + 2] as i32);
+            a[i] += dx * dx;
+            b[i] += dy * dy;
+            c[i] += dx * dy;
+        }
+    }
+    let (a, b, c) = (
+        a.iter().map(|&v| v as f32).sum::<f32>(),
+        b.iter().map(|&v| v as f32).sum::<f32>(),
+        c.iter().map(|&v| v as f32).sum::<f32>(),
+    );
+    // OpenCV: scale = 1 / (4 * blockSize * 255), response * scale^4.
+    let scale = 1.0 / (4.0 * 7.0 * 255.0);
+    let s2 = scale * scale;
+    (a * b - c * c) * s2 * s2 - HARRIS_K * (a + b) * (a + b) * s2 * s2
+}
+
+dispatch!(
+    /// Harris response at an integer position with at least `HARRIS_RADIUS` pixels of margin.
+    fn harris_response(image: GrayView<'_>, x: usize, y: usize) -> f32 => harris_generic
+);
+
+/// Intensity-centroid orientation in degrees, in [0, 360) (OpenCV's convention: the angle of
+/// (m10, m01) in image axes, y down). The caller guarantees PATCH_RADIUS pixels of margin.
+pub fn ic_angle(image: GrayView<'_>, x: usize, y: usize) -> f32 {
+    thread_local! {
+        static UMAX: [usize; PATCH_RADIUS + 1] = patch_umax();
+    }
+    let umax = UMAX.with(|u| *u);
+    ic_angle_with(image, x, y, &umax)
+}
+
+#[inline(always)]
+fn ic_angle_generic(
+    image: GrayView<'_>,
+    x: usize,
+    y: usize,
+    umax: &[usize; PATCH_RADIUS + 1],
+) -> f32 {
+    const W: usize = 2 * PATCH_RADIUS + 1;
+    let r = PATCH_RADIUS;
+    let centre = &image.row(y)[x - r..x + r + 1];
+    let mut m10 = 0i32;
+    for (i, &v) in centre.iter().enumerate() {
+        m10 += (i as i32 - r as i32) * v as i32;
+    }
+    let mut m01 = 0i32;
+    for v in 1..=r {
+        let plus = &image.row(y + v)[x - r..x + r + 1];
+        let minus = &image.row(y - v)[x - r..x + r + 1];
+        let u = umax[v];
+        let mut sum_x = [0i32; W];
+        let mut diff = [0i32; W];
+        for i in 0..W {
+            let inside = i + u >= r && i <= r + u;
+            let (p, m) = (plus[i] as i32, minus[i] as i32);
+            sum_x[i] = if inside {
+                (i as i32 - r as i32) * (p + m)
+            } else {
+                0
+            };
+            diff[i] = if inside { p - m } else { 0 };
+        }
+        m10 += sum_x.iter().sum::<i32>();
+        m01 += v as i32 * diff.iter().sum::<i32>();
+    }
+    let angle = (m01 as f32).atan2(m10 as f32).to_degrees();
+    if angle < 0.0 { angle + 360.0 } else { angle }
+}
+
+dispatch!(fn ic_angle_with(image: GrayView<'_>, x: usize, y: usize, umax: &[usize; PATCH_RADIUS + 1]) -> f32 => ic_angle_generic);
+
+/// Rotated BRIEF at integer (x, y) of the smoothed level image, rotated by `angle_deg`. Sample
+/// points are rounded half to even, as OpenCV's `cvRound`, so that our bits match OpenCV's.
+/// The caller guarantees `pattern_radius()` pixels of margin.
+/// The pattern as separate coordinate arrays (points 2i and 2i + 1 form pair i), for
+/// vectorised rotation.
+struct PatternPoints {
+    x: [f32; 512],
+    y: [f32; 512],
+}
+
+static PATTERN_POINTS: std::sync::LazyLock<PatternPoints> = std::sync::LazyLock::new(|| {
+    let mut p = PatternPoints {
+        x: [0.0; 512],
+        y: [0.0; 512],
+    };
+    for (i, q) in ORB_PATTERN.iter().enumerate() {
+        p.x[2 * i] = q[0] as f32;
+        p.y[2 * i] = q[1] as f32;
+        p.x[2 * i + 1] = q[2] as f32;
+        p.y[2 * i + 1] = q[3] as f32;
+    }
+    p
+});
+
+/// Round half to even for |v| < 2^22, as OpenCV's `cvRound`: adding 1.5 * 2^23 leaves the
+/// rounded integer in the low mantissa bits. Unlike `round_ties_even() as i32` (a saturating
+/// conversion with NaN checks) this vectorises.
+#[inline(always)]
+fn round_even(v: f32) -> i32 {
+    const MAGIC: f32 = 12_582_912.0;
+    (v + MAGIC).to_bits() as i32 - MAGIC.to_bits() as i32
+}
+
+/// Rotated BRIEF at integer (x, y) of the smoothed level image, rotated by `angle_deg`. Sample
+/// points are rounded half to even, as OpenCV's `cvRound`, so that our bits match OpenCV's.
+/// The caller guarantees `pattern_radius()` pixels of margin.
+#[inline(always)]
+fn describe_generic(blurred: GrayView<'_>, x: usize, y: usize, angle_deg: f32) -> Descriptor {
+    let angle = angle_deg * (std::f32::consts::PI / 180.0);
+    let (b, a) = angle.sin_cos();
+    let stride = blurred.stride() as i32;
+    let pts = &*PATTERN_POINTS;
+    let mut offsets = [0i32; 512];
+    for i in 0..512 {
+        let (px, py) = (pts.x[i], pts.y[i]);
+        let rx = round_even(px * a - py * b);
+        let ry = round_even(px * b + py * a);
+        offsets[i] = ry * stride + rx;
+    }
+    let r = pattern_radius();
+    // The patch around (x, y); every offset lands inside it (|rx|, |ry| <= r).
+    let start = (y - r) * blurred.stride() + x - r;
+    let end = (y + r) * blurred.stride() + x + r + 1;
+    let patch = &blurred.data()[start..end];
+    let centre = (r * blurred.stride() + r) as i32;
+    let mut values = [0u8; 512];
+    for (v, &o) in values.iter_mut().zip(offsets.iter()) {
+        *v = patch[(centre + o) as usize];
+    }
+    let mut out = [0u8; 32];
+    for (byte, o) in out.iter_mut().enumerate() {
+        let mut v = 0u8;
+        for bit in 0..8 {
+            let k = 2 * (byte * 8 + bit);
+            v |= ((values[k] < values[k + 1]) as u8) << bit;
+        }
+        *o = v;
+    }
+    out
+}
+
+dispatch!(
+    /// Rotated BRIEF descriptor at (x, y) with margin `pattern_radius()`.
+    fn describe(blurred: GrayView<'_>, x: usize, y: usize, angle_deg: f32) -> Descriptor => describe_generic
+);
+
+/// Descriptor at (x, y) or `None` when the rotated pattern would leave the image.
+pub fn describe_checked(
+    blurred: GrayView<'_>,
+    x: i64,
+    y: i64,
+    angle_deg: f32,
+) -> Option<Descriptor> {
+    let r = pattern_radius() as i64;
+    if x < r || y < r || x + r >= blurred.width() as i64 || y + r >= blurred.height() as i64 {
+        return None;
+    }
+    Some(describe(blurred, x as usize, y as usize, angle_deg))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::image::GrayImage;
+
+    #[test]
+    fn magic_rounding_is_half_to_even() {
+        for v in [-2.5f32, -1.5, -0.5, 0.5, 1.5, 2.5, 3.49, -3.51, 17.2, -18.4] {
+            assert_eq!(round_even(v), v.round_ties_even() as i32, "{v}");
+        }
+    }
+
+    #[test]
+    fn pattern_fits_in_nineteen_pixels() {
+        assert_eq!(pattern_radius(), 19);
+    }
+
+    #[test]
+    fn orientation_points_towards_the_bright_side() {
+        let (w, h) = (64, 64);
+        for (bright_dx, bright_dy, expected) in
+            [(1, 0, 0.0f32), (0, 1, 90.0), (-1, 0, 180.0), (0, -1, 270.0)]
+        {
+            let mut data = vec![0u8; w * h];
+            for y in 0..h {
+                for x in 0..w {
+                    let s = (x as i32 - 32) * bright_dx + (y as i32 - 32) * bright_dy;
+                    data[y * w + x] = if s > 0 { 200 } else { 10 };
+                }
+            }
+            let img = GrayImage::from_vec(data, w, h).unwrap();
+            let a = ic_angle(img.view(), 32, 32);
+            let diff = ((a - expected + 540.0) % 360.0 - 180.0).abs();
+            assert!(diff < 1.0, "expected {expected}, got {a}");
+        }
+    }
+
+    #[test]
+    fn descriptor_rotates_with_the_image() {
+        // A random patch and the same patch rotated by 90 degrees give the same descriptor when
+        // described at 0 and 90 degrees (90-degree rotation is exact on the pixel grid).
+        let n = 81usize;
+        let mut state = 99u64;
+        let mut data = vec![0u8; n * n];
+        for v in data.iter_mut() {
+            state = state.wrapping_mul(6364136223846793005).wrapping_add(1);
+            *v = (state >> 56) as u8;
+        }
+        let mut rotated = vec![0u8; n * n];
+        // rotated(x', y') = data(x, y) with (x', y') = centre + R90 (x - c, y - c); R90: (u, v) -> (-v, u).
+        let c = 40i64;
+        for y in 0..n as i64 {
+            for x in 0..n as i64 {
+                let (u, v) = (x - c, y - c);
+                let (xr, yr) = (c - v, c + u);
+                rotated[(yr * n as i64 + xr) as usize] = data[(y * n as i64 + x) as usize];
+            }
+        }
+        let a = GrayImage::from_vec(data, n, n).unwrap();
+        let b = GrayImage::from_vec(rotated, n, n).unwrap();
+        let d0 = describe_checked(a.view(), 40, 40, 0.0).unwrap();
+        let d1 = describe_checked(b.view(), 40, 40, 90.0).unwrap();
+        assert_eq!(d0, d1);
+        let other = describe_checked(a.view(), 41, 40, 0.0).unwrap();
+        let dist: u32 = d0
+            .iter()
+            .zip(&other)
+            .map(|(x, y)| (x ^ y).count_ones())
+            .sum();
+        assert!(
+            dist > 60,
+            "a different patch must give a different descriptor ({dist})"
+        );
+    }
+
+    #[test]
+    fn harris_prefers_corners_to_edges() {
+        let (w, h) = (40, 40);
+        let mut corner = vec![10u8; w * h];
+        let mut edge = vec![10u8; w * h];
+        for y in 0..h {
+            for x in 0..w {
+                if x >= 20 && y >= 20 {
+                    corner[y * w + x] = 200;
+                }
+                if x >= 20 {
+                    edge[y * w + x] = 200;
+                }
+            }
+        }
+        let c = GrayImage::from_vec(corner, w, h).unwrap();
+        let e = GrayImage::from_vec(edge, w, h).unwrap();
+        let rc = harris_response(c.view(), 20, 20);
+        let re = harris_response(e.view(), 20, 20);
+        assert!(rc > 0.0 && re < 0.0, "corner {rc}, edge {re}");
+    }
+}

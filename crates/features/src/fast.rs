@@ -1,0 +1,359 @@
+//! FAST-9 corner detection (Rosten & Drummond) on the 16-pixel Bresenham circle of radius 3,
+//! with a corner score and 3x3 non-maximum suppression.
+//!
+//! The row kernel tests 32 pixels at once: a quick rejection on the four compass pixels, then a
+//! per-lane count of the longest run of brighter / darker circle pixels. Compiled for AVX2 when
+//! the CPU has it, portable (SSE2/NEON auto-vectorised) otherwise.
+
+use crate::image::GrayView;
+use crate::simd::dispatch;
+
+/// Radius of the FAST circle.
+pub const FAST_RADIUS: usize = 3;
+/// Contiguous arc length of FAST-9.
+const ARC: usize = 9;
+const LANES: usize = 32;
+
+/// The circle as (dx, dy), in cyclic order.
+const CIRCLE: [(isize, isize); 16] = [
+    (0, -3),
+    (1, -3),
+    (2, -2),
+    (3, -1),
+    (3, 0),
+    (3, 1),
+    (2, 2),
+    (1, 3),
+    (0, 3),
+    (-1, 3),
+    (-2, 2),
+    (-3, 1),
+    (-3, 0),
+    (-3, -1),
+    (-2, -2),
+    (-1, -3),
+];
+
+/// A FAST corner: integer position in its image and its score (the largest threshold at which it
+/// is still a corner; always >= 1).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Corner {
+    pub x: u32,
+    pub y: u32,
+    pub score: u8,
+}
+
+/// Score of a pixel of value `p` with circle values `circle`: the largest `t` such that 9
+/// contiguous circle pixels are all `> p + t` or all `< p - t`; 0 when not a corner at `t = 1`.
+#[inline]
+pub fn corner_score(p: u8, circle: &[u8; 16]) -> u8 {
+    let mut d = [0i16; 16 + ARC];
+    for (k, v) in d.iter_mut().enumerate() {
+        *v = circle[k % 16] as i16 - p as i16;
+    }
+    let mut lo = [i16::MAX; 16];
+    let mut hi = [i16::MIN; 16];
+    for j in 0..ARC {
+        for s in 0..16 {
+            lo[s] = lo[s].min(d[s + j]);
+            hi[s] = hi[s].max(d[s + j]);
+        }
+    }
+    let bright = lo.iter().copied().max().unwrap_or(0);
+    let dark = -hi.iter().copied().min().unwrap_or(0);
+    (bright.max(dark) - 1).clamp(0, 255) as u8
+}
+
+#[inline(always)]
+fn gather_circle(rows: &[&[u8]; 7], x: usize) -> [u8; 16] {
+    let mut c = [0u8; 16];
+    for (k, &(dx, dy)) in CIRCLE.iter().enumerate() {
+        c[k] = rows[(dy + 3) as usize][(x as isize + dx) as usize];
+    }
+    c
+}
+
+/// Per lane: max over the 16 arcs of the min over the arc of `diff` (saturating differences, so
+/// the result is the largest `m` with 9 contiguous differences >= m).
+#[inline(always)]
+fn best_arc_min(diff: &[[u8; LANES]; 16]) -> [u8; LANES] {
+    // Sliding minimum over 9 consecutive (cyclic) entries by doubling: 2, 4, 8, then 9.
+    let at = |k: usize| &diff[k % 16];
+    let mut m2 = [[0u8; LANES]; 16];
+    for k in 0..16 {
+        let (a, b) = (at(k), at(k + 1));
+        for i in 0..LANES {
+            m2[k][i] = a[i].min(b[i]);
+        }
+    }
+    let mut m4 = [[0u8; LANES]; 16];
+    for k in 0..16 {
+        for i in 0..LANES {
+            m4[k][i] = m2[k][i].min(m2[(k + 2) % 16][i]);
+        }
+    }
+    let mut best = [0u8; LANES];
+    for k in 0..16 {
+        let last = at(k + 8);
+        for i in 0..LANES {
+            let m9 = m4[k][i].min(m4[(k + 4) % 16][i]).min(last[i]);
+            best[i] = best[i].max(m9);
+        }
+    }
+    best
+}
+
+/// Scores of pixels `xa..xb` of the centre row of `rows` (rows y-3..=y+3) at threshold `t`;
+/// `scores[x - xa]` gets 0 for non-corners. Requires `xa >= 3` and `xb + 3 <= row length`.
+///
+/// The score is computed for whole 32-pixel blocks in saturating u8 arithmetic: with
+/// `b_k = c_k -sat p` and `d_k = p -sat c_k`, a pixel is a corner at `t` iff some 9-arc has all
+/// `b_k > t` (or all `d_k > t`), so score = max(best arc min of b, of d) - 1.
+#[inline(always)]
+fn row_scores_generic(rows: [&[u8]; 7], xa: usize, xb: usize, t: u8, scores: &mut [u8]) {
+    let width = rows[3].len();
+    if width < LANES + 2 * FAST_RADIUS {
+        for x in xa..xb {
+            let c = gather_circle(&rows, x);
+            let s = corner_score(rows[3][x], &c);
+            scores[x - xa] = if s >= t { s } else { 0 };
+        }
+        return;
+    }
+    let mut x = xa;
+    while x < xb {
+        // A block may start left of x (overlapping the previous one) so that it fits the row.
+        let start = x.min(width - FAST_RADIUS - LANES);
+        let block = block_scores(&rows, start, t);
+        let n = (xb - x).min(start + LANES - x);
+        scores[x - xa..x - xa + n].copy_from_slice(&block[x - start..x - start + n]);
+        x += n;
+    }
+}
+
+/// Scores of the 32 pixels `start..start + 32` of the centre row.
+#[inline(always)]
+fn block_scores(rows: &[&[u8]; 7], start: usize, t: u8) -> [u8; LANES] {
+    let mut centre = [0u8; LANES];
+    centre.copy_from_slice(&rows[3][start..start + LANES]);
+    let mut bright = [[0u8; LANES]; 16];
+    let mut dark = [[0u8; LANES]; 16];
+    let load = |k: usize, bright: &mut [[u8; LANES]; 16], dark: &mut [[u8; LANES]; 16]| {
+        let (dx, dy) = CIRCLE[k];
+        let from = (start as isize + dx) as usize;
+        let src = &rows[(dy + 3) as usize][from..from + LANES];
+        for i in 0..LANES {
+            bright[k][i] = src[i].saturating_sub(centre[i]);
+            dark[k][i] = centre[i].saturating_sub(src[i]);
+        }
+    };
+    // Quick rejection: a 9-arc always covers two neighbouring compass pixels. With
+    // e = v -sat t, "v > t" is "e != 0", AND is min and OR is max.
+    for k in [0, 4, 8, 12] {
+        load(k, &mut bright, &mut dark);
+    }
+    let mut pass = [0u8; LANES];
+    for i in 0..LANES {
+        let e = |v: u8| v.saturating_sub(t);
+        let b = e(bright[0][i])
+            .max(e(bright[8][i]))
+            .min(e(bright[4][i]).max(e(bright[12][i])));
+        let d = e(dark[0][i])
+            .max(e(dark[8][i]))
+            .min(e(dark[4][i]).max(e(dark[12][i])));
+        pass[i] = b.max(d);
+    }
+    if pass.iter().fold(0u8, |a, &v| a | v) == 0 {
+        return [0; LANES];
+    }
+    for k in 0..16 {
+        if k % 4 != 0 {
+            load(k, &mut bright, &mut dark);
+        }
+    }
+    let sb = best_arc_min(&bright);
+    let sd = best_arc_min(&dark);
+    let mut out = [0u8; LANES];
+    for i in 0..LANES {
+        let s = sb[i].max(sd[i]).saturating_sub(1);
+        // s >= t as a select that vectorises: keep s where s -sat (t - 1) != 0.
+        out[i] = if s.saturating_sub(t - 1) != 0 { s } else { 0 };
+    }
+    out
+}
+
+dispatch!(fn row_scores(rows: [&[u8]; 7], xa: usize, xb: usize, t: u8, scores: &mut [u8]) => row_scores_generic);
+
+/// A rectangle `[x0, x1) x [y0, y1)` in pixels.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Rect {
+    pub x0: usize,
+    pub y0: usize,
+    pub x1: usize,
+    pub y1: usize,
+}
+
+/// Appends to `out` the FAST-9 corners at threshold `threshold` (>= 1) inside `rect`, after 3x3
+/// non-maximum suppression on the score (ties go to the first pixel in raster order). `rect` is clipped to the pixels whose circle fits in the image.
+pub fn detect(image: GrayView<'_>, rect: Rect, threshold: u8, out: &mut Vec<Corner>) {
+    let (w, h) = (image.width(), image.height());
+    let t = threshold.max(1);
+    if w < 2 * FAST_RADIUS + 1 || h < 2 * FAST_RADIUS + 1 {
+        return;
+    }
+    let x0 = rect.x0.max(FAST_RADIUS);
+    let y0 = rect.y0.max(FAST_RADIUS);
+    let x1 = rect.x1.min(w - FAST_RADIUS);
+    let y1 = rect.y1.min(h - FAST_RADIUS);
+    if x0 >= x1 || y0 >= y1 {
+        return;
+    }
+    // Scores one pixel beyond the rectangle so that suppression sees every neighbour.
+    let sx0 = (x0 - 1).max(FAST_RADIUS);
+    let sx1 = (x1 + 1).min(w - FAST_RADIUS);
+    let sy0 = (y0 - 1).max(FAST_RADIUS);
+    let sy1 = (y1 + 1).min(h - FAST_RADIUS);
+    // Score rows cover columns sx0 - 1 ..= sx1 (index x - sx0 + 1), zero outside sx0..sx1.
+    let span = sx1 - sx0 + 2;
+    let mut ring = [vec![0u8; span], vec![0u8; span], vec![0u8; span]];
+    let score_row = |y: usize, buf: &mut Vec<u8>| {
+        if y < sy0 || y >= sy1 {
+            buf.fill(0);
+            return;
+        }
+        let rows: [&[u8]; 7] = std::array::from_fn(|j| image.row(y + j - FAST_RADIUS));
+        row_scores(rows, sx0, sx1, t, &mut buf[1..span - 1]);
+    };
+    // ring[y % 3] holds the scores of row y.
+    score_row(y0 - 1, &mut ring[(y0 - 1) % 3]);
+    score_row(y0, &mut ring[y0 % 3]);
+    let (ia, ib) = (x0 - sx0 + 1, x1 - sx0 + 1);
+    for y in y0..y1 {
+        score_row(y + 1, &mut ring[(y + 1) % 3]);
+        let (prev, cur, next) = (&ring[(y - 1) % 3], &ring[y % 3], &ring[(y + 1) % 3]);
+        let mut i = ia;
+        while i < ib {
+            let n = (ib - i).min(8);
+            let mut word = [0u8; 8];
+            word[..n].copy_from_slice(&cur[i..i + n]);
+            let word = u64::from_le_bytes(word);
+            // High bit of every nonzero byte: most of a row is not a corner.
+            const LOW7: u64 = 0x7F7F_7F7F_7F7F_7F7F;
+            let mut nonzero = ((word & LOW7).wrapping_add(LOW7) | word) & !LOW7;
+            while nonzero != 0 {
+                let j = i + (nonzero.trailing_zeros() / 8) as usize;
+                nonzero &= nonzero - 1;
+                let s = cur[j];
+                // Strictly above the neighbours before it in raster order and not below those
+                // after it, so that a plateau of equal scores keeps exactly its first pixel.
+                let keep = s > cur[j - 1]
+                    && s >= cur[j + 1]
+                    && s > prev[j - 1]
+                    && s > prev[j]
+                    && s > prev[j + 1]
+                    && s >= next[j - 1]
+                    && s >= next[j]
+                    && s >= next[j + 1];
+                if keep {
+                    out.push(Corner {
+                        x: (j + sx0 - 1) as u32,
+                        y: y as u32,
+                        score: s,
+                    });
+                }
+            }
+            i += n;
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::image::GrayImage;
+
+    /// Straightforward FAST-9 on one pixel, for checking the vectorised kernel.
+    fn naive_is_corner(img: &GrayImage, x: usize, y: usize, t: u8) -> bool {
+        let v = img.view();
+        let p = v.get(x, y) as i16;
+        let c: Vec<i16> = CIRCLE
+            .iter()
+            .map(|&(dx, dy)| v.get((x as isize + dx) as usize, (y as isize + dy) as usize) as i16)
+            .collect();
+        (0..16).any(|s| {
+            (0..ARC).all(|j| c[(s + j) % 16] > p + t as i16)
+                || (0..ARC).all(|j| c[(s + j) % 16] < p - t as i16)
+        })
+    }
+
+    fn noise_image(w: usize, h: usize, seed: u64) -> GrayImage {
+        let mut state = seed;
+        let data = (0..w * h)
+            .map(|_| {
+                state = state
+                    .wrapping_mul(6364136223846793005)
+                    .wrapping_add(1442695040888963407);
+                (state >> 56) as u8
+            })
+            .collect();
+        GrayImage::from_vec(data, w, h).unwrap()
+    }
+
+    #[test]
+    fn kernel_agrees_with_naive_definition() {
+        let img = noise_image(100, 40, 7);
+        for t in [5u8, 20, 60] {
+            let mut scores = vec![0u8; 100];
+            for y in 3..37 {
+                let rows: [&[u8]; 7] = std::array::from_fn(|j| img.view().row(y + j - 3));
+                row_scores(rows, 3, 97, t, &mut scores);
+                for x in 3..97 {
+                    let naive = naive_is_corner(&img, x, y, t);
+                    assert_eq!(scores[x - 3] > 0, naive, "t={t} ({x},{y})");
+                    if naive {
+                        // The score is the largest threshold that still detects it.
+                        let s = scores[x - 3];
+                        assert!(naive_is_corner(&img, x, y, s));
+                        assert!(s == 255 || !naive_is_corner(&img, x, y, s + 1));
+                        let c =
+                            gather_circle(&std::array::from_fn(|j| img.view().row(y + j - 3)), x);
+                        assert_eq!(s, corner_score(img.view().get(x, y), &c));
+                    }
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn detects_bright_square_corners_only() {
+        let (w, h) = (64, 64);
+        let mut data = vec![20u8; w * h];
+        for y in 20..44 {
+            for x in 20..44 {
+                data[y * w + x] = 200;
+            }
+        }
+        let img = GrayImage::from_vec(data, w, h).unwrap();
+        let mut out = Vec::new();
+        let rect = Rect {
+            x0: 0,
+            y0: 0,
+            x1: w,
+            y1: h,
+        };
+        detect(img.view(), rect, 20, &mut out);
+        assert_eq!(out.len(), 4, "{out:?}");
+        for c in &out {
+            let near = |v: u32| (18..=22).contains(&v) || (41..=45).contains(&v);
+            assert!(near(c.x) && near(c.y), "{c:?}");
+        }
+        // Suppression leaves no two corners adjacent.
+        for a in &out {
+            for b in &out {
+                if a != b {
+                    assert!(a.x.abs_diff(b.x) > 1 || a.y.abs_diff(b.y) > 1);
+                }
+            }
+        }
+    }
+}
