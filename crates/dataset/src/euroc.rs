@@ -250,3 +250,26 @@ fn read_ground_truth(path: &Path) -> Result<(Vec<i64>, Vec<Isometry3<f64>>), Dat
     }
     Ok((stamps, poses))
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn reads_t_bs_from_the_real_sensor_yaml() {
+        let Some(dir) = crate::shared_dataset("euroc-v101-layout-sample") else {
+            eprintln!("skipping: shared dataset euroc-v101-layout-sample not found");
+            return;
+        };
+        let path = dir.join("mav0/cam0/sensor.yaml");
+        let sensor = YamlFields::parse(&std::fs::read_to_string(&path).unwrap(), &path).unwrap();
+        let body_from_camera = body_from_sensor(&sensor, &path).unwrap();
+        let expected = Vector3::new(-0.0216401454975, -0.064676986768, 0.00981073058949);
+        assert!((body_from_camera.translation.vector - expected).norm() < 1e-15);
+        let r = body_from_camera.rotation.to_rotation_matrix();
+        // data row 2: 0.999557249008, 0.0149672133247, 0.025715529948
+        assert!((r[(1, 0)] - 0.999557249008).abs() < 1e-6, "{r}");
+        assert!((r[(0, 1)] - -0.999880929698).abs() < 1e-6, "{r}");
+        assert_eq!(sensor.scalar("camera_model"), Some((18, "pinhole")));
+    }
+}

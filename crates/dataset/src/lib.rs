@@ -181,8 +181,7 @@ pub fn open_spec(spec: &str, options: &SpecOptions) -> Result<Sequence, DatasetE
 /// Environment variable that points at the shared benchmark data.
 pub const DATA_DIR_VARIABLE: &str = "EDGESLAM2_DATA";
 
-/// The shared benchmark data folder: `$EDGESLAM2_DATA` when set (returned even if it does not
-/// exist, so a mistyped variable fails loudly instead of skipping tests), else
+/// The shared benchmark data folder: `$EDGESLAM2_DATA` when set (as is, existing or not), else
 /// `<workspace root>/../shared/datasets` (workspace root as compiled), else `shared/datasets`
 /// under the current directory or one of its ancestors; `None` when there is none.
 pub fn shared_datasets_dir() -> Option<PathBuf> {
