@@ -17,12 +17,14 @@
 mod ids;
 mod keyframe;
 mod map;
+mod messages;
 mod point;
 mod snapshot;
 
 pub use ids::{KeyframeId, MapPointId};
 pub use keyframe::{Keyframe, KeyframeFeatures};
-pub use map::{MIN_COVISIBILITY_WEIGHT, Map, MapError};
+pub use map::{CulledKeyframe, MIN_COVISIBILITY_WEIGHT, Map, MapError};
+pub use messages::{MappingInput, PointStatistics};
 pub use point::MapPoint;
 pub use snapshot::MapSnapshot;
 

@@ -62,6 +62,13 @@ pub enum MapError {
     Invariant(String),
 }
 
+/// An erased keyframe's pose relative to its spanning-tree parent at the time it was erased.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct CulledKeyframe {
+    pub parent: KeyframeId,
+    pub camera_from_parent: Isometry3<f64>,
+}
+
 /// The map: keyframes and map points with two-way observations, covisibility and spanning tree.
 #[derive(Clone, Debug, Default)]
 pub struct Map {
@@ -71,6 +78,9 @@ pub struct Map {
     origin: Option<KeyframeId>,
     /// Fused point → survivor, and the epoch of the fusion.
     replaced: BTreeMap<MapPointId, (MapPointId, u64)>,
+    /// Where erased keyframes were relative to their parent when erased, so that the frames
+    /// that referred to them can still be placed (ORB-SLAM's `mTcp` chain).
+    culled: BTreeMap<KeyframeId, CulledKeyframe>,
     epoch: u64,
 }
 
@@ -120,6 +130,22 @@ impl Map {
     /// Increases with every published snapshot.
     pub fn epoch(&self) -> u64 {
         self.epoch
+    }
+
+    /// The current `camera_from_world` of keyframe `id`, following the parent chain when it was
+    /// erased. `None` when neither it nor any ancestor is known.
+    pub fn keyframe_pose(&self, id: KeyframeId) -> Option<Isometry3<f64>> {
+        let mut camera_from_current = Isometry3::identity();
+        let mut current = id;
+        for _ in 0..=self.culled.len() {
+            if let Some(kf) = self.keyframes.get(&current) {
+                return Some(camera_from_current * kf.camera_from_world);
+            }
+            let culled = self.culled.get(&current)?;
+            camera_from_current *= culled.camera_from_parent;
+            current = culled.parent;
+        }
+        None
     }
 
     /// Follows fusions: the point that now stands for `id`, or `None` if it was culled.
@@ -362,6 +388,7 @@ impl Map {
         let neighbours: Vec<KeyframeId> = keyframe.covisible.iter().map(|&(k, _)| k).collect();
         let children: BTreeSet<KeyframeId> = keyframe.children.clone();
         let parent = keyframe.parent;
+        let camera_from_world = keyframe.camera_from_world;
         for point in observed {
             // The point may already be gone if an earlier erase in this loop removed it.
             if self.points.contains_key(&point) {
@@ -403,6 +430,18 @@ impl Map {
             && let Some(kf) = self.keyframes.get_mut(&parent)
         {
             kf.children.remove(&id);
+        }
+        if let Some(parent_id) = parent
+            && let Some(parent_kf) = self.keyframes.get(&parent_id)
+        {
+            let camera_from_parent = camera_from_world * parent_kf.camera_from_world.inverse();
+            self.culled.insert(
+                id,
+                CulledKeyframe {
+                    parent: parent_id,
+                    camera_from_parent,
+                },
+            );
         }
         self.keyframes.remove(&id);
         self.debug_check();

@@ -257,3 +257,23 @@ proptest! {
         }
     }
 }
+
+#[test]
+fn erased_keyframe_pose_follows_its_parent() {
+    let (mut map, _) = small_map();
+    let before = map.keyframe(KeyframeId(2)).unwrap().camera_from_world;
+    // Keyframe 2's parent is 1 (strongest older neighbour); erase 2 and move 1: 2 moves with it.
+    assert_eq!(
+        map.keyframe(KeyframeId(2)).unwrap().parent(),
+        Some(KeyframeId(1))
+    );
+    map.erase_keyframe(KeyframeId(2)).unwrap();
+    assert_eq!(map.keyframe_pose(KeyframeId(2)), Some(before));
+    let shift = Isometry3::translation(0.0, 1.0, 0.0);
+    let kf1 = map.keyframe(KeyframeId(1)).unwrap().camera_from_world;
+    map.set_keyframe_pose(KeyframeId(1), kf1 * shift).unwrap();
+    let after = map.keyframe_pose(KeyframeId(2)).unwrap();
+    let expected = before * kf1.inverse() * kf1 * shift;
+    assert!((after.translation.vector - expected.translation.vector).norm() < 1e-12);
+    assert_eq!(map.keyframe_pose(KeyframeId(99)), None);
+}
