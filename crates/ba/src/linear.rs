@@ -26,11 +26,11 @@ pub enum LinearSolver {
 }
 
 /// Largest reduced-system dimension (variable cameras × tangent size) factorised densely by
-/// [`LinearSolver::Auto`]. Measured with the `schur_solvers` bench on banded co-visibility (each
-/// keyframe sharing points with its 20 neighbours, as a long SLAM trajectory has): faer's dense and
-/// sparse Cholesky break even at about 100 SE(3) cameras (600 unknowns); below it dense wins
-/// (no permutation/scatter overhead), above it sparse wins by a growing factor.
-pub const DENSE_MAX_DIMENSION: usize = 600;
+/// [`LinearSolver::Auto`]. Measured with the `schur_solvers` bench (banded co-visibility, tracks
+/// of up to 8 consecutive keyframes, one thread): per step dense/sparse time was 0.31 at 102
+/// unknowns, 1.04 at 282, 1.0–1.3 up to 582, 3.3 at 762, 4.9 at 1182 and 24 at 2382. Dense wins
+/// below ~50 SE(3) cameras (no permutation or scatter overhead), sparse above.
+pub const DENSE_MAX_DIMENSION: usize = 300;
 
 /// Upper-triangular block structure of the reduced camera system: block `k` couples variable
 /// cameras `pairs[k] = (a, b)` with `a ≤ b`; the first `cameras` blocks are the diagonal ones.
