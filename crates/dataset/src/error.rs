@@ -136,6 +136,15 @@ pub enum DatasetError {
         known: String,
     },
 
+    /// An error from a kind outside this crate (see [`crate::SpecKind`]) or a custom
+    /// [`crate::FrameSource`].
+    #[error("{kind}: {source}")]
+    Extension {
+        kind: &'static str,
+        #[source]
+        source: Box<dyn std::error::Error + Send + Sync>,
+    },
+
     /// A spec that cannot be read at all, or an option that does not apply to its kind.
     #[error("bad sequence spec `{spec}`: {why}")]
     BadSpec { spec: String, why: String },

@@ -14,7 +14,9 @@
 //! | `images:DIR` | image files, natural name order | `calibration`, else a calibration file in DIR | none |
 //!
 //! [`open_spec`] takes `KIND:PATH` plus [`SpecOptions`] (`calibration`, `ground_truth`,
-//! `frame_rate_hz`); an option that does not apply to the kind is an error, not ignored.
+//! `frame_rate_hz`); an option that does not apply to the kind is an error, not ignored. Kinds
+//! defined by crates that depend on this one (e.g. `synthetic:`) are passed to
+//! [`open_spec_with`] as [`SpecKind`]s.
 //! Examples: `kitti:../shared/datasets/kitti-07-first160/sequences/07`,
 //! `tum:/data/rgbd_dataset_freiburg1_xyz` with `calibration = Some("fr1.yaml")`.
 //!
@@ -114,22 +116,45 @@ pub struct SpecOptions {
 /// The kinds [`open_spec`] understands (also listed in its error for an unknown kind).
 pub const KNOWN_KINDS: &[&str] = &["tum", "euroc", "kitti", "images"];
 
+/// A sequence kind supplied from outside this crate, for [`open_spec_with`]: a crate that depends
+/// on this one (a generator making [`Sequence`]s) cannot be an arm of [`open_spec`] without a
+/// dependency cycle. `open` gets the text after `KIND:`.
+#[derive(Debug, Clone, Copy)]
+pub struct SpecKind {
+    pub name: &'static str,
+    pub open: fn(rest: &str, options: &SpecOptions) -> Result<Sequence, DatasetError>,
+}
+
 /// Opens `KIND:PATH` (see the crate docs).
 pub fn open_spec(spec: &str, options: &SpecOptions) -> Result<Sequence, DatasetError> {
+    open_spec_with(spec, options, &[])
+}
+
+/// [`open_spec`], also accepting the kinds in `extra` (built-in kinds take precedence).
+pub fn open_spec_with(
+    spec: &str,
+    options: &SpecOptions,
+    extra: &[SpecKind],
+) -> Result<Sequence, DatasetError> {
+    let known = || {
+        let extra_names = extra.iter().map(|k| k.name);
+        let names: Vec<&str> = KNOWN_KINDS.iter().copied().chain(extra_names).collect();
+        names.join(", ")
+    };
     let bad = |why: String| DatasetError::BadSpec {
         spec: spec.to_string(),
         why,
     };
-    let Some((kind, path)) = spec.split_once(':') else {
+    let Some((kind, rest)) = spec.split_once(':') else {
         return Err(bad(format!(
             "expected KIND:PATH with KIND one of {}",
-            KNOWN_KINDS.join(", ")
+            known()
         )));
     };
-    let path = Path::new(path);
-    if path.as_os_str().is_empty() {
+    if rest.is_empty() {
         return Err(bad("the path after `:` is empty".to_string()));
     }
+    let path = Path::new(rest);
     // Options a kind does not use are refused, so a misplaced flag is not silently dropped.
     let only = |allowed: &[&str]| -> Result<(), DatasetError> {
         let given = [
@@ -170,11 +195,14 @@ pub fn open_spec(spec: &str, options: &SpecOptions) -> Result<Sequence, DatasetE
             };
             images::open(path, &calibration, options.frame_rate_hz)
         }
-        _ => Err(DatasetError::UnknownKind {
-            spec: spec.to_string(),
-            kind: kind.to_string(),
-            known: KNOWN_KINDS.join(", "),
-        }),
+        _ => match extra.iter().find(|k| k.name == kind) {
+            Some(extra_kind) => (extra_kind.open)(rest, options),
+            None => Err(DatasetError::UnknownKind {
+                spec: spec.to_string(),
+                kind: kind.to_string(),
+                known: known(),
+            }),
+        },
     }
 }
 

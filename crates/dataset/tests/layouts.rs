@@ -403,3 +403,49 @@ fn open_spec_dispatches_by_kind_with_options() {
     let seq = open_spec(&format!("images:{}", images.display()), &options).unwrap();
     assert_eq!(seq.timestamps, vec![0.0, 0.5]);
 }
+
+/// A kind defined outside the crate: a flat 8×6 sequence whose length is the text after `flat:`.
+fn open_flat(
+    rest: &str,
+    _options: &SpecOptions,
+) -> Result<dataset::Sequence, dataset::DatasetError> {
+    struct Flat;
+    impl dataset::FrameSource for Flat {
+        fn load(&self, index: usize) -> Result<image::GrayImage, dataset::DatasetError> {
+            Ok(image::GrayImage::from_pixel(
+                8,
+                6,
+                image::Luma([index as u8]),
+            ))
+        }
+    }
+    let frames: usize = rest.parse().map_err(|e| dataset::DatasetError::Extension {
+        kind: "flat",
+        source: Box::new(e),
+    })?;
+    let camera = geometry::PinholeCamera::ideal(8, 6, 10.0, 10.0, 4.0, 3.0).unwrap();
+    let stamps = (0..frames).map(|i| i as f64).collect();
+    dataset::Sequence::new("flat", camera, Some(1.0), stamps, vec![], Box::new(Flat))
+}
+
+#[test]
+fn open_spec_with_takes_kinds_from_outside() {
+    let flat = dataset::SpecKind {
+        name: "flat",
+        open: open_flat,
+    };
+    let options = SpecOptions::default();
+    let seq = dataset::open_spec_with("flat:4", &options, &[flat]).unwrap();
+    assert_eq!(seq.len(), 4);
+    assert_eq!(seq.frame(3).unwrap().image.get_pixel(0, 0).0[0], 3);
+    let err = dataset::open_spec_with("flat:x", &options, &[flat]).unwrap_err();
+    assert!(err.to_string().starts_with("flat: invalid digit"), "{err}");
+    let err = dataset::open_spec_with("round:1", &options, &[flat]).unwrap_err();
+    assert!(
+        err.to_string()
+            .ends_with("(known kinds: tum, euroc, kitti, images, flat)"),
+        "{err}"
+    );
+    // Without it, `flat` is unknown.
+    assert!(open_spec("flat:4", &options).is_err());
+}
