@@ -6,6 +6,7 @@ use std::time::{Duration, Instant};
 
 use faer::Par;
 use nalgebra::{Matrix2x3, Matrix3, SMatrix, SVector, Vector2, Vector3};
+use rayon::prelude::*;
 
 use crate::camera::CameraBlock;
 use crate::error::BaError;
@@ -175,6 +176,11 @@ struct Layout {
     pair_start: Vec<usize>,
     pair_block: Vec<u32>,
     structure: BlockStructure,
+    /// Point index of each variable point.
+    var_points: Vec<usize>,
+    /// Variable camera / point index of each observation in `order`.
+    obs_camera: Vec<u32>,
+    obs_point: Vec<u32>,
 }
 
 impl Layout {
@@ -255,7 +261,19 @@ impl Layout {
             }
             pair_start.push(pair_block.len());
         }
+        let var_points = (0..n_points).filter(|&j| point_var[j] != NONE).collect();
+        let obs_camera = order
+            .iter()
+            .map(|&k| camera_var[observations[k as usize].camera])
+            .collect();
+        let obs_point = order
+            .iter()
+            .map(|&k| point_var[observations[k as usize].point])
+            .collect();
         Self {
+            var_points,
+            obs_camera,
+            obs_point,
             camera_var,
             point_var,
             order,
@@ -271,15 +289,34 @@ impl Layout {
     }
 }
 
-/// Linearisation of every observation (in `Layout::order`) and the normal-equation blocks.
-struct Linearised<const D: usize> {
-    residual: Vec<Vector2<f64>>,
+/// Linearisation of one observation (in `Layout::order`).
+#[derive(Debug, Clone, Copy)]
+struct ObservationLinearisation<const D: usize> {
+    residual: Vector2<f64>,
     /// `information · ρ'(chi²)`.
-    weight: Vec<f64>,
-    jc: Vec<SMatrix<f64, 2, D>>,
-    jp: Vec<Matrix2x3<f64>>,
-    /// `weight · Jpᵀ Jc` (3×D), the transposed camera–point coupling block.
-    wt: Vec<SMatrix<f64, 3, D>>,
+    weight: f64,
+    jc: SMatrix<f64, 2, D>,
+    jp: Matrix2x3<f64>,
+}
+
+impl<const D: usize> ObservationLinearisation<D> {
+    fn zero() -> Self {
+        Self {
+            residual: Vector2::zeros(),
+            weight: 0.0,
+            jc: SMatrix::zeros(),
+            jp: Matrix2x3::zeros(),
+        }
+    }
+}
+
+/// The linearised problem: per-observation Jacobians and the normal-equation blocks.
+///
+/// The camera–point coupling `W = w·Jcᵀ Jp` is not stored but rebuilt from `jc`/`jp` where it is
+/// needed: on Trafalgar storing it (and `W V⁻¹`) tripled the per-observation memory traffic and
+/// the Schur step got slower, not faster.
+struct Linearised<const D: usize> {
+    obs: Vec<ObservationLinearisation<D>>,
     u: Vec<SMatrix<f64, D, D>>,
     gc: Vec<SVector<f64, D>>,
     v: Vec<Matrix3<f64>>,
@@ -290,11 +327,7 @@ struct Linearised<const D: usize> {
 impl<const D: usize> Linearised<D> {
     fn new(n_obs: usize, n_cameras: usize, n_points: usize) -> Self {
         Self {
-            residual: vec![Vector2::zeros(); n_obs],
-            weight: vec![0.0; n_obs],
-            jc: vec![SMatrix::zeros(); n_obs],
-            jp: vec![Matrix2x3::zeros(); n_obs],
-            wt: vec![SMatrix::zeros(); n_obs],
+            obs: vec![ObservationLinearisation::zero(); n_obs],
             u: vec![SMatrix::zeros(); n_cameras],
             gc: vec![SVector::zeros(); n_cameras],
             v: vec![Matrix3::zeros(); n_points],
@@ -308,10 +341,41 @@ impl<const D: usize> Linearised<D> {
 struct StepWork<const D: usize> {
     blocks: Vec<SMatrix<f64, D, D>>,
     rhs: Vec<f64>,
-    vinv: Vec<Matrix3<f64>>,
-    tt: Vec<SMatrix<f64, 3, D>>,
     dc: Vec<SVector<f64, D>>,
     dp: Vec<Vector3<f64>>,
+}
+
+/// Observations per rayon task: a few hundred keeps scheduling overhead under 1 %.
+const PARALLEL_GRAIN: usize = 512;
+
+fn linearise_observation<C: CameraBlock<D>, const D: usize>(
+    prepared: &[C::Prepared],
+    points: &[Vector3<f64>],
+    o: &Observation,
+    kernel: RobustKernel,
+    out: &mut ObservationLinearisation<D>,
+) -> f64 {
+    let l = C::linearise(&prepared[o.camera], &points[o.point]);
+    let r = l.projection.predicted - o.measurement;
+    let chi2 = o.information * r.norm_squared();
+    *out = ObservationLinearisation {
+        residual: r,
+        weight: o.information * kernel.weight(chi2),
+        jc: l.camera,
+        jp: l.point,
+    };
+    0.5 * kernel.rho(chi2)
+}
+
+/// Adds one observation's `w·JcᵀJc` and `w·Jcᵀr` to its camera's blocks.
+#[inline]
+fn accumulate_camera<const D: usize>(
+    l: &ObservationLinearisation<D>,
+    u: &mut SMatrix<f64, D, D>,
+    g: &mut SVector<f64, D>,
+) {
+    u.gemm_tr(l.weight, &l.jc, &l.jc, 1.0);
+    g.gemv_tr(l.weight, &l.jc, &l.residual, 1.0);
 }
 
 fn linearise<C: CameraBlock<D>, const D: usize>(
@@ -320,42 +384,95 @@ fn linearise<C: CameraBlock<D>, const D: usize>(
     points: &[Vector3<f64>],
     observations: &[Observation],
     kernel: RobustKernel,
+    parallel: bool,
     lin: &mut Linearised<D>,
 ) {
     let prepared: Vec<C::Prepared> = cameras.iter().map(|c| c.prepare()).collect();
-    lin.u.iter_mut().for_each(|m| m.fill(0.0));
-    lin.gc.iter_mut().for_each(|m| m.fill(0.0));
-    lin.v.iter_mut().for_each(|m| m.fill(0.0));
-    lin.gp.iter_mut().for_each(|m| m.fill(0.0));
-    let mut cost = 0.0;
-    for (pos, &k) in layout.order.iter().enumerate() {
-        let o = &observations[k as usize];
-        let l = C::linearise(&prepared[o.camera], &points[o.point]);
-        let r = l.projection.predicted - o.measurement;
-        let chi2 = o.information * r.norm_squared();
-        cost += 0.5 * kernel.rho(chi2);
-        let w = o.information * kernel.weight(chi2);
-        lin.residual[pos] = r;
-        lin.weight[pos] = w;
-        lin.jc[pos] = l.camera;
-        lin.jp[pos] = l.point;
-        let a = layout.camera_var[o.camera];
-        let p = layout.point_var[o.point];
-        if a != NONE {
-            let a = a as usize;
-            lin.u[a].gemm_tr(w, &l.camera, &l.camera, 1.0);
-            lin.gc[a].gemv_tr(w, &l.camera, &r, 1.0);
+    let one = |(out, &k): (&mut ObservationLinearisation<D>, &u32)| {
+        linearise_observation::<C, D>(&prepared, points, &observations[k as usize], kernel, out)
+    };
+    lin.cost = if parallel {
+        lin.obs
+            .par_iter_mut()
+            .zip(layout.order.par_iter())
+            .with_min_len(PARALLEL_GRAIN)
+            .map(one)
+            .sum()
+    } else {
+        lin.obs.iter_mut().zip(layout.order.iter()).map(one).sum()
+    };
+
+    // Point blocks: each variable point sums its own observations.
+    let point_blocks = |(p, (v, g)): (usize, (&mut Matrix3<f64>, &mut Vector3<f64>))| {
+        let j = layout.var_points[p];
+        v.fill(0.0);
+        g.fill(0.0);
+        for l in &lin.obs[layout.point_start[j]..layout.point_start[j + 1]] {
+            v.gemm_tr(l.weight, &l.jp, &l.jp, 1.0);
+            g.gemv_tr(l.weight, &l.jp, &l.residual, 1.0);
         }
-        if p != NONE {
-            let p = p as usize;
-            lin.v[p].gemm_tr(w, &l.point, &l.point, 1.0);
-            lin.gp[p].gemv_tr(w, &l.point, &r, 1.0);
+    };
+    if parallel {
+        lin.v
+            .par_iter_mut()
+            .zip(lin.gp.par_iter_mut())
+            .enumerate()
+            .with_min_len(PARALLEL_GRAIN / 4)
+            .for_each(point_blocks);
+    } else {
+        lin.v
+            .iter_mut()
+            .zip(lin.gp.iter_mut())
+            .enumerate()
+            .for_each(point_blocks);
+    }
+
+    // Camera blocks: a reduction over observations.
+    let n_cameras = lin.u.len();
+    if parallel {
+        let (u, gc) = lin
+            .obs
+            .par_iter()
+            .zip(layout.obs_camera.par_iter())
+            .with_min_len(PARALLEL_GRAIN)
+            .fold(
+                || {
+                    (
+                        vec![SMatrix::zeros(); n_cameras],
+                        vec![SVector::zeros(); n_cameras],
+                    )
+                },
+                |(mut u, mut gc), (l, &a)| {
+                    if a != NONE {
+                        accumulate_camera(l, &mut u[a as usize], &mut gc[a as usize]);
+                    }
+                    (u, gc)
+                },
+            )
+            .reduce(
+                || {
+                    (
+                        vec![SMatrix::zeros(); n_cameras],
+                        vec![SVector::zeros(); n_cameras],
+                    )
+                },
+                |(mut u, mut gc), (u2, gc2)| {
+                    u.iter_mut().zip(&u2).for_each(|(a, b)| *a += b);
+                    gc.iter_mut().zip(&gc2).for_each(|(a, b)| *a += b);
+                    (u, gc)
+                },
+            );
+        lin.u = u;
+        lin.gc = gc;
+    } else {
+        lin.u.iter_mut().for_each(|m| m.fill(0.0));
+        lin.gc.iter_mut().for_each(|m| m.fill(0.0));
+        for (l, &a) in lin.obs.iter().zip(&layout.obs_camera) {
             if a != NONE {
-                lin.wt[pos].gemm_tr(w, &l.point, &l.camera, 0.0);
+                accumulate_camera(l, &mut lin.u[a as usize], &mut lin.gc[a as usize]);
             }
         }
     }
-    lin.cost = cost;
 }
 
 /// `½ Σ ρ(chi²)`, or +∞ if any residual is not finite.
@@ -364,14 +481,23 @@ fn evaluate_cost<C: CameraBlock<D>, const D: usize>(
     points: &[Vector3<f64>],
     observations: &[Observation],
     kernel: RobustKernel,
+    parallel: bool,
 ) -> f64 {
     let prepared: Vec<C::Prepared> = cameras.iter().map(|c| c.prepare()).collect();
-    let mut cost = 0.0;
-    for o in observations {
+    let one = |o: &Observation| {
         let projection = C::project(&prepared[o.camera], &points[o.point]);
         let chi2 = o.information * (projection.predicted - o.measurement).norm_squared();
-        cost += 0.5 * kernel.rho(chi2);
-    }
+        0.5 * kernel.rho(chi2)
+    };
+    let cost: f64 = if parallel {
+        observations
+            .par_iter()
+            .with_min_len(PARALLEL_GRAIN)
+            .map(one)
+            .sum()
+    } else {
+        observations.iter().map(one).sum()
+    };
     if cost.is_finite() {
         cost
     } else {
@@ -404,6 +530,20 @@ fn damping(column_norm_squared: f64, scale: f64, radius: f64) -> f64 {
     (s2 * column_norm_squared).clamp(MIN_LM_DIAGONAL, MAX_LM_DIAGONAL) / (s2 * radius)
 }
 
+/// `(V + D_p)⁻¹` of variable point `p`, or `None` if it is not invertible.
+#[inline]
+fn damped_point_inverse(
+    v: &Matrix3<f64>,
+    scale: &Vector3<f64>,
+    radius: f64,
+) -> Option<Matrix3<f64>> {
+    let mut damped = *v;
+    for i in 0..3 {
+        damped[(i, i)] += damping(v[(i, i)], scale[i], radius);
+    }
+    damped.try_inverse()
+}
+
 fn gradient_max_norm<const D: usize>(
     lin: &Linearised<D>,
     scale_c: &[SVector<f64, D>],
@@ -422,23 +562,86 @@ fn gradient_max_norm<const D: usize>(
     cameras.chain(points).fold(0.0, f64::max)
 }
 
+/// Per-point scratch for the elimination: `Wᵀ` and `V⁻¹Wᵀ` of its variable-camera observations.
+#[derive(Default)]
+struct PointScratch<const D: usize> {
+    wt: Vec<SMatrix<f64, 3, D>>,
+    tt: Vec<SMatrix<f64, 3, D>>,
+}
+
+/// Subtracts variable point `p`'s `W V*⁻¹ Wᵀ` from the reduced system and adds `W V*⁻¹ g_p` to
+/// its right-hand side. `None` if the damped point block is singular.
+#[allow(clippy::too_many_arguments)]
+#[inline]
+fn eliminate_point<const D: usize>(
+    layout: &Layout,
+    lin: &Linearised<D>,
+    scale_p: &[Vector3<f64>],
+    radius: f64,
+    p: usize,
+    blocks: &mut [SMatrix<f64, D, D>],
+    rhs: &mut [f64],
+    scratch: &mut PointScratch<D>,
+) -> Option<()> {
+    let j = layout.var_points[p];
+    let vinv = damped_point_inverse(&lin.v[p], &scale_p[p], radius)?;
+    let start = layout.point_start[j];
+    let m = layout.point_variable_count[j] as usize;
+    let n_cameras = layout.structure.cameras;
+    let gp = lin.gp[p];
+    scratch.wt.clear();
+    scratch.tt.clear();
+    for pos in start..start + m {
+        let l = &lin.obs[pos];
+        let mut wt = SMatrix::<f64, 3, D>::zeros();
+        wt.gemm_tr(l.weight, &l.jp, &l.jc, 0.0);
+        let tt = vinv * wt;
+        let a = layout.obs_camera[pos] as usize;
+        let mut b = SVector::<f64, D>::from_column_slice(&rhs[a * D..a * D + D]);
+        b.gemv_tr(1.0, &tt, &gp, 1.0);
+        rhs[a * D..a * D + D].copy_from_slice(b.as_slice());
+        blocks[a].gemm_tr(-1.0, &tt, &wt, 1.0);
+        scratch.wt.push(wt);
+        scratch.tt.push(tt);
+    }
+    let mut pair = layout.pair_start[j];
+    for i in 0..m {
+        let tt = &scratch.tt[i];
+        for wt_k in &scratch.wt[i + 1..m] {
+            let block = layout.pair_block[pair] as usize;
+            pair += 1;
+            if block < n_cameras {
+                // Two observations of the point by the same camera: both off-diagonal terms
+                // land in the diagonal block.
+                let product = tt.tr_mul(wt_k);
+                blocks[block] -= product + product.transpose();
+            } else {
+                blocks[block].gemm_tr(-1.0, tt, wt_k, 1.0);
+            }
+        }
+    }
+    Some(())
+}
+
 /// The damped Gauss–Newton step for trust-region radius `radius`, by Schur complement on the
 /// points. Returns the model cost decrease, or `None` when the linear system is not positive
 /// definite (an invalid step, as Ceres's LINEAR_SOLVER_FAILURE).
 #[allow(clippy::too_many_arguments)]
 fn compute_step<const D: usize>(
     layout: &Layout,
-    observations: &[Observation],
     lin: &Linearised<D>,
     scale_c: &[SVector<f64, D>],
     scale_p: &[Vector3<f64>],
     radius: f64,
+    parallel: bool,
     work: &mut StepWork<D>,
     factoriser: &mut Factoriser,
     timings: &mut Timings,
 ) -> Option<f64> {
     let start = Instant::now();
     let n_cameras = layout.structure.cameras;
+    let n_blocks = layout.structure.pairs.len();
+    let n_points = layout.var_points.len();
     for block in work.blocks.iter_mut().skip(n_cameras) {
         block.fill(0.0);
     }
@@ -450,45 +653,64 @@ fn compute_step<const D: usize>(
         }
         work.blocks[a] = block;
     }
-    for (j, &p) in layout.point_var.iter().enumerate() {
-        if p == NONE {
-            continue;
-        }
-        let p = p as usize;
-        let mut v = lin.v[p];
-        for i in 0..3 {
-            v[(i, i)] += damping(lin.v[p][(i, i)], scale_p[p][i], radius);
-        }
-        let vinv = v.try_inverse()?;
-        work.vinv[p] = vinv;
-        let start_pos = layout.point_start[j];
-        let m = layout.point_variable_count[j] as usize;
-        let gp = lin.gp[p];
-        for pos in start_pos..start_pos + m {
-            let tt = vinv * lin.wt[pos];
-            let a = layout.camera_var[observations[layout.order[pos] as usize].camera] as usize;
-            let mut rhs = SVector::<f64, D>::from_column_slice(&work.rhs[a * D..a * D + D]);
-            rhs.gemv_tr(1.0, &tt, &gp, 1.0);
-            work.rhs[a * D..a * D + D].copy_from_slice(rhs.as_slice());
-            work.blocks[a].gemm_tr(-1.0, &tt, &lin.wt[pos], 1.0);
-            work.tt[pos] = tt;
-        }
-        let mut pair = layout.pair_start[j];
-        for i in 0..m {
-            let tt = &work.tt[start_pos + i];
-            for k in i + 1..m {
-                let block = layout.pair_block[pair] as usize;
-                pair += 1;
-                let wt_k = &lin.wt[start_pos + k];
-                if block < n_cameras {
-                    // Two observations of the point by the same camera: both off-diagonal
-                    // terms land in the diagonal block.
-                    let product = tt.tr_mul(wt_k);
-                    work.blocks[block] -= product + product.transpose();
-                } else {
-                    work.blocks[block].gemm_tr(-1.0, tt, wt_k, 1.0);
-                }
-            }
+    if parallel {
+        type Partial<const D: usize> = Option<(Vec<SMatrix<f64, D, D>>, Vec<f64>)>;
+        let reduced: Partial<D> = (0..n_points)
+            .into_par_iter()
+            .with_min_len(PARALLEL_GRAIN / 4)
+            .fold(
+                || {
+                    (
+                        Some((vec![SMatrix::zeros(); n_blocks], vec![0.0; n_cameras * D])),
+                        PointScratch::default(),
+                    )
+                },
+                |(acc, mut scratch), p| {
+                    let acc = acc.and_then(|(mut blocks, mut rhs)| {
+                        eliminate_point(
+                            layout,
+                            lin,
+                            scale_p,
+                            radius,
+                            p,
+                            &mut blocks,
+                            &mut rhs,
+                            &mut scratch,
+                        )
+                        .map(|()| (blocks, rhs))
+                    });
+                    (acc, scratch)
+                },
+            )
+            .map(|(acc, _)| acc)
+            .reduce(
+                || Some((vec![SMatrix::zeros(); n_blocks], vec![0.0; n_cameras * D])),
+                |a, b| {
+                    let ((mut blocks, mut rhs), (blocks2, rhs2)) = (a?, b?);
+                    blocks.iter_mut().zip(&blocks2).for_each(|(x, y)| *x += y);
+                    rhs.iter_mut().zip(&rhs2).for_each(|(x, y)| *x += y);
+                    Some((blocks, rhs))
+                },
+            );
+        let (blocks, rhs) = reduced?;
+        work.blocks
+            .iter_mut()
+            .zip(&blocks)
+            .for_each(|(x, y)| *x += y);
+        work.rhs.iter_mut().zip(&rhs).for_each(|(x, y)| *x += y);
+    } else {
+        let mut scratch = PointScratch::default();
+        for p in 0..n_points {
+            eliminate_point(
+                layout,
+                lin,
+                scale_p,
+                radius,
+                p,
+                &mut work.blocks,
+                &mut work.rhs,
+                &mut scratch,
+            )?;
         }
     }
     timings.schur += start.elapsed();
@@ -501,38 +723,58 @@ fn compute_step<const D: usize>(
     }
 
     let start = Instant::now();
-    for a in 0..n_cameras {
-        work.dc[a] = SVector::from_column_slice(&work.rhs[a * D..a * D + D]);
+    for (a, dc) in work.dc.iter_mut().enumerate() {
+        *dc = SVector::from_column_slice(&work.rhs[a * D..a * D + D]);
     }
-    for (j, &p) in layout.point_var.iter().enumerate() {
-        if p == NONE {
-            continue;
-        }
-        let p = p as usize;
+    let dc = &work.dc;
+    // δp = V*⁻¹ (−g_p − Σ Wᵀ δc), with Wᵀδc = w·Jpᵀ(Jc δc).
+    let back_substitute = |(p, dp): (usize, &mut Vector3<f64>)| {
+        let j = layout.var_points[p];
         let mut b = -lin.gp[p];
         let start_pos = layout.point_start[j];
         let m = layout.point_variable_count[j] as usize;
         for pos in start_pos..start_pos + m {
-            let a = layout.camera_var[observations[layout.order[pos] as usize].camera] as usize;
-            b -= lin.wt[pos] * work.dc[a];
+            let l = &lin.obs[pos];
+            let jd = l.jc * dc[layout.obs_camera[pos] as usize];
+            b.gemv_tr(-l.weight, &l.jp, &jd, 1.0);
         }
-        work.dp[p] = work.vinv[p] * b;
+        // Invertible: eliminate_point inverted the same matrix.
+        *dp =
+            damped_point_inverse(&lin.v[p], &scale_p[p], radius).unwrap_or_else(Matrix3::zeros) * b;
+    };
+    if parallel {
+        work.dp
+            .par_iter_mut()
+            .enumerate()
+            .with_min_len(PARALLEL_GRAIN / 4)
+            .for_each(back_substitute);
+    } else {
+        work.dp.iter_mut().enumerate().for_each(back_substitute);
     }
     // Model decrease −(Jδ)ᵀ(r + Jδ/2) of the weighted (IRLS-corrected) residuals.
-    let mut model = 0.0;
-    for (pos, &k) in layout.order.iter().enumerate() {
-        let o = &observations[k as usize];
+    let dp = &work.dp;
+    let model_term = |pos: usize| {
+        let l = &lin.obs[pos];
         let mut jd = Vector2::zeros();
-        let a = layout.camera_var[o.camera];
+        let a = layout.obs_camera[pos];
         if a != NONE {
-            jd += lin.jc[pos] * work.dc[a as usize];
+            jd += l.jc * dc[a as usize];
         }
-        let p = layout.point_var[o.point];
+        let p = layout.obs_point[pos];
         if p != NONE {
-            jd += lin.jp[pos] * work.dp[p as usize];
+            jd += l.jp * dp[p as usize];
         }
-        model -= lin.weight[pos] * jd.dot(&(lin.residual[pos] + 0.5 * jd));
-    }
+        -l.weight * jd.dot(&(l.residual + 0.5 * jd))
+    };
+    let model: f64 = if parallel {
+        (0..lin.obs.len())
+            .into_par_iter()
+            .with_min_len(PARALLEL_GRAIN)
+            .map(model_term)
+            .sum()
+    } else {
+        (0..lin.obs.len()).map(model_term).sum()
+    };
     timings.schur += start.elapsed();
     if model.is_finite() { Some(model) } else { None }
 }
@@ -614,25 +856,22 @@ fn solve_with<C: CameraBlock<D>, const D: usize>(
     let mut work = StepWork::<D> {
         blocks: vec![SMatrix::zeros(); layout.structure.pairs.len()],
         rhs: vec![0.0; n_cameras * D],
-        vinv: vec![Matrix3::zeros(); n_points],
-        tt: vec![SMatrix::zeros(); n_obs],
         dc: vec![SVector::zeros(); n_cameras],
         dp: vec![Vector3::zeros(); n_points],
     };
     timings.setup = start.elapsed();
 
+    let parallel = options.threads > 1;
     let t = Instant::now();
-    {
-        let observations = problem.observations();
-        linearise(
-            &layout,
-            problem.cameras(),
-            problem.points(),
-            observations,
-            kernel,
-            &mut lin,
-        );
-    }
+    linearise(
+        &layout,
+        problem.cameras(),
+        problem.points(),
+        problem.observations(),
+        kernel,
+        parallel,
+        &mut lin,
+    );
     timings.linearise += t.elapsed();
     if !lin.cost.is_finite() {
         let observation = first_non_finite_observation(problem).unwrap_or(0);
@@ -678,11 +917,11 @@ fn solve_with<C: CameraBlock<D>, const D: usize>(
             summary.iterations += 1;
             let model_decrease = compute_step(
                 &layout,
-                problem.observations(),
                 &lin,
                 &scale_c,
                 &scale_p,
                 radius,
+                parallel,
                 &mut work,
                 &mut factoriser,
                 &mut timings,
@@ -725,6 +964,7 @@ fn solve_with<C: CameraBlock<D>, const D: usize>(
                 &candidate_points,
                 problem.observations(),
                 kernel,
+                parallel,
             );
             timings.evaluate += t.elapsed();
 
@@ -752,6 +992,7 @@ fn solve_with<C: CameraBlock<D>, const D: usize>(
                     problem.points(),
                     problem.observations(),
                     kernel,
+                    parallel,
                     &mut lin,
                 );
                 timings.linearise += t.elapsed();
