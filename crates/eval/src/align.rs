@@ -12,8 +12,9 @@ pub const EVO_DEFAULT_MAX_DT: f64 = 0.01;
 
 /// Relative rank threshold of the Umeyama cross-covariance: the second singular value must
 /// exceed this fraction of the first. evo's only test is an absolute one (`σ₂ > f64::EPSILON`,
-/// kept too); numerically collinear points measured here give ratios of 1e-17..1e-15, while real
-/// straight drives (KITTI 06, ~60 m with centimetre lateral motion) give ~1e-7.
+/// kept too), which lets numerically collinear metre-scale points through. Measured σ₂/σ₁ of the
+/// ground-truth positions: exactly collinear points in floating point 7e-17..2e-16; KITTI 06's
+/// 5 s straight drive 6e-6; KITTI 07 1e-2; ICL-NUIM kt3 7e-2.
 pub const UMEYAMA_RANK_RATIO: f64 = 1e-12;
 
 /// How an estimate is brought into the ground truth frame before errors are measured.
@@ -145,14 +146,28 @@ pub fn umeyama(
         .sum::<Matrix3<f64>>()
         / n;
 
-    // Sorted descending (nalgebra's `svd` sorts; `svd_unordered` would not).
-    let svd = covariance.svd(true, true);
-    let (Some(u), Some(v_t)) = (svd.u, svd.v_t) else {
+    // Through a dynamic matrix on purpose: nalgebra's `Matrix3::svd` takes a special path (an
+    // eigendecomposition of CᵀC, McAdams et al.) that squares the condition number. On KITTI 06
+    // (σ = 121, 1.3e-3, 1.3e-4) it moved the rotation by 1e-7 rad and the translation by 1e-5 m
+    // against LAPACK (evo); the general Golub–Kahan SVD agrees to ~1e-12. `svd` sorts the
+    // singular values in descending order.
+    let svd = nalgebra::DMatrix::from_column_slice(3, 3, covariance.as_slice()).svd(true, true);
+    let (Some(u), Some(v_t)) = (
+        svd.u.map(|u| u.fixed_view::<3, 3>(0, 0).into_owned()),
+        svd.v_t.map(|v| v.fixed_view::<3, 3>(0, 0).into_owned()),
+    ) else {
         return Err(EvalError::Degenerate(
             "umeyama: SVD did not converge".into(),
         ));
     };
     let d = svd.singular_values;
+    if d.len() != 3 {
+        return Err(EvalError::Degenerate(format!(
+            "umeyama: SVD returned {} singular values",
+            d.len()
+        )));
+    }
+    let d = Vector3::new(d[0], d[1], d[2]);
     if d[1] <= f64::EPSILON || d[1] <= UMEYAMA_RANK_RATIO * d[0] {
         return Err(EvalError::Degenerate(format!(
             "umeyama: points are collinear or coincide (cross-covariance singular values {:.3e}, \
@@ -262,6 +277,47 @@ mod tests {
         let est = umeyama(&cloud(), &mirrored, false).unwrap();
         let r = est.rotation.to_rotation_matrix().into_inner();
         assert!((r.determinant() - 1.0).abs() < 1e-12);
+    }
+
+    #[test]
+    fn straight_drive_with_reflected_lateral_noise_keeps_full_precision() {
+        // The shape of KITTI 06: a 50 m line with centimetre lateral spread, along no axis, and a
+        // cross-covariance with det U · det V < 0 (the smallest lateral direction mirrored, as
+        // uncorrelated noise does), so R depends on the third singular vectors. The symmetric
+        // point set makes the covariance exactly diagonal locally and the best rotation exactly
+        // `truth`. Measured: 4.7e-11 rad with the general SVD, 3.2e-6 rad with `Matrix3::svd`.
+        let heading = UnitQuaternion::from_euler_angles(0.2, 0.5, -0.8);
+        let mut local = Vec::new();
+        for i in 0..25 {
+            for (sx, sy, sz) in [
+                (1.0, 1.0, 1.0),
+                (1.0, 1.0, -1.0),
+                (1.0, -1.0, 1.0),
+                (1.0, -1.0, -1.0),
+                (-1.0, 1.0, 1.0),
+                (-1.0, 1.0, -1.0),
+                (-1.0, -1.0, 1.0),
+                (-1.0, -1.0, -1.0),
+            ] {
+                local.push(Vector3::new(
+                    sx * (2.0 * i as f64 + 1.0),
+                    sy * 0.05,
+                    sz * 0.02,
+                ));
+            }
+        }
+        let src: Vec<_> = local.iter().map(|p| heading * p).collect();
+        let truth = known();
+        let dst: Vec<_> = local
+            .iter()
+            .map(|p| {
+                let mirrored = Vector3::new(p.x, p.y, -p.z);
+                truth.scale * (truth.rotation * (heading * mirrored)) + truth.translation
+            })
+            .collect();
+        let est = umeyama(&src, &dst, true).unwrap();
+        let angle = est.rotation.angle_to(&truth.rotation);
+        assert!(angle < 1e-9, "rotation off by {angle:e} rad");
     }
 
     #[test]

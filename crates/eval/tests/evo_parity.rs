@@ -10,7 +10,8 @@ use eval::{Alignment, Trajectory, ate_with_max_dt, rpe};
 use geometry::Sim3;
 use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
 
-/// The agreement the brief asks for; measured agreement is ~1e-13 (printed by each test).
+/// The agreement asked for; measured: at most 1.1e-11 relative over every statistic, error and
+/// alignment entry (each check prints its worst).
 const REL_TOL: f64 = 1e-6;
 /// Below this, values are "zero" (evo's minimum error can be ~1e-15 on noise-free pairs).
 const ABS_FLOOR: f64 = 1e-12;
@@ -476,4 +477,32 @@ fn synthetic_loop_against_evo() {
         Some(0.1),
         dir.path(),
     );
+}
+
+#[test]
+fn icl_nuim_and_kitti_06_ground_truth_against_perturbed_copies() {
+    let Some((evo_ape, _)) = evo() else { return };
+    let Some(data) = datasets() else { return };
+    let dir = tempfile::tempdir().unwrap();
+    // ICL-NUIM: stamps are frame indices, ~1.5 m of hand-held motion, 1 cm noise.
+    // KITTI 06: a nearly straight 60 m drive (σ₂/σ₁ of the positions 6e-6), 5 cm noise.
+    for (file, poses, sigma, seed) in [
+        (
+            "icl-nuim-livingroom-kt3-noisy-first200/groundtruth.txt",
+            199,
+            0.01,
+            21,
+        ),
+        ("kitti-06-first51/groundtruth.tum", 51, 0.05, 22),
+    ] {
+        let gt_path = data.join(file);
+        let gt = Trajectory::read_tum(&gt_path).unwrap();
+        assert_eq!(gt.len(), poses, "{file}");
+        let est = perturb(&gt, seed, sigma, 9, 0.004);
+        let est_path = dir.path().join(format!("est{seed}.tum"));
+        est.write_tum(&est_path).unwrap();
+        for alignment in [Alignment::Sim3, Alignment::Se3] {
+            check_ate(&evo_ape, &gt_path, &est_path, alignment, None, dir.path());
+        }
+    }
 }
