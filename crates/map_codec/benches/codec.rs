@@ -1,1 +1,223 @@
-fn main() {}
+//! Size and speed of the map codec against the raw submap and zstd level 19 of the same bytes.
+//!
+//! `cargo bench -p map_codec --bench codec` prints, per submap: raw bytes, zstd-19 bytes, ours
+//! with trimming off / greedy / LP, the ratios, the share of bytes per section, and encode /
+//! decode throughput in MB/s of raw submap (one thread, median and p90 of several runs).
+//! `MAP_CODEC_BENCH_RUNS` sets the number of timed runs (default 15).
+
+use std::time::Instant;
+
+use map_codec::testing::{SyntheticConfig, summarise, synthetic_submap};
+use map_codec::{
+    CodecConfig, Precision, QuantisationSteps, Submap, TrimConfig, TrimMethod, decode, encode,
+    encode_trimmed, stats, to_raw_bytes,
+};
+
+/// The targets, printed next to the measurements.
+const TARGET_RATIO_RAW: f64 = 3.0;
+const TARGET_RATIO_ZSTD: f64 = 2.0;
+const TARGET_ENCODE_MBPS: f64 = 50.0;
+const TARGET_DECODE_MBPS: f64 = 100.0;
+const ZSTD_LEVEL: i32 = 19;
+
+struct Timing {
+    median_s: f64,
+    p90_s: f64,
+}
+
+fn time<F: FnMut()>(runs: usize, mut f: F) -> Timing {
+    f(); // warm-up
+    let mut t: Vec<f64> = (0..runs)
+        .map(|_| {
+            let start = Instant::now();
+            f();
+            start.elapsed().as_secs_f64()
+        })
+        .collect();
+    t.sort_by(f64::total_cmp);
+    Timing {
+        median_s: t[t.len() / 2],
+        p90_s: t[(t.len() * 9 / 10).min(t.len() - 1)],
+    }
+}
+
+fn mbps(bytes: usize, seconds: f64) -> f64 {
+    bytes as f64 / 1e6 / seconds
+}
+
+fn main() {
+    // `cargo bench` passes `--bench`; ignore arguments.
+    let runs: usize = std::env::var("MAP_CODEC_BENCH_RUNS")
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(15);
+
+    let mut cases: Vec<(String, Submap)> = Vec::new();
+    for seed in [1u64, 2, 3] {
+        let cfg = SyntheticConfig {
+            seed,
+            ..SyntheticConfig::default()
+        };
+        cases.push((
+            format!("synthetic seed {seed}, {} kf", cfg.keyframes),
+            synthetic_submap(&cfg),
+        ));
+    }
+    let long = SyntheticConfig {
+        seed: 4,
+        keyframes: 40,
+        ..SyntheticConfig::default()
+    };
+    cases.push(("synthetic seed 4, 40 kf".into(), synthetic_submap(&long)));
+
+    let lossless = CodecConfig::default();
+    let quantised = CodecConfig {
+        precision: Precision::Quantised(QuantisationSteps {
+            position_m: 1e-3,
+            translation_m: 1e-4,
+            quaternion: 1e-5,
+            keypoint_px: 1.0 / 16.0,
+        }),
+        ..CodecConfig::default()
+    };
+
+    println!("map_codec benchmark: {runs} timed runs per figure, one thread");
+    println!(
+        "raw = map_codec::to_raw_bytes (fixed-width, 60 B per observation); zstd = level {ZSTD_LEVEL} of raw"
+    );
+    println!();
+    for (name, submap) in &cases {
+        let s = submap.streamlined().expect("valid submap");
+        let sum = summarise(&s);
+        let raw = to_raw_bytes(&s).expect("raw");
+        let zstd = zstd::bulk::compress(&raw, ZSTD_LEVEL).expect("zstd");
+        let ours = encode(&s, &lossless).expect("encode");
+        let ours_q = encode(&s, &quantised).expect("encode quantised");
+        assert_eq!(
+            decode(&ours).expect("decode"),
+            s,
+            "round trip must be exact"
+        );
+
+        println!(
+            "== {name}: {} keyframes, {} points, {} observations ({:.2} per point, {:.0} per keyframe), descriptor distance to point {:.1} bits, between observations {:.1} bits",
+            sum.keyframes,
+            sum.points,
+            sum.observations,
+            sum.mean_observations_per_point,
+            sum.mean_points_per_keyframe,
+            sum.mean_distance_to_point,
+            sum.mean_distance_between_observations
+        );
+        println!(
+            "{:<34} {:>10} {:>9} {:>9}",
+            "encoding", "bytes", "raw/x", "zstd/x"
+        );
+        let row = |label: &str, bytes: usize| {
+            println!(
+                "{:<34} {:>10} {:>8.2}x {:>8.2}x",
+                label,
+                bytes,
+                raw.len() as f64 / bytes as f64,
+                zstd.len() as f64 / bytes as f64
+            );
+        };
+        row("raw", raw.len());
+        row(&format!("zstd-{ZSTD_LEVEL}"), zstd.len());
+        row("ours, trim off (lossless)", ours.len());
+        row("ours, trim off (quantised)", ours_q.len());
+        for (label, keep_fraction) in [("floor only", 0.0), ("keep 50 %", 0.5)] {
+            for method in [TrimMethod::Greedy, TrimMethod::Lp] {
+                let cfg = TrimConfig {
+                    method,
+                    keep_fraction,
+                    ..TrimConfig::default()
+                };
+                let (bytes, report) = encode_trimmed(&s, &cfg, &lossless).expect("trim");
+                let tag = match method {
+                    TrimMethod::Greedy => "greedy",
+                    TrimMethod::Lp => "LP",
+                    TrimMethod::Best => "best",
+                };
+                row(&format!("ours, {tag} trim, {label}"), bytes.len());
+                println!(
+                    "{:<34} kept {} of {} points, fewest per keyframe {}{}",
+                    "",
+                    report.points_kept,
+                    report.points_before,
+                    report.min_points_in_a_keyframe,
+                    report
+                        .lp_lower_bound_bytes
+                        .map(|b| format!(", LP bound on kept-point bytes {b:.0}"))
+                        .unwrap_or_default()
+                );
+            }
+        }
+        let st = stats(&ours).expect("stats");
+        let shares: Vec<String> = std::iter::once(("header".to_string(), st.header_bytes))
+            .chain(st.sections.iter().map(|x| (x.name.to_string(), x.bytes)))
+            .map(|(n, b)| format!("{n} {:.1}%", 100.0 * b as f64 / ours.len() as f64))
+            .collect();
+        println!("section shares (trim off, lossless): {}", shares.join(", "));
+        let per_obs = |b: usize| b as f64 / sum.observations as f64;
+        println!(
+            "bytes per observation: raw {:.1}, zstd {:.1}, ours {:.1} (residuals {:.1}, keypoints {:.1}, roots {:.1})",
+            per_obs(raw.len()),
+            per_obs(zstd.len()),
+            per_obs(ours.len()),
+            per_obs(section(&st, "residuals")),
+            per_obs(section(&st, "keypoints")),
+            per_obs(section(&st, "root_descriptors")),
+        );
+
+        let enc = time(runs, || {
+            std::hint::black_box(encode(std::hint::black_box(&s), &lossless).expect("encode"));
+        });
+        let dec = time(runs, || {
+            std::hint::black_box(decode(std::hint::black_box(&ours)).expect("decode"));
+        });
+        let zenc = time(runs.min(5), || {
+            std::hint::black_box(zstd::bulk::compress(&raw, ZSTD_LEVEL).expect("zstd"));
+        });
+        let zdec = time(runs, || {
+            std::hint::black_box(zstd::bulk::decompress(&zstd, raw.len()).expect("zstd"));
+        });
+        println!(
+            "speed, MB/s of raw (median / p90-slowest): encode {:.0} / {:.0} (target {TARGET_ENCODE_MBPS}), decode {:.0} / {:.0} (target {TARGET_DECODE_MBPS}); zstd-{ZSTD_LEVEL} compress {:.1}, decompress {:.0}",
+            mbps(raw.len(), enc.median_s),
+            mbps(raw.len(), enc.p90_s),
+            mbps(raw.len(), dec.median_s),
+            mbps(raw.len(), dec.p90_s),
+            mbps(raw.len(), zenc.median_s),
+            mbps(raw.len(), zdec.median_s),
+        );
+        let r_raw = raw.len() as f64 / ours.len() as f64;
+        let r_zstd = zstd.len() as f64 / ours.len() as f64;
+        println!(
+            "targets: raw/ours {r_raw:.2} ≥ {TARGET_RATIO_RAW} {}, zstd/ours {r_zstd:.2} ≥ {TARGET_RATIO_ZSTD} {}",
+            if r_raw >= TARGET_RATIO_RAW {
+                "met"
+            } else {
+                "MISSED"
+            },
+            if r_zstd >= TARGET_RATIO_ZSTD {
+                "met"
+            } else {
+                "MISSED"
+            },
+        );
+        println!();
+    }
+    println!("== real-run submaps: PENDING (needs the SLAM core's maps)");
+    println!(
+        "== ATE of a map decoded from a trimmed submap vs untrimmed: PENDING (needs the SLAM core's relocalisation and tracking)"
+    );
+}
+
+fn section(st: &map_codec::Stats, name: &str) -> usize {
+    st.sections
+        .iter()
+        .find(|s| s.name == name)
+        .map(|s| s.bytes)
+        .unwrap_or(0)
+}

@@ -26,6 +26,7 @@ use crate::descriptors::{
 };
 use crate::entropy::{Reader, UIntModel, Writer, unzigzag, zigzag};
 use crate::error::{DecodeError, DecodeErrorKind, EncodeError};
+use crate::keypoints::{KeypointCoder, KeypointLattice, KeypointPrediction, ORB_SLAM_LATTICE};
 use crate::model::{
     CovisibilityEdge, Descriptor, Feature, Keyframe, MapPoint, ObservationIndex, Submap, xor,
 };
@@ -159,9 +160,21 @@ pub enum Precision {
     Quantised(QuantisationSteps),
 }
 
-#[derive(Debug, Clone, Copy, PartialEq, Default)]
+#[derive(Debug, Clone, Copy, PartialEq)]
 pub struct CodecConfig {
     pub precision: Precision,
+    /// Pyramid lattice tried first for every keypoint (lossless whether or not keypoints lie
+    /// on it; `None` skips the check). Default: ORB-SLAM's 8 levels × 1.2.
+    pub keypoint_lattice: Option<KeypointLattice>,
+}
+
+impl Default for CodecConfig {
+    fn default() -> Self {
+        CodecConfig {
+            precision: Precision::Lossless,
+            keypoint_lattice: Some(ORB_SLAM_LATTICE),
+        }
+    }
 }
 
 /// Encodes a submap. The decoded submap equals `submap.streamlined()` (lossless mode).
@@ -201,7 +214,15 @@ pub(crate) fn encode_canonical(
         }
     };
 
-    let meta = encode_meta(s, index, steps);
+    if let Some(l) = config.keypoint_lattice
+        && !l.is_valid()
+    {
+        return Err(EncodeError::InvalidStep {
+            field: "keypoint lattice scale factor",
+            step: l.scale_factor as f64,
+        });
+    }
+    let meta = encode_meta(s, index, steps, config.keypoint_lattice);
     let keyframes = encode_keyframes(s, steps)?;
 
     let mut point_ids = ByteWriter::default();
@@ -210,7 +231,7 @@ pub(crate) fn encode_canonical(
     let mut observations = Writer::new("observations", metered);
     let mut residuals = Writer::new("residuals", metered);
     let mut keypoints = Writer::new("keypoints", metered);
-    let mut models = PointModels::default();
+    let mut models = PointModels::new(config.keypoint_lattice, steps);
     let mut costs = Vec::with_capacity(if metered { s.points.len() } else { 0 });
     let mut scratch = PointScratch::default();
     let mut prev = PointState::default();
@@ -293,6 +314,7 @@ pub(crate) fn encode_canonical(
             &mut scratch.first_child,
             &mut scratch.next_sibling,
         );
+        let mut history = [0u64; 4];
         for &node in &scratch.order {
             let parent = scratch.parent[node as usize];
             let parent_descriptor = if parent == 0 {
@@ -303,45 +325,22 @@ pub(crate) fn encode_canonical(
             let residual = xor(&scratch.descriptors[node as usize - 1], parent_descriptor);
             models
                 .residual
-                .encode(&mut residuals, &residual, parent == 0)?;
+                .encode(&mut residuals, &residual, parent == 0, &mut history)?;
         }
 
         // Keypoints, each predicted from the previous observation of the same point.
+        let mut pred = prev.first_keypoint;
         for j in 0..n {
-            let kp = scratch.keypoints[j];
-            let (pred, pred_q, stream) = if j == 0 {
-                (prev.first_keypoint, prev.first_keypoint_q, 0)
-            } else {
-                (scratch.keypoints[j - 1], scratch.keypoints_q[j - 1], 1)
-            };
-            match steps {
-                None => {
-                    for a in 0..2 {
-                        models.keypoint_f[stream][a].encode(&mut keypoints, kp[a], pred[a])?;
-                    }
-                }
-                Some(q) => {
-                    let mut kq = [0i64; 2];
-                    for a in 0..2 {
-                        kq[a] = quantise(kp[a] as f64, q.keypoint_px, "keypoint")?;
-                        models.keypoint_q[stream][a].encode(&mut keypoints, kq[a], pred_q[a])?;
-                    }
-                    if j == 0 {
-                        scratch.keypoints_q.clear();
-                    }
-                    scratch.keypoints_q.push(kq);
-                }
+            let coded = models.keypoints.encode(
+                &mut keypoints,
+                scratch.keypoints[j],
+                pred,
+                (j > 0) as usize,
+            )?;
+            if j == 0 {
+                prev.first_keypoint = coded;
             }
-            if steps.is_none() {
-                if j == 0 {
-                    scratch.keypoints_q.clear();
-                }
-                scratch.keypoints_q.push([0, 0]);
-            }
-        }
-        if n > 0 {
-            prev.first_keypoint = scratch.keypoints[0];
-            prev.first_keypoint_q = scratch.keypoints_q[0];
+            pred = coded;
         }
 
         if metered {
@@ -382,7 +381,6 @@ pub(crate) fn encode_canonical(
 struct PointScratch {
     descriptors: Vec<Descriptor>,
     keypoints: Vec<[f32; 2]>,
-    keypoints_q: Vec<[i64; 2]>,
     parent: Vec<u32>,
     prim: Vec<(u32, u32, bool)>,
     order: Vec<u32>,
@@ -397,11 +395,9 @@ struct PointState {
     position: [f32; 3],
     position_q: [i64; 3],
     first_keyframe: i64,
-    first_keypoint: [f32; 2],
-    first_keypoint_q: [i64; 2],
+    first_keypoint: KeypointPrediction,
 }
 
-#[derive(Default)]
 struct PointModels {
     position_f: [FloatModel; 3],
     position_q: [QuantModel; 3],
@@ -410,9 +406,22 @@ struct PointModels {
     keyframe_gap: UIntModel,
     parent: UIntModel,
     residual: ResidualModels,
-    /// [first observation of a point / later ones][axis]
-    keypoint_f: [[FloatModel; 2]; 2],
-    keypoint_q: [[QuantModel; 2]; 2],
+    keypoints: KeypointCoder,
+}
+
+impl PointModels {
+    fn new(lattice: Option<KeypointLattice>, steps: Option<QuantisationSteps>) -> Self {
+        PointModels {
+            position_f: Default::default(),
+            position_q: Default::default(),
+            count: UIntModel::default(),
+            first_keyframe: UIntModel::default(),
+            keyframe_gap: UIntModel::default(),
+            parent: UIntModel::default(),
+            residual: ResidualModels::default(),
+            keypoints: KeypointCoder::new(lattice, steps.map(|q| q.keypoint_px)),
+        }
+    }
 }
 
 /// Element counts declared in the `meta` section.
@@ -502,7 +511,12 @@ fn checksum(bytes: &[u8]) -> u32 {
     h.finalize()
 }
 
-fn encode_meta(s: &Submap, index: &ObservationIndex, steps: Option<QuantisationSteps>) -> Vec<u8> {
+fn encode_meta(
+    s: &Submap,
+    index: &ObservationIndex,
+    steps: Option<QuantisationSteps>,
+    lattice: Option<KeypointLattice>,
+) -> Vec<u8> {
     let c = Counts::of(s, index);
     let mut w = ByteWriter::default();
     w.varint(s.agent_id as u64);
@@ -520,6 +534,14 @@ fn encode_meta(s: &Submap, index: &ObservationIndex, steps: Option<QuantisationS
             w.f64(q.translation_m);
             w.f64(q.quaternion);
             w.f64(q.keypoint_px);
+        }
+    }
+    match lattice {
+        None => w.u8(0),
+        Some(l) => {
+            w.u8(1);
+            w.bytes(&l.scale_factor.to_bits().to_le_bytes());
+            w.u8(l.levels);
         }
     }
     w.buf
@@ -708,6 +730,7 @@ struct Meta {
     epoch: u64,
     counts: Counts,
     steps: Option<QuantisationSteps>,
+    lattice: Option<KeypointLattice>,
 }
 
 fn parse_meta(c: &Container<'_>) -> Result<Meta, DecodeError> {
@@ -748,6 +771,28 @@ fn parse_meta(c: &Container<'_>) -> Result<Meta, DecodeError> {
             }));
         }
     };
+    let lattice = match r.u8()? {
+        0 => None,
+        1 => {
+            let l = KeypointLattice {
+                scale_factor: f32::from_bits(u32::from_le_bytes(r.array()?)),
+                levels: r.u8()?,
+            };
+            if !l.is_valid() {
+                return Err(r.error(DecodeErrorKind::OutOfRange {
+                    field: "keypoint lattice",
+                    value: l.levels as u64,
+                }));
+            }
+            Some(l)
+        }
+        other => {
+            return Err(r.error(DecodeErrorKind::OutOfRange {
+                field: "keypoint lattice flag",
+                value: other as u64,
+            }));
+        }
+    };
     r.finish()?;
     if steps.is_some() != (c.flags & FLAG_QUANTISED != 0) {
         return Err(r.error(DecodeErrorKind::Inconsistent(
@@ -760,6 +805,7 @@ fn parse_meta(c: &Container<'_>) -> Result<Meta, DecodeError> {
         epoch,
         counts,
         steps,
+        lattice,
     })
 }
 
@@ -843,7 +889,7 @@ pub fn decode(bytes: &[u8]) -> Result<Submap, DecodeError> {
     let mut observations = section_reader(&c, SectionKind::Observations)?;
     let mut residuals = section_reader(&c, SectionKind::Residuals)?;
     let mut keypoints = section_reader(&c, SectionKind::Keypoints)?;
-    let mut models = PointModels::default();
+    let mut models = PointModels::new(meta.lattice, meta.steps);
     let mut prev = PointState::default();
     let mut scratch = PointScratch::default();
     let mut points = Vec::with_capacity(n_points);
@@ -934,9 +980,12 @@ pub fn decode(bytes: &[u8]) -> Result<Submap, DecodeError> {
 
         // Descriptors in breadth-first order (a parent is always decoded before its children).
         obs_descriptor.resize(start + n, [0u8; 32]);
+        let mut history = [0u64; 4];
         for &node in &scratch.order {
             let parent = scratch.parent[node as usize];
-            let residual = models.residual.decode(&mut residuals, parent == 0)?;
+            let residual = models
+                .residual
+                .decode(&mut residuals, parent == 0, &mut history)?;
             let parent_descriptor = if parent == 0 {
                 descriptor
             } else {
@@ -946,40 +995,16 @@ pub fn decode(bytes: &[u8]) -> Result<Submap, DecodeError> {
         }
 
         // Keypoints.
+        let mut pred = prev.first_keypoint;
         for j in 0..n {
-            let (pred, pred_q, stream) = if j == 0 {
-                (prev.first_keypoint, prev.first_keypoint_q, 0)
-            } else {
-                (obs_keypoint[start + j - 1], scratch.keypoints_q[j - 1], 1)
-            };
-            let mut kp = [0f32; 2];
-            match meta.steps {
-                None => {
-                    for a in 0..2 {
-                        kp[a] = models.keypoint_f[stream][a].decode(&mut keypoints, pred[a])?;
-                    }
-                    if j == 0 {
-                        scratch.keypoints_q.clear();
-                    }
-                    scratch.keypoints_q.push([0, 0]);
-                }
-                Some(q) => {
-                    let mut kq = [0i64; 2];
-                    for a in 0..2 {
-                        kq[a] = models.keypoint_q[stream][a].decode(&mut keypoints, pred_q[a])?;
-                        kp[a] = (kq[a] as f64 * q.keypoint_px) as f32;
-                    }
-                    if j == 0 {
-                        scratch.keypoints_q.clear();
-                    }
-                    scratch.keypoints_q.push(kq);
-                }
+            let (kp, mode) = models
+                .keypoints
+                .decode(&mut keypoints, pred, (j > 0) as usize)?;
+            pred = KeypointPrediction { keypoint: kp, mode };
+            if j == 0 {
+                prev.first_keypoint = pred;
             }
             obs_keypoint.push(kp);
-        }
-        if n > 0 {
-            prev.first_keypoint = obs_keypoint[start];
-            prev.first_keypoint_q = scratch.keypoints_q[0];
         }
         obs_offsets.push(obs_keyframe.len() as u32);
     }

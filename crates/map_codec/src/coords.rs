@@ -30,7 +30,7 @@ pub(crate) fn from_order_bits(m: u32) -> f32 {
 
 /// Value below 64 through a 6-level binary tree of contexts.
 #[derive(Debug, Clone)]
-struct SymbolTree {
+pub(crate) struct SymbolTree {
     nodes: [Bin; 64],
 }
 
@@ -43,7 +43,7 @@ impl Default for SymbolTree {
 }
 
 impl SymbolTree {
-    fn encode(&mut self, w: &mut Writer, v: u32) -> Result<(), EncodeError> {
+    pub(crate) fn encode(&mut self, w: &mut Writer, v: u32) -> Result<(), EncodeError> {
         let mut node = 1usize;
         for i in (0..6).rev() {
             let b = (v >> i) & 1 == 1;
@@ -53,7 +53,7 @@ impl SymbolTree {
         Ok(())
     }
 
-    fn decode(&mut self, r: &mut Reader) -> Result<u32, DecodeError> {
+    pub(crate) fn decode(&mut self, r: &mut Reader) -> Result<u32, DecodeError> {
         let mut node = 1usize;
         for _ in 0..6 {
             let b = r.bit(&mut self.nodes[node])?;

@@ -128,21 +128,37 @@ fn rice_k(max_gap: u32, ones: u32) -> u32 {
 
 const RICE_K_MAX: usize = 8;
 const PREFIX_CONTEXTS: usize = 3;
+/// Buckets of the history size (bits that already flipped on this point's tree).
+const HISTORY_BUCKETS: usize = 6;
+
+type Prefix = [[Bin; PREFIX_CONTEXTS]; RICE_K_MAX];
 
 /// Adaptive contexts of the residual coder.
+///
+/// A point's residuals are not independent: ORB bits whose intensity comparison is near a tie
+/// flip again and again between views of the same point. So each residual is split by the
+/// point's *history* (OR of its residuals coded so far): the bits inside the history are
+/// coded as positions among the history bits (few candidates, cheap), the others as positions
+/// among all 256.
 #[derive(Debug, Clone)]
 pub(crate) struct ResidualModels {
-    /// Hamming distance of the residual; context 0 when the parent is the root descriptor.
-    distance: [UIntModel; 2],
-    /// Unary prefix of the Rice code of run lengths, per Rice parameter and prefix position.
-    prefix: [[Bin; PREFIX_CONTEXTS]; RICE_K_MAX],
+    /// Set bits outside the history (all bits for a point's first residual); context 0 when
+    /// the parent is the root descriptor, 1 otherwise, +2 when the history is not empty.
+    outside_count: [UIntModel; 4],
+    /// Set bits inside the history, per history-size bucket.
+    inside_count: [UIntModel; HISTORY_BUCKETS],
+    /// Unary prefixes of the Rice-coded run lengths, per Rice parameter and prefix position.
+    prefix_outside: Prefix,
+    prefix_inside: Prefix,
 }
 
 impl Default for ResidualModels {
     fn default() -> Self {
         ResidualModels {
-            distance: [UIntModel::default(), UIntModel::default()],
-            prefix: [[Bin::default(); PREFIX_CONTEXTS]; RICE_K_MAX],
+            outside_count: std::array::from_fn(|_| UIntModel::default()),
+            inside_count: std::array::from_fn(|_| UIntModel::default()),
+            prefix_outside: [[Bin::default(); PREFIX_CONTEXTS]; RICE_K_MAX],
+            prefix_inside: [[Bin::default(); PREFIX_CONTEXTS]; RICE_K_MAX],
         }
     }
 }
@@ -156,43 +172,148 @@ fn words(d: &Descriptor) -> [u64; 4] {
     w
 }
 
+#[inline(always)]
+fn popcount(w: &[u64; 4]) -> u32 {
+    w.iter().map(|x| x.count_ones()).sum()
+}
+
+#[inline(always)]
+fn history_bucket(size: u32) -> usize {
+    // 1–7, 8–15, 16–31, 32–63, 64–127, 128+ bits of history.
+    ((31 - size.max(1).leading_zeros()) as usize)
+        .saturating_sub(2)
+        .min(HISTORY_BUCKETS - 1)
+}
+
+/// Positions (ascending, below `space`) as Rice-coded run lengths. The count is coded by the
+/// caller.
+fn encode_positions(
+    w: &mut Writer,
+    positions: &[u8],
+    space: u32,
+    prefix: &mut Prefix,
+) -> Result<(), EncodeError> {
+    let mut next = 0u32;
+    let mut ones = positions.len() as u32;
+    for &pos in positions {
+        let pos = pos as u32;
+        let slots = space - next;
+        if slots == ones {
+            return Ok(());
+        }
+        let max_gap = slots - ones;
+        let gap = pos - next;
+        let k = rice_k(max_gap, ones);
+        let q = gap >> k;
+        let q_max = max_gap >> k;
+        let ctx = &mut prefix[k as usize];
+        for c in 0..q {
+            w.bit(&mut ctx[(c as usize).min(PREFIX_CONTEXTS - 1)], true)?;
+        }
+        if q < q_max {
+            w.bit(&mut ctx[(q as usize).min(PREFIX_CONTEXTS - 1)], false)?;
+        }
+        w.bypass((gap & ((1 << k) - 1)) as u64, k)?;
+        next = pos + 1;
+        ones -= 1;
+    }
+    Ok(())
+}
+
+/// Inverse of [`encode_positions`]: `count ≤ space` positions into `out[..count]`.
+fn decode_positions(
+    r: &mut Reader,
+    count: u32,
+    space: u32,
+    prefix: &mut Prefix,
+    out: &mut [u8; DESCRIPTOR_BITS as usize],
+) -> Result<(), DecodeError> {
+    let mut next = 0u32;
+    let mut ones = count;
+    let mut i = 0usize;
+    while ones > 0 {
+        let slots = space - next;
+        if slots == ones {
+            for pos in next..space {
+                out[i] = pos as u8;
+                i += 1;
+            }
+            return Ok(());
+        }
+        let max_gap = slots - ones;
+        let k = rice_k(max_gap, ones);
+        let q_max = max_gap >> k;
+        let ctx = &mut prefix[k as usize];
+        let mut q = 0u32;
+        while q < q_max && r.bit(&mut ctx[(q as usize).min(PREFIX_CONTEXTS - 1)])? {
+            q += 1;
+        }
+        let gap = (q << k) | r.bypass(k)? as u32;
+        if gap > max_gap {
+            return Err(r.error(DecodeErrorKind::OutOfRange {
+                field: "residual run length",
+                value: gap as u64,
+            }));
+        }
+        let pos = next + gap;
+        out[i] = pos as u8;
+        i += 1;
+        next = pos + 1;
+        ones -= 1;
+    }
+    Ok(())
+}
+
 impl ResidualModels {
+    /// Codes `residual` and adds it to the point's `history`.
     pub(crate) fn encode(
         &mut self,
         w: &mut Writer,
         residual: &Descriptor,
         parent_is_root: bool,
+        history: &mut [u64; 4],
     ) -> Result<(), EncodeError> {
-        let words = words(residual);
-        let d: u32 = words.iter().map(|x| x.count_ones()).sum();
-        self.distance[!parent_is_root as usize].encode(w, d as u64)?;
-        let mut next = 0u32;
-        let mut ones = d;
-        for (i, &word) in words.iter().enumerate() {
-            let mut bits = word;
-            while bits != 0 {
-                let pos = 64 * i as u32 + bits.trailing_zeros();
-                bits &= bits - 1;
-                let slots = DESCRIPTOR_BITS - next;
-                if slots == ones {
-                    return Ok(());
+        let bits = words(residual);
+        let h = *history;
+        let history_size = popcount(&h);
+        let mut inside = [0u8; DESCRIPTOR_BITS as usize];
+        let mut outside = [0u8; DESCRIPTOR_BITS as usize];
+        let (mut n_in, mut n_out) = (0usize, 0usize);
+        let mut rank = 0u32;
+        for i in 0..4 {
+            // Walk the union of history and residual bits in ascending order.
+            let mut m = h[i] | bits[i];
+            while m != 0 {
+                let b = m.trailing_zeros();
+                m &= m - 1;
+                let in_history = (h[i] >> b) & 1 == 1;
+                let set = (bits[i] >> b) & 1 == 1;
+                if in_history {
+                    if set {
+                        inside[n_in] = rank as u8;
+                        n_in += 1;
+                    }
+                    rank += 1;
+                } else {
+                    outside[n_out] = (64 * i as u32 + b) as u8;
+                    n_out += 1;
                 }
-                let max_gap = slots - ones;
-                let gap = pos - next;
-                let k = rice_k(max_gap, ones);
-                let q = gap >> k;
-                let q_max = max_gap >> k;
-                let ctx = &mut self.prefix[k as usize];
-                for c in 0..q {
-                    w.bit(&mut ctx[(c as usize).min(PREFIX_CONTEXTS - 1)], true)?;
-                }
-                if q < q_max {
-                    w.bit(&mut ctx[(q as usize).min(PREFIX_CONTEXTS - 1)], false)?;
-                }
-                w.bypass((gap & ((1 << k) - 1)) as u64, k)?;
-                next = pos + 1;
-                ones -= 1;
             }
+        }
+        let ctx = !parent_is_root as usize + 2 * (history_size > 0) as usize;
+        self.outside_count[ctx].encode(w, n_out as u64)?;
+        encode_positions(
+            w,
+            &outside[..n_out],
+            DESCRIPTOR_BITS,
+            &mut self.prefix_outside,
+        )?;
+        if history_size > 0 {
+            self.inside_count[history_bucket(history_size)].encode(w, n_in as u64)?;
+            encode_positions(w, &inside[..n_in], history_size, &mut self.prefix_inside)?;
+        }
+        for i in 0..4 {
+            history[i] |= bits[i];
         }
         Ok(())
     }
@@ -201,47 +322,72 @@ impl ResidualModels {
         &mut self,
         r: &mut Reader,
         parent_is_root: bool,
+        history: &mut [u64; 4],
     ) -> Result<Descriptor, DecodeError> {
-        let d = self.distance[!parent_is_root as usize].decode(r, 9, "hamming distance")? as u32;
-        if d > DESCRIPTOR_BITS {
+        let h = *history;
+        let history_size = popcount(&h);
+        let ctx = !parent_is_root as usize + 2 * (history_size > 0) as usize;
+        let n_out = self.outside_count[ctx].decode(r, 9, "residual bits")? as u32;
+        // Outside positions never fall in the history, so at most 256 − |history| of them.
+        if n_out > DESCRIPTOR_BITS - history_size {
             return Err(r.error(DecodeErrorKind::OutOfRange {
-                field: "hamming distance",
-                value: d as u64,
+                field: "residual bits",
+                value: n_out as u64,
             }));
         }
-        let mut words = [0u64; 4];
-        let mut next = 0u32;
-        let mut ones = d;
-        while ones > 0 {
-            let slots = DESCRIPTOR_BITS - next;
-            if slots == ones {
-                for pos in next..DESCRIPTOR_BITS {
-                    words[(pos / 64) as usize] |= 1 << (pos % 64);
-                }
-                break;
-            }
-            let max_gap = slots - ones;
-            let k = rice_k(max_gap, ones);
-            let q_max = max_gap >> k;
-            let ctx = &mut self.prefix[k as usize];
-            let mut q = 0u32;
-            while q < q_max && r.bit(&mut ctx[(q as usize).min(PREFIX_CONTEXTS - 1)])? {
-                q += 1;
-            }
-            let gap = (q << k) | r.bypass(k)? as u32;
-            if gap > max_gap {
+        let mut positions = [0u8; DESCRIPTOR_BITS as usize];
+        decode_positions(
+            r,
+            n_out,
+            DESCRIPTOR_BITS,
+            &mut self.prefix_outside,
+            &mut positions,
+        )?;
+        let mut bits = [0u64; 4];
+        for &pos in &positions[..n_out as usize] {
+            bits[(pos / 64) as usize] |= 1 << (pos % 64);
+        }
+        if history_size > 0 {
+            let n_in =
+                self.inside_count[history_bucket(history_size)].decode(r, 9, "residual bits")?
+                    as u32;
+            if n_in > history_size {
                 return Err(r.error(DecodeErrorKind::OutOfRange {
-                    field: "residual run length",
-                    value: gap as u64,
+                    field: "residual bits in history",
+                    value: n_in as u64,
                 }));
             }
-            let pos = next + gap;
-            words[(pos / 64) as usize] |= 1 << (pos % 64);
-            next = pos + 1;
-            ones -= 1;
+            decode_positions(
+                r,
+                n_in,
+                history_size,
+                &mut self.prefix_inside,
+                &mut positions,
+            )?;
+            // Ranks among the history bits back to bit positions.
+            let mut next = 0usize;
+            let mut rank = 0u32;
+            'words: for i in 0..4 {
+                let mut m = h[i];
+                while m != 0 {
+                    if next == n_in as usize {
+                        break 'words;
+                    }
+                    let b = m.trailing_zeros();
+                    m &= m - 1;
+                    if positions[next] as u32 == rank {
+                        bits[i] |= 1 << b;
+                        next += 1;
+                    }
+                    rank += 1;
+                }
+            }
+        }
+        for i in 0..4 {
+            history[i] |= bits[i];
         }
         let mut out = [0u8; 32];
-        for (i, w) in words.iter().enumerate() {
+        for (i, w) in bits.iter().enumerate() {
             out[i * 8..i * 8 + 8].copy_from_slice(&w.to_le_bytes());
         }
         Ok(out)
@@ -325,14 +471,25 @@ mod tests {
         }
         let mut models = ResidualModels::default();
         let mut w = Writer::new("t", false);
+        let mut history = [0u64; 4];
         for (i, r) in residuals.iter().enumerate() {
-            models.encode(&mut w, r, i % 2 == 0).unwrap();
+            if i % 7 == 0 {
+                history = [0; 4];
+            }
+            models.encode(&mut w, r, i % 2 == 0, &mut history).unwrap();
         }
         let bytes = w.finish().unwrap();
         let mut models = ResidualModels::default();
         let mut rd = Reader::new(&bytes, "t", 0).unwrap();
+        let mut history = [0u64; 4];
         for (i, r) in residuals.iter().enumerate() {
-            assert_eq!(&models.decode(&mut rd, i % 2 == 0).unwrap(), r);
+            if i % 7 == 0 {
+                history = [0; 4];
+            }
+            assert_eq!(
+                &models.decode(&mut rd, i % 2 == 0, &mut history).unwrap(),
+                r
+            );
         }
     }
 }

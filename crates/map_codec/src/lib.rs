@@ -32,6 +32,7 @@ mod coords;
 mod descriptors;
 mod entropy;
 pub mod error;
+pub mod keypoints;
 pub mod model;
 pub mod raw;
 pub mod testing;
@@ -42,6 +43,7 @@ pub use codec::{
     Precision, QuantisationSteps, SectionKind, SectionSize, Stats, decode, encode, stats,
 };
 pub use error::{DecodeError, DecodeErrorKind, EncodeError, ModelError};
+pub use keypoints::{KeypointLattice, ORB_SLAM_LATTICE};
 pub use model::{
     CovisibilityEdge, Descriptor, Feature, Keyframe, MapPoint, ObservationIndex, ObservationRef,
     Submap, hamming,

@@ -15,7 +15,8 @@
 //! - the representative descriptor is the medoid of the observations (ORB-SLAM's
 //!   `ComputeDistinctiveDescriptors`);
 //! - keypoints are ORB-SLAM-like: integer pixel positions at a pyramid level times the level's
-//!   f32 scale factor (1.2^level), the level following the point's distance;
+//!   f32 scale (1.2^level by repeated f32 multiplication), the level following the point's
+//!   distance;
 //! - each keyframe also has unassociated features (up to `features_per_keyframe`), which
 //!   streamlining drops;
 //! - ids increase with creation time with gaps (culled keyframes and points).
@@ -70,7 +71,7 @@ impl Default for SyntheticConfig {
             seed: 1,
             keyframes: 24,
             margin_keyframes: 8,
-            scene_points: 12_000,
+            scene_points: 5_000,
             room_radius_m: 8.0,
             room_height_m: 4.0,
             trajectory_radius_m: 4.0,
@@ -121,6 +122,11 @@ struct Sighting {
 /// Builds a synthetic submap (see the module docs).
 pub fn synthetic_submap(cfg: &SyntheticConfig) -> Submap {
     let mut rng = ChaCha8Rng::seed_from_u64(cfg.seed);
+    let scales = crate::keypoints::KeypointLattice {
+        scale_factor: cfg.pyramid_scale,
+        levels: cfg.pyramid_levels as u8,
+    }
+    .scales();
     let total = cfg.keyframes + 2 * cfg.margin_keyframes;
 
     // Scene: points on the cylinder wall.
@@ -307,7 +313,7 @@ pub fn synthetic_submap(cfg: &SyntheticConfig) -> Submap {
                 let shift = ((creator.depth / sg.depth).ln() / (cfg.pyramid_scale as f64).ln())
                     .round() as i32;
                 let level = (base_level - shift).clamp(0, cfg.pyramid_levels as i32 - 1);
-                let scale = cfg.pyramid_scale.powi(level);
+                let scale = scales[level as usize];
                 let kp = sg.pixel.map(|pixel| {
                     let pixel = pixel + cfg.keypoint_noise_px * gaussian(&mut rng);
                     (pixel / scale as f64).round() as f32 * scale
@@ -352,7 +358,7 @@ pub fn synthetic_submap(cfg: &SyntheticConfig) -> Submap {
     for kf in &mut keyframes {
         while kf.features.len() < cfg.features_per_keyframe {
             let level = rng.random_range(0..cfg.pyramid_levels as i32);
-            let scale = cfg.pyramid_scale.powi(level);
+            let scale = scales[level as usize];
             let u = rng.random_range(8.0..cfg.image_width as f64 - 8.0);
             let v = rng.random_range(8.0..cfg.image_height as f64 - 8.0);
             kf.features.push(Feature {

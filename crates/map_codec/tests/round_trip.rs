@@ -76,6 +76,7 @@ fn quantised_round_trip_respects_the_stated_bounds() {
     };
     let cfg = CodecConfig {
         precision: Precision::Quantised(steps),
+        ..CodecConfig::default()
     };
     let bytes = encode(&s, &cfg).unwrap();
     let lossless = encode(&s, &CodecConfig::default()).unwrap();
