@@ -12,6 +12,25 @@
 //!   MB = 10⁶ bytes.
 //! * [`Report`]: the `report.json` of a run (fixed field names, extra fields kept).
 //! * [`plot`]: PNG plots (trajectory top view against ground truth, error and series over time).
+//!
+//! ```
+//! use eval::{Alignment, Trajectory, ate};
+//! use std::path::Path;
+//!
+//! let gt = Trajectory::parse_tum(
+//!     "0.0 0 0 0 0 0 0 1\n0.1 1 0 0 0 0 0 1\n0.2 1 1 0 0 0 0 1\n0.3 0 1 1 0 0 0 1\n",
+//!     Path::new("gt.tum"),
+//! )?;
+//! // A monocular estimate: same shape at a third of the scale, in another frame.
+//! let frame = geometry::Sim3::new(Default::default(), nalgebra::Vector3::new(5.0, 0.0, 0.0), 1.0 / 3.0);
+//! let est = gt.transformed(&frame);
+//! let result = ate(&est, &gt, Alignment::Sim3)?; // = evo_ape tum gt.tum est.tum -as
+//! assert!(result.rmse < 1e-12 && (result.alignment.scale - 3.0).abs() < 1e-12);
+//! # Ok::<(), eval::EvalError>(())
+//! ```
+//!
+//! Example program: `cargo run -p eval --release --example evaluate_tum -- GT EST OUT_DIR`
+//! prints ATE/RPE and writes `report.json` and the two plots.
 
 mod align;
 mod bandwidth;
