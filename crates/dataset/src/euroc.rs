@@ -257,8 +257,7 @@ mod tests {
 
     #[test]
     fn reads_t_bs_from_the_real_sensor_yaml() {
-        let Some(dir) = crate::shared_dataset("euroc-v101-layout-sample") else {
-            eprintln!("skipping: shared dataset euroc-v101-layout-sample not found");
+        let Some(dir) = crate::shared_dataset_for_test("euroc-v101-layout-sample") else {
             return;
         };
         let path = dir.join("mav0/cam0/sensor.yaml");

@@ -234,3 +234,29 @@ pub fn shared_dataset(name: &str) -> Option<PathBuf> {
         .map(|dir| dir.join(name))
         .filter(|dir| dir.is_dir())
 }
+
+/// Environment variable that makes a missing shared dataset a test failure (CI sets it to `1`).
+pub const REQUIRE_DATA_VARIABLE: &str = "EDGESLAM2_REQUIRE_DATA";
+
+/// For tests: [`shared_dataset`], or `None` after printing why the caller should skip.
+///
+/// # Panics
+/// When `EDGESLAM2_REQUIRE_DATA=1` and the folder is absent, so that in CI a broken path fails
+/// instead of turning into a silent skip.
+pub fn shared_dataset_for_test(name: &str) -> Option<PathBuf> {
+    if let Some(dir) = shared_dataset(name) {
+        return Some(dir);
+    }
+    let looked_in = shared_datasets_dir().map_or_else(
+        || "no shared datasets folder found".to_string(),
+        |dir| dir.display().to_string(),
+    );
+    if std::env::var(REQUIRE_DATA_VARIABLE).is_ok_and(|v| v == "1") {
+        panic!("{REQUIRE_DATA_VARIABLE}=1 but shared dataset `{name}` is absent ({looked_in})");
+    }
+    eprintln!(
+        "SKIPPED: shared dataset `{name}` not found ({looked_in}; set {DATA_DIR_VARIABLE}); \
+         set {REQUIRE_DATA_VARIABLE}=1 to make this a failure"
+    );
+    None
+}

@@ -3,21 +3,11 @@
 
 use std::path::PathBuf;
 
-use dataset::{SpecOptions, open_euroc, open_kitti, open_spec, open_tum, read_tum_trajectory};
+use dataset::{
+    SpecOptions, open_euroc, open_kitti, open_spec, open_tum, read_tum_trajectory,
+    shared_dataset_for_test,
+};
 use nalgebra::{Quaternion, UnitQuaternion, Vector3};
-
-fn shared_or_skip(name: &str) -> Option<PathBuf> {
-    let found = dataset::shared_dataset(name);
-    if found.is_none() {
-        eprintln!(
-            "skipping: shared dataset `{name}` not found (looked in {:?}; set {} or place it at \
-             ../shared/datasets)",
-            dataset::shared_datasets_dir(),
-            dataset::DATA_DIR_VARIABLE
-        );
-    }
-    found
-}
 
 fn assert_close(actual: &Vector3<f64>, expected: [f64; 3], tolerance: f64) {
     let error = (actual - Vector3::from(expected)).abs().max();
@@ -26,7 +16,7 @@ fn assert_close(actual: &Vector3<f64>, expected: [f64; 3], tolerance: f64) {
 
 /// Checks a KITTI sequence against its poses file and the `groundtruth.tum` written beside it.
 fn check_kitti(folder: &str, sequence: &str, frames: usize, last_stamp: f64) {
-    let Some(root) = shared_or_skip(folder) else {
+    let Some(root) = shared_dataset_for_test(folder) else {
         return;
     };
     let seq = open_kitti(root.join("sequences").join(sequence), None).unwrap();
@@ -94,7 +84,7 @@ fn check_kitti(folder: &str, sequence: &str, frames: usize, last_stamp: f64) {
 #[test]
 fn kitti_07_first_160() {
     check_kitti("kitti-07-first160", "07", 160, 16.53376);
-    let Some(root) = shared_or_skip("kitti-07-first160") else {
+    let Some(root) = shared_dataset_for_test("kitti-07-first160") else {
         return;
     };
     let seq = open_kitti(root.join("sequences/07"), None).unwrap();
@@ -124,7 +114,7 @@ fn kitti_06_first_51() {
 
 #[test]
 fn icl_nuim_living_room_kt3() {
-    let Some(dir) = shared_or_skip("icl-nuim-livingroom-kt3-noisy-first200") else {
+    let Some(dir) = shared_dataset_for_test("icl-nuim-livingroom-kt3-noisy-first200") else {
         return;
     };
     let seq = open_tum(&dir).unwrap();
@@ -180,7 +170,7 @@ fn icl_nuim_living_room_kt3() {
 
 #[test]
 fn euroc_v101_layout_sample() {
-    let Some(dir) = shared_or_skip("euroc-v101-layout-sample") else {
+    let Some(dir) = shared_dataset_for_test("euroc-v101-layout-sample") else {
         return;
     };
     let seq = open_euroc(&dir).unwrap();
@@ -214,8 +204,9 @@ fn euroc_v101_layout_sample() {
 
 #[test]
 fn specs_open_the_real_folders() {
-    let Some(root) = dataset::shared_datasets_dir().filter(|d| d.is_dir()) else {
-        eprintln!("skipping: shared datasets not found");
+    let Some(root) =
+        shared_dataset_for_test("kitti-07-first160").and_then(|d| d.parent().map(PathBuf::from))
+    else {
         return;
     };
     let cases = [
