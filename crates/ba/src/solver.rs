@@ -1017,3 +1017,132 @@ fn solve_with<C: CameraBlock<D>, const D: usize>(
     summary.timings = timings;
     Ok(summary)
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::synthetic::{WindowConfig, local_window};
+    use nalgebra::{DMatrix, DVector};
+
+    /// The Schur-complement step equals the solution of the full damped normal equations
+    /// `(JᵀWJ + D) δ = −JᵀWr`, with fixed blocks, a point seen twice by one camera and IRLS
+    /// weights in play; and the model decrease is `−(gᵀδ + ½ δᵀJᵀWJ δ)`.
+    #[test]
+    fn schur_step_matches_the_full_normal_equations() {
+        let config = WindowConfig {
+            local_keyframes: 4,
+            fixed_keyframes: 1,
+            points_per_keyframe: 12,
+            outlier_fraction: 0.2,
+            ..WindowConfig::default()
+        };
+        let mut problem = local_window(&config, 4).unwrap().problem;
+        let first = *problem
+            .observations()
+            .iter()
+            .find(|o| !problem.is_camera_fixed(o.camera) && o.point != 3)
+            .unwrap();
+        let shifted = first.measurement + Vector2::new(0.7, -0.4);
+        problem
+            .add_observation(first.camera, first.point, shifted, 0.5)
+            .unwrap();
+        problem.set_point_fixed(3, true);
+        let kernel = RobustKernel::Huber { delta: 1.0 };
+
+        for parallel in [false, true] {
+            let layout = Layout::new(&problem);
+            let n_cameras = layout.structure.cameras;
+            let n_points = layout.var_points.len();
+            let mut lin = Linearised::<6>::new(problem.observations().len(), n_cameras, n_points);
+            linearise(
+                &layout,
+                problem.cameras(),
+                problem.points(),
+                problem.observations(),
+                kernel,
+                parallel,
+                &mut lin,
+            );
+            assert!(
+                lin.obs
+                    .iter()
+                    .any(|l| l.weight < 0.99 * 1.0 / 1.2f64.powi(14))
+            );
+            assert!(
+                layout.pair_block.iter().any(|&b| (b as usize) < n_cameras),
+                "the same-camera branch is exercised"
+            );
+            let (scale_c, scale_p) = jacobi_scaling(&lin);
+            let radius = 30.0;
+            let mut factoriser =
+                Factoriser::new::<6>(&layout.structure, LinearSolver::Dense, Par::Seq).unwrap();
+            let mut work = StepWork::<6> {
+                blocks: vec![SMatrix::zeros(); layout.structure.pairs.len()],
+                rhs: vec![0.0; n_cameras * 6],
+                dc: vec![SVector::zeros(); n_cameras],
+                dp: vec![Vector3::zeros(); n_points],
+            };
+            let model = compute_step(
+                &layout,
+                &lin,
+                &scale_c,
+                &scale_p,
+                radius,
+                parallel,
+                &mut work,
+                &mut factoriser,
+                &mut Timings::default(),
+            )
+            .unwrap();
+
+            let n = n_cameras * 6 + n_points * 3;
+            let mut h = DMatrix::<f64>::zeros(n, n);
+            let mut g = DVector::<f64>::zeros(n);
+            for (pos, l) in lin.obs.iter().enumerate() {
+                let mut j = DMatrix::<f64>::zeros(2, n);
+                let a = layout.obs_camera[pos];
+                if a != NONE {
+                    j.view_mut((0, a as usize * 6), (2, 6)).copy_from(&l.jc);
+                }
+                let p = layout.obs_point[pos];
+                if p != NONE {
+                    j.view_mut((0, n_cameras * 6 + p as usize * 3), (2, 3))
+                        .copy_from(&l.jp);
+                }
+                h += j.transpose() * &j * l.weight;
+                g += j.transpose() * l.residual * l.weight;
+            }
+            let scales: Vec<f64> = scale_c
+                .iter()
+                .flat_map(|s| s.iter().copied().collect::<Vec<_>>())
+                .chain(
+                    scale_p
+                        .iter()
+                        .flat_map(|s| s.iter().copied().collect::<Vec<_>>()),
+                )
+                .collect();
+            let mut damped = h.clone();
+            for k in 0..n {
+                damped[(k, k)] += damping(h[(k, k)], scales[k], radius);
+            }
+            let delta = -damped.cholesky().unwrap().solve(&g);
+            let mut ours = DVector::<f64>::zeros(n);
+            for (a, dc) in work.dc.iter().enumerate() {
+                ours.rows_mut(a * 6, 6).copy_from(dc);
+            }
+            for (p, dp) in work.dp.iter().enumerate() {
+                ours.rows_mut(n_cameras * 6 + p * 3, 3).copy_from(dp);
+            }
+            let error = (&ours - &delta).norm() / delta.norm();
+            assert!(
+                error < 1e-8,
+                "parallel={parallel}: relative step error {error}"
+            );
+            let expected_model = -(g.dot(&delta) + 0.5 * delta.dot(&(&h * &delta)));
+            assert!(
+                (model - expected_model).abs() < 1e-8 * expected_model.abs(),
+                "{model} vs {expected_model}"
+            );
+        }
+    }
+}
