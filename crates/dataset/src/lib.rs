@@ -8,8 +8,8 @@
 //!
 //! | spec | layout | calibration | ground truth |
 //! |---|---|---|---|
-//! | `tum:DIR` | `rgb.txt`, `rgb/` | `camera.yaml`, `calib.yaml` or `calibration.toml` in DIR, or `--calibration` | `groundtruth.txt` if present, associated as TUM's `associate.py` (nearest, < 0.02 s, one-to-one) |
-//! | `euroc:DIR` | `DIR/mav0/cam0/{data.csv, data/}` (DIR may be `mav0`) | `cam0/sensor.yaml` | `state_groundtruth_estimate0/data.csv` if present, times `T_BS` |
+//! | `tum:DIR` | `rgb.txt`, `rgb/` | `camera.yaml`, `calib.yaml` or `calibration.toml` in DIR, or `calibration` | `groundtruth.txt` if present, associated as TUM's `associate.py` (nearest, < 0.02 s, one-to-one) |
+//! | `euroc:DIR` | `DIR/mav0/cam0/{data.csv, data/}` (DIR may be `mav0`) | `cam0/sensor.yaml` | `state_groundtruth_estimate0/data.csv` if present (nearest, < 2.5 ms), times `T_BS` |
 //! | `kitti:DIR` | `DIR = sequences/XX/{image_0/, times.txt}` | `calib.txt` row `P0` | `../../poses/XX.txt` if present, or `ground_truth` |
 //! | `images:DIR` | image files, natural name order | `calibration`, else a calibration file in DIR | none |
 //!
@@ -27,7 +27,8 @@
 //! otherwise stamp `i` is `i / frame_rate_hz`.
 //!
 //! Colour images become grey with the BT.601 weights, as OpenCV's `cvtColor` does.
-//! [`shared_datasets_dir`] finds the real benchmark data that tests across the workspace use.
+//! [`shared_datasets_dir`] finds the real benchmark data that tests across the workspace use;
+//! [`shared_dataset_for_test`] skips with a message (or fails, under `EDGESLAM2_REQUIRE_DATA=1`).
 
 mod associate;
 mod error;
