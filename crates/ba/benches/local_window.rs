@@ -14,13 +14,8 @@ use std::path::PathBuf;
 use std::time::Instant;
 
 use ba::synthetic::{WindowConfig, local_window};
-use ba::{
-    CHI2_2DOF_95, HUBER_DELTA_MONOCULAR, LinearSolver, PoseProblem, RobustKernel, SolverOptions,
-    solve,
-};
+use ba::{CHI2_2DOF_95, LinearSolver, PoseProblem, SolverOptions, solve};
 
-/// ORB-SLAM2's local BA runs 5 + 10 iterations, ORB-SLAM3's 10.
-const ITERATIONS: usize = 10;
 const SEEDS_PER_SIZE: u64 = 8;
 const REPEATS: usize = 3;
 
@@ -93,12 +88,8 @@ fn main() {
 
     for linear_solver in [LinearSolver::Auto, LinearSolver::Sparse] {
         let options = SolverOptions {
-            max_iterations: ITERATIONS,
-            robust: RobustKernel::Huber {
-                delta: HUBER_DELTA_MONOCULAR,
-            },
             linear_solver,
-            ..SolverOptions::default()
+            ..SolverOptions::local_ba()
         };
         println!("--- linear solver {linear_solver:?}, 1 thread, {REPEATS} calls per window");
         let mut all = Vec::new();

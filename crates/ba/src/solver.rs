@@ -61,7 +61,23 @@ impl Default for SolverOptions {
     }
 }
 
+/// ORB-SLAM3's local BA runs 10 LM iterations (ORB-SLAM2: 5 robust + 10 without outliers).
+pub const LOCAL_BA_ITERATIONS: usize = 10;
+
 impl SolverOptions {
+    /// What local mapping uses: Huber with ORB-SLAM's monocular width `sqrt(5.991)` and
+    /// [`LOCAL_BA_ITERATIONS`] iterations, one thread; follow it with
+    /// [`Problem::outliers`](crate::Problem::outliers) with [`CHI2_2DOF_95`](crate::CHI2_2DOF_95).
+    pub fn local_ba() -> Self {
+        Self {
+            max_iterations: LOCAL_BA_ITERATIONS,
+            robust: RobustKernel::Huber {
+                delta: crate::robust::HUBER_DELTA_MONOCULAR,
+            },
+            ..Self::default()
+        }
+    }
+
     fn validate(&self) -> Result<(), BaError> {
         let positive = |name, value: f64| {
             if value.is_finite() && value > 0.0 {
