@@ -134,8 +134,12 @@ fn extract(args: &Args) -> Result<()> {
         n_features: args.value("features", 1000)?,
         n_levels: args.value("levels", 8)?,
         parallel_levels: args.has("parallel"),
+        spread_cell_size: args.value("spread-cell", features::orb::DEFAULT_SPREAD_CELL_SIZE)?,
         ..OrbConfig::default()
     };
+    if args.has("no-fallback") {
+        config.min_fast_threshold = config.fast_threshold;
+    }
     config.describe_order = match args.value("order", "before".to_string())?.as_str() {
         "before" => DescribeOrder::BeforeFilter,
         "after" => DescribeOrder::AfterFilter,
@@ -292,7 +296,14 @@ fn main() {
     let result = match argv.first().map(String::as_str) {
         Some("extract") => parse(
             &argv[1..],
-            &["repeat", "features", "levels", "order", "out"],
+            &[
+                "repeat",
+                "features",
+                "levels",
+                "order",
+                "out",
+                "spread-cell",
+            ],
         )
         .and_then(|a| extract(&a)),
         Some("describe") => parse(&argv[1..], &[]).and_then(|a| describe(&a)),

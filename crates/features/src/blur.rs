@@ -79,23 +79,89 @@ fn horizontal_generic(src: &[u8], k: &[u32; 4], out: &mut [u16]) {
     }
 }
 
-#[inline(always)]
+#[inline]
 fn vertical_generic(rows: [&[u16]; 7], k: &[u32; 4], out: &mut [u8]) {
-    let [w3, w2, w1, w0] = *k;
+    // Each term is (h * w) >> 8 in 16 bits (a "multiply high" by w << 8, which vectorises to
+    // vpmulhuw): it drops < 1/256 grey level per tap, 3x cheaper than 32-bit accumulation.
+    // Weights <= 2^8, so w << 8 fits 16 bits.
+    let [w3, w2, w1, w0] = [k[0], k[1], k[2], k[3]].map(|v| (v << 8).min(u16::MAX as u32) as u16);
     let n = out.len();
-    let [r0, r1, r2, r3, r4, r5, r6] = rows.map(|r| &r[..n]);
-    let round = 1u32 << (2 * WEIGHT_BITS - 1);
+    let [r0, r1, r2, r3, r4, r5, r6] = [
+        rows[0], rows[1], rows[2], rows[3], rows[4], rows[5], rows[6],
+    ]
+    .map(|r| &r[..n]);
+    let mulhi = |a: u16, w: u16| ((a as u32 * w as u32) >> 16) as u16;
     for i in 0..n {
-        let s = w3 * (r0[i] as u32 + r6[i] as u32)
-            + w2 * (r1[i] as u32 + r5[i] as u32)
-            + w1 * (r2[i] as u32 + r4[i] as u32)
-            + w0 * r3[i] as u32;
-        out[i] = ((s + round) >> (2 * WEIGHT_BITS)) as u8;
+        let s = mulhi(r0[i], w3)
+            + mulhi(r6[i], w3)
+            + mulhi(r1[i], w2)
+            + mulhi(r5[i], w2)
+            + mulhi(r2[i], w1)
+            + mulhi(r4[i], w1)
+            + mulhi(r3[i], w0);
+        out[i] = ((s + (1 << (WEIGHT_BITS - 1))) >> WEIGHT_BITS) as u8;
     }
 }
 
 dispatch!(fn horizontal(src: &[u8], k: &[u32; 4], out: &mut [u16]) => horizontal_generic);
-dispatch!(fn vertical(rows: [&[u16]; 7], k: &[u32; 4], out: &mut [u8]) => vertical_generic);
+/// Vertical pass: AVX2 intrinsics on x86-64 (LLVM kept the portable form in 32-bit lanes,
+/// measured at a seventh of the extraction), the portable form elsewhere.
+fn vertical(rows: [&[u16]; 7], k: &[u32; 4], out: &mut [u8]) {
+    #[cfg(target_arch = "x86_64")]
+    {
+        if std::arch::is_x86_feature_detected!("avx2") {
+            // SAFETY: AVX2 was detected.
+            let done = unsafe { vertical_avx2(rows, k, out) };
+            let rest: [&[u16]; 7] = [
+                rows[0], rows[1], rows[2], rows[3], rows[4], rows[5], rows[6],
+            ]
+            .map(|r| &r[done..]);
+            vertical_generic(rest, k, &mut out[done..]);
+            return;
+        }
+    }
+    vertical_generic(rows, k, out)
+}
+
+/// Blurs the first multiple of 16 pixels of the row; returns how many it did.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn vertical_avx2(rows: [&[u16]; 7], k: &[u32; 4], out: &mut [u8]) -> usize {
+    use std::arch::x86_64::*;
+    let n = rows
+        .iter()
+        .map(|r| r.len())
+        .min()
+        .unwrap_or(0)
+        .min(out.len());
+    let done = n / 16 * 16;
+    let w = |v: u32| _mm256_set1_epi16((v << 8).min(u16::MAX as u32) as u16 as i16);
+    let (w3, w2, w1, w0) = (w(k[0]), w(k[1]), w(k[2]), w(k[3]));
+    let half = _mm256_set1_epi16(1 << (WEIGHT_BITS - 1));
+    let mut i = 0;
+    while i < done {
+        // SAFETY: i + 16 <= n <= every row's and out's length.
+        unsafe {
+            let ld = |r: &[u16]| _mm256_loadu_si256(r.as_ptr().add(i) as *const __m256i);
+            let mut s = _mm256_mulhi_epu16(ld(rows[0]), w3);
+            s = _mm256_add_epi16(s, _mm256_mulhi_epu16(ld(rows[6]), w3));
+            s = _mm256_add_epi16(s, _mm256_mulhi_epu16(ld(rows[1]), w2));
+            s = _mm256_add_epi16(s, _mm256_mulhi_epu16(ld(rows[5]), w2));
+            s = _mm256_add_epi16(s, _mm256_mulhi_epu16(ld(rows[2]), w1));
+            s = _mm256_add_epi16(s, _mm256_mulhi_epu16(ld(rows[4]), w1));
+            s = _mm256_add_epi16(s, _mm256_mulhi_epu16(ld(rows[3]), w0));
+            let r = _mm256_srli_epi16(_mm256_add_epi16(s, half), WEIGHT_BITS as i32);
+            let packed = _mm256_packus_epi16(r, r);
+            let ordered = _mm256_permute4x64_epi64(packed, 0b11_01_10_00);
+            _mm_storeu_si128(
+                out.as_mut_ptr().add(i) as *mut __m128i,
+                _mm256_castsi256_si128(ordered),
+            );
+        }
+        i += 16;
+    }
+    done
+}
 
 /// Blurs `src` into `dst` (resized to match) with ORB's 7x7 Gaussian.
 pub fn gaussian_blur_7x7(src: GrayView<'_>, dst: &mut GrayImage) {
@@ -144,14 +210,17 @@ mod tests {
         let tap = |d: i32| k[3 - d.unsigned_abs() as usize] as f64 / 256.0;
         for dy in -4i32..=4 {
             for dx in -4i32..=4 {
-                // The horizontal pass is exact in 8.8 fixed point; the vertical one rounds once.
+                // Exact up to the vertical pass's truncation (< 7/256) and the final rounding.
                 let expected = if dx.abs() <= 3 && dy.abs() <= 3 {
-                    (255.0 * tap(dx) * tap(dy)).round()
+                    255.0 * tap(dx) * tap(dy)
                 } else {
                     0.0
                 };
                 let got = dst.as_slice()[(8 + dy) as usize * w + (10 + dx) as usize] as f64;
-                assert_eq!(got, expected, "({dx},{dy})");
+                assert!(
+                    (got - expected).abs() <= 0.5 + 7.0 / 256.0,
+                    "({dx},{dy}) {got} vs {expected}"
+                );
             }
         }
     }

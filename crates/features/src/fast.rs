@@ -126,7 +126,11 @@ fn row_scores_generic(rows: [&[u8]; 7], xa: usize, xb: usize, t: u8, scores: &mu
         let start = x.min(width - FAST_RADIUS - LANES);
         let block = block_scores(&rows, start, t);
         let n = (xb - x).min(start + LANES - x);
-        scores[x - xa..x - xa + n].copy_from_slice(&block[x - start..x - start + n]);
+        if start == x && n == LANES {
+            scores[x - xa..x - xa + LANES].copy_from_slice(&block);
+        } else {
+            scores[x - xa..x - xa + n].copy_from_slice(&block[x - start..x - start + n]);
+        }
         x += n;
     }
 }
@@ -136,43 +140,45 @@ fn row_scores_generic(rows: [&[u8]; 7], xa: usize, xb: usize, t: u8, scores: &mu
 fn block_scores(rows: &[&[u8]; 7], start: usize, t: u8) -> [u8; LANES] {
     let mut centre = [0u8; LANES];
     centre.copy_from_slice(&rows[3][start..start + LANES]);
-    let mut bright = [[0u8; LANES]; 16];
-    let mut dark = [[0u8; LANES]; 16];
-    let load = |k: usize, bright: &mut [[u8; LANES]; 16], dark: &mut [[u8; LANES]; 16]| {
+    let circle_row = |k: usize| -> &[u8] {
         let (dx, dy) = CIRCLE[k];
         let from = (start as isize + dx) as usize;
-        let src = &rows[(dy + 3) as usize][from..from + LANES];
-        for i in 0..LANES {
-            bright[k][i] = src[i].saturating_sub(centre[i]);
-            dark[k][i] = centre[i].saturating_sub(src[i]);
-        }
+        &rows[(dy + 3) as usize][from..from + LANES]
     };
     // Quick rejection: a 9-arc always covers two neighbouring compass pixels. With
-    // e = v -sat t, "v > t" is "e != 0", AND is min and OR is max.
-    for k in [0, 4, 8, 12] {
-        load(k, &mut bright, &mut dark);
-    }
-    let mut pass = [0u8; LANES];
+    // e = (c -sat p) -sat t, "c > p + t" is "e != 0", AND is min and OR is max.
+    let (c0, c4, c8, c12) = (circle_row(0), circle_row(4), circle_row(8), circle_row(12));
+    let (mut pass_b, mut pass_d) = (0u8, 0u8);
     for i in 0..LANES {
-        let e = |v: u8| v.saturating_sub(t);
-        let b = e(bright[0][i])
-            .max(e(bright[8][i]))
-            .min(e(bright[4][i]).max(e(bright[12][i])));
-        let d = e(dark[0][i])
-            .max(e(dark[8][i]))
-            .min(e(dark[4][i]).max(e(dark[12][i])));
-        pass[i] = b.max(d);
+        let p = centre[i];
+        let eb = |c: u8| c.saturating_sub(p).saturating_sub(t);
+        let ed = |c: u8| p.saturating_sub(c).saturating_sub(t);
+        pass_b |= eb(c0[i]).max(eb(c8[i])).min(eb(c4[i]).max(eb(c12[i])));
+        pass_d |= ed(c0[i]).max(ed(c8[i])).min(ed(c4[i]).max(ed(c12[i])));
     }
-    if pass.iter().fold(0u8, |a, &v| a | v) == 0 {
+    if pass_b | pass_d == 0 {
         return [0; LANES];
     }
+    let mut bright = [[0u8; LANES]; 16];
+    let mut dark = [[0u8; LANES]; 16];
     for k in 0..16 {
-        if k % 4 != 0 {
-            load(k, &mut bright, &mut dark);
+        let c = circle_row(k);
+        for i in 0..LANES {
+            bright[k][i] = c[i].saturating_sub(centre[i]);
+            dark[k][i] = centre[i].saturating_sub(c[i]);
         }
     }
-    let sb = best_arc_min(&bright);
-    let sd = best_arc_min(&dark);
+    // A polarity no lane passed the quick test for cannot score above t.
+    let sb = if pass_b != 0 {
+        best_arc_min(&bright)
+    } else {
+        [0; LANES]
+    };
+    let sd = if pass_d != 0 {
+        best_arc_min(&dark)
+    } else {
+        [0; LANES]
+    };
     let mut out = [0u8; LANES];
     for i in 0..LANES {
         let s = sb[i].max(sd[i]).saturating_sub(1);
@@ -231,22 +237,34 @@ pub fn detect(image: GrayView<'_>, rect: Rect, threshold: u8, out: &mut Vec<Corn
     for y in y0..y1 {
         score_row(y + 1, &mut ring[(y + 1) % 3]);
         let (prev, cur, next) = (&ring[(y - 1) % 3], &ring[y % 3], &ring[(y + 1) % 3]);
-        let mut i = ia;
-        while i < ib {
-            let n = (ib - i).min(8);
-            let mut word = [0u8; 8];
-            word[..n].copy_from_slice(&cur[i..i + n]);
-            let word = u64::from_le_bytes(word);
-            // High bit of every nonzero byte: most of a row is not a corner.
-            const LOW7: u64 = 0x7F7F_7F7F_7F7F_7F7F;
-            let mut nonzero = ((word & LOW7).wrapping_add(LOW7) | word) & !LOW7;
-            while nonzero != 0 {
-                let j = i + (nonzero.trailing_zeros() / 8) as usize;
-                nonzero &= nonzero - 1;
+        nms_row(prev, cur, next, ia, ib, sx0 - 1, y as u32, out);
+    }
+}
+
+/// Non-maximum suppression of one score row: keeps `cur[i]` when it is strictly above the
+/// neighbours before it in raster order and not below those after it (so a plateau of equal
+/// scores keeps exactly its first pixel). Pushes corners at x = i + x_offset.
+#[inline(always)]
+#[allow(clippy::too_many_arguments)]
+fn nms_row_generic(
+    prev: &[u8],
+    cur: &[u8],
+    next: &[u8],
+    ia: usize,
+    ib: usize,
+    x_offset: usize,
+    y: u32,
+    out: &mut Vec<Corner>,
+) {
+    const W: usize = 32;
+    let mut i = ia;
+    while i < ib {
+        let n = (ib - i).min(W);
+        if n < W {
+            for j in i..ib {
                 let s = cur[j];
-                // Strictly above the neighbours before it in raster order and not below those
-                // after it, so that a plateau of equal scores keeps exactly its first pixel.
-                let keep = s > cur[j - 1]
+                let keep = s != 0
+                    && s > cur[j - 1]
                     && s >= cur[j + 1]
                     && s > prev[j - 1]
                     && s > prev[j]
@@ -256,16 +274,55 @@ pub fn detect(image: GrayView<'_>, rect: Rect, threshold: u8, out: &mut Vec<Corn
                     && s >= next[j + 1];
                 if keep {
                     out.push(Corner {
-                        x: (j + sx0 - 1) as u32,
-                        y: y as u32,
-                        score: s,
+                        x: (j + x_offset) as u32,
+                        y,
+                        score: cur[j],
                     });
                 }
             }
-            i += n;
+            break;
         }
+        // Lanes i..i+32 with their neighbours i-1..=i+32 (ia >= 1 and ib < len), as fixed-size
+        // arrays so that the lane loop vectorises.
+        let window = |r: &'_ [u8]| -> [u8; W + 2] {
+            <[u8; W + 2]>::try_from(&r[i - 1..i + W + 1]).unwrap_or([0; W + 2])
+        };
+        let c = window(cur);
+        if c[1..W + 1].iter().fold(0u8, |a, &v| a | v) == 0 {
+            i += W;
+            continue;
+        }
+        let (p, q) = (window(prev), window(next));
+        let mut keep = [0u8; W];
+        for l in 0..W {
+            let s = c[l + 1];
+            let before = c[l].max(p[l]).max(p[l + 1]).max(p[l + 2]);
+            let after = c[l + 2].max(q[l]).max(q[l + 1]).max(q[l + 2]);
+            // s > before  <=>  s -sat before != 0;  s >= after  <=>  after -sat s == 0.
+            let gt = s.saturating_sub(before);
+            let ge = after.saturating_sub(s);
+            keep[l] = if gt != 0 && ge == 0 { 0xFF } else { 0 };
+        }
+        let any = keep.iter().fold(0u8, |a, &v| a | v);
+        if any != 0 {
+            for (l, &k) in keep.iter().enumerate() {
+                if k != 0 {
+                    out.push(Corner {
+                        x: (i + l + x_offset) as u32,
+                        y,
+                        score: cur[i + l],
+                    });
+                }
+            }
+        }
+        i += W;
     }
 }
+
+dispatch!(
+    #[allow(clippy::too_many_arguments)]
+    fn nms_row(prev: &[u8], cur: &[u8], next: &[u8], ia: usize, ib: usize, x_offset: usize, y: u32, out: &mut Vec<Corner>) => nms_row_generic
+);
 
 #[cfg(test)]
 mod tests {

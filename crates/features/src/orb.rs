@@ -35,6 +35,11 @@ pub const DEFAULT_FAST_THRESHOLD: u8 = 20;
 pub const DEFAULT_MIN_FAST_THRESHOLD: u8 = 7;
 /// ORB-SLAM's detection cell size in pixels (`W = 30` in ORBextractor.cc).
 pub const DEFAULT_CELL_SIZE: usize = 30;
+/// No selection quota by default: on KITTI 07 and ICL-NUIM consecutive frames a 30 px (90 px)
+/// quota lowered the fraction of epipolar-consistent ratio-test matches from 98.4 % to 96.4 %
+/// (97.0 %) and from 97.3 % to 95.3 % (95.4 %) (`scripts/features_vs_opencv.py --ours
+/// '--spread-cell 30'`); the fallback FAST threshold per cell still gives weak cells candidates.
+pub const DEFAULT_SPREAD_CELL_SIZE: usize = 0;
 /// Candidates kept per level, by FAST score, before the Harris ranking, as a multiple of the
 /// level's feature budget. OpenCV's ORB keeps 2x ("FAST does not give amazing corners").
 const HARRIS_CANDIDATE_FACTOR: usize = 2;
@@ -69,6 +74,9 @@ pub struct OrbConfig {
     pub parallel_levels: bool,
     /// Describe before or after the Harris filter.
     pub describe_order: DescribeOrder,
+    /// Side of the cells of the per-cell quota in the Harris selection, in level pixels
+    /// (0 = no quota: the best N by Harris score wherever they are).
+    pub spread_cell_size: usize,
 }
 
 impl Default for OrbConfig {
@@ -82,6 +90,7 @@ impl Default for OrbConfig {
             cell_size: DEFAULT_CELL_SIZE,
             parallel_levels: false,
             describe_order: DescribeOrder::BeforeFilter,
+            spread_cell_size: DEFAULT_SPREAD_CELL_SIZE,
         }
     }
 }
@@ -442,13 +451,21 @@ fn process_level(
             }
         }
     }
+    // Cells of the selection quota (one cell = no quota).
+    let (spread, n_spread) = if config.spread_cell_size > 0 {
+        let g = CellGrid::new(area, config.spread_cell_size);
+        let n = g.cols * g.rows;
+        (Some(g), n)
+    } else {
+        (None, 1)
+    };
     let candidates: Vec<Candidate> = corners
         .iter()
         .map(|c| Candidate {
             x: c.x,
             y: c.y,
             fast_score: c.score,
-            cell: grid.cell_of(c.x, c.y),
+            cell: spread.as_ref().map_or(0, |g| g.cell_of(c.x, c.y)),
             harris: 0.0,
             angle: 0.0,
             descriptor: [0; 32],
@@ -457,7 +474,7 @@ fn process_level(
     let mut candidates = select_spread(
         &candidates,
         HARRIS_CANDIDATE_FACTOR * budget,
-        n_cells,
+        n_spread,
         |c| c.fast_score as f32,
     );
 
@@ -475,10 +492,10 @@ fn process_level(
     let kept = match config.describe_order {
         DescribeOrder::BeforeFilter => {
             describe_all(&mut candidates, blurred);
-            select_spread(&candidates, budget, n_cells, |c| c.harris)
+            select_spread(&candidates, budget, n_spread, |c| c.harris)
         }
         DescribeOrder::AfterFilter => {
-            let mut kept = select_spread(&candidates, budget, n_cells, |c| c.harris);
+            let mut kept = select_spread(&candidates, budget, n_spread, |c| c.harris);
             describe_all(&mut kept, blurred);
             kept
         }

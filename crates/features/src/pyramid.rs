@@ -41,13 +41,92 @@ fn axis_taps(src: usize, dst: usize) -> Vec<(usize, u32)> {
         .collect()
 }
 
-/// Horizontal pass of one source row into `out` (value * 2^WEIGHT_BITS).
-fn resample_row(src: &[u8], taps: &[(usize, u32)], out: &mut [u16]) {
+/// Horizontal pass of one source row into `out` (value * 2^WEIGHT_BITS), one pixel at a time.
+fn resample_row_scalar(src: &[u8], taps: &[(usize, u32)], out: &mut [u16]) {
     for (o, &(s, w1)) in out.iter_mut().zip(taps) {
         // `axis_taps` keeps s + 1 < src.len() whenever src.len() >= 2.
         let a = src[s] as u32;
         let b = src.get(s + 1).copied().unwrap_or(src[s]) as u32;
         *o = (a * (WEIGHT_ONE - w1) + b * w1) as u16;
+    }
+}
+
+/// The horizontal taps of one level, grouped by 8 outputs whose 16 source bytes start at one
+/// offset: a byte shuffle then gathers both taps of all 8 (SSSE3 `pshufb`). A scalar gather
+/// cost ~3 cycles per output and made the pyramid the largest stage of extraction.
+struct HorizontalPlan {
+    taps: Vec<(usize, u32)>,
+    /// Per full group: source offset, shuffle for the left taps, for the right taps.
+    groups: Vec<(usize, [u8; 16], [u8; 16])>,
+    /// Right-tap weights per output, 8 per group.
+    weights: Vec<[u16; 8]>,
+}
+
+impl HorizontalPlan {
+    fn new(src_width: usize, dst_width: usize) -> Self {
+        let taps = axis_taps(src_width, dst_width);
+        let mut groups = Vec::new();
+        let mut weights = Vec::new();
+        for chunk in taps.chunks_exact(8) {
+            let base = chunk[0].0;
+            let last = chunk[7].0 + 1;
+            // The 16-byte load must stay inside the row and cover both taps of all 8.
+            if last - base >= 16 || base + 16 > src_width {
+                break;
+            }
+            let mut left = [0x80u8; 16];
+            let mut right = [0x80u8; 16];
+            let mut w = [0u16; 8];
+            for (i, &(s, w1)) in chunk.iter().enumerate() {
+                left[2 * i] = (s - base) as u8;
+                right[2 * i] = (s + 1 - base) as u8;
+                w[i] = w1 as u16;
+            }
+            groups.push((base, left, right));
+            weights.push(w);
+        }
+        Self {
+            taps,
+            groups,
+            weights,
+        }
+    }
+
+    fn run(&self, src: &[u8], out: &mut [u16]) {
+        let done = 8 * self.groups.len();
+        #[cfg(target_arch = "x86_64")]
+        {
+            if std::arch::is_x86_feature_detected!("ssse3") {
+                // SAFETY: SSSE3 was detected; every group's 16-byte load lies in `src` and every
+                // store in `out` (both checked when the plan was built for these widths).
+                unsafe { self.run_ssse3(src, &mut out[..done]) };
+                resample_row_scalar(src, &self.taps[done..], &mut out[done..]);
+                return;
+            }
+        }
+        resample_row_scalar(src, &self.taps, out);
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "ssse3")]
+    unsafe fn run_ssse3(&self, src: &[u8], out: &mut [u16]) {
+        use std::arch::x86_64::*;
+        assert!(out.len() >= 8 * self.groups.len());
+        let one = _mm_set1_epi16(WEIGHT_ONE as i16);
+        for (g, ((base, left, right), w)) in self.groups.iter().zip(&self.weights).enumerate() {
+            assert!(base + 16 <= src.len());
+            // SAFETY: the asserts above keep the 16-byte load and store in bounds.
+            unsafe {
+                let v = _mm_loadu_si128(src.as_ptr().add(*base) as *const __m128i);
+                // Shuffles put each tap byte in the low half of a 16-bit lane (0x80 zeroes).
+                let a = _mm_shuffle_epi8(v, _mm_loadu_si128(left.as_ptr() as *const __m128i));
+                let b = _mm_shuffle_epi8(v, _mm_loadu_si128(right.as_ptr() as *const __m128i));
+                let w1 = _mm_loadu_si128(w.as_ptr() as *const __m128i);
+                let w0 = _mm_sub_epi16(one, w1);
+                let r = _mm_add_epi16(_mm_mullo_epi16(a, w0), _mm_mullo_epi16(b, w1));
+                _mm_storeu_si128(out.as_mut_ptr().add(8 * g) as *mut __m128i, r);
+            }
+        }
     }
 }
 
@@ -65,7 +144,7 @@ dispatch!(fn blend_rows(top: &[u16], bottom: &[u16], w1: u32, out: &mut [u8]) =>
 /// Shrinks `src` into `dst` (whose size is already set) by bilinear interpolation.
 pub fn resize_bilinear(src: GrayView<'_>, dst: &mut GrayImage) {
     let (dw, dh) = (dst.width, dst.height);
-    let xtaps = axis_taps(src.width(), dw);
+    let plan = HorizontalPlan::new(src.width(), dw);
     let ytaps = axis_taps(src.height(), dh);
     // Two resampled source rows, tagged with the source row they hold.
     let mut rows = [vec![0u16; dw], vec![0u16; dw]];
@@ -83,7 +162,7 @@ pub fn resize_bilinear(src: GrayView<'_>, dst: &mut GrayImage) {
                     continue;
                 }
             }
-            resample_row(src.row(want), &xtaps, &mut rows[slot]);
+            plan.run(src.row(want), &mut rows[slot]);
             held[slot] = want;
         }
         blend_rows(
@@ -137,6 +216,25 @@ mod tests {
             let expected = 2.0 * ((d as f64 + 0.5) * 1.2 - 0.5);
             let got = dst.as_slice()[3 * 100 + d] as f64;
             assert!((got - expected).abs() <= 0.6, "d={d}: {got} vs {expected}");
+        }
+    }
+
+    #[test]
+    fn shuffled_rows_equal_scalar_rows() {
+        for (sw, dw) in [
+            (1226usize, 1022usize),
+            (640, 533),
+            (100, 83),
+            (37, 31),
+            (20, 17),
+        ] {
+            let src: Vec<u8> = (0..sw).map(|x| (x * 37 % 251) as u8).collect();
+            let plan = HorizontalPlan::new(sw, dw);
+            let mut fast = vec![0u16; dw];
+            plan.run(&src, &mut fast);
+            let mut slow = vec![0u16; dw];
+            resample_row_scalar(&src, &plan.taps, &mut slow);
+            assert_eq!(fast, slow, "{sw} -> {dw}");
         }
     }
 
