@@ -40,4 +40,6 @@ pub use error::BaError;
 pub use linear::{DENSE_MAX_DIMENSION, LinearSolver};
 pub use problem::{BalProblem, Observation, ObservationError, PoseProblem, Problem};
 pub use robust::{CHI2_2DOF_95, HUBER_DELTA_MONOCULAR, RobustKernel};
-pub use solver::{LOCAL_BA_ITERATIONS, SolverOptions, Summary, Termination, Timings, solve};
+pub use solver::{
+    LOCAL_BA_ITERATIONS, SolverOptions, Summary, Termination, Timings, solve, solve_abortable,
+};

@@ -2,6 +2,7 @@
 //! trust-region minimiser (LEVENBERG_MARQUARDT, SPARSE_SCHUR, Jacobi scaling) step for step, so
 //! that its iterations and stopping rules can be compared with Ceres's.
 
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
 use faer::Par;
@@ -130,6 +131,8 @@ pub enum Termination {
     TooManyInvalidSteps,
     /// Everything is fixed: nothing to optimise.
     NoVariables,
+    /// The abort flag of [`solve_abortable`] was set (local mapping: a newer keyframe waits).
+    Aborted,
 }
 
 impl Termination {
@@ -671,9 +674,11 @@ fn compute_step<const D: usize>(
     }
     if parallel {
         type Partial<const D: usize> = Option<(Vec<SMatrix<f64, D, D>>, Vec<f64>)>;
+        // Each task owns a copy of the reduced system, so make few tasks: four per thread.
+        let grain = (n_points / (4 * rayon::current_num_threads())).max(PARALLEL_GRAIN / 4);
         let reduced: Partial<D> = (0..n_points)
             .into_par_iter()
-            .with_min_len(PARALLEL_GRAIN / 4)
+            .with_min_len(grain)
             .fold(
                 || {
                     (
@@ -832,6 +837,25 @@ pub fn solve<C: CameraBlock<D>, const D: usize>(
     problem: &mut Problem<C, D>,
     options: &SolverOptions,
 ) -> Result<Summary, BaError> {
+    solve_inner(problem, options, None)
+}
+
+/// [`solve`] that checks `abort` before every iteration and stops with
+/// [`Termination::Aborted`] once it is set, keeping the best estimate so far (ORB-SLAM's
+/// `mbAbortBA` / g2o's force-stop flag).
+pub fn solve_abortable<C: CameraBlock<D>, const D: usize>(
+    problem: &mut Problem<C, D>,
+    options: &SolverOptions,
+    abort: &AtomicBool,
+) -> Result<Summary, BaError> {
+    solve_inner(problem, options, Some(abort))
+}
+
+fn solve_inner<C: CameraBlock<D>, const D: usize>(
+    problem: &mut Problem<C, D>,
+    options: &SolverOptions,
+    abort: Option<&AtomicBool>,
+) -> Result<Summary, BaError> {
     options.validate()?;
     problem.validate()?;
     if options.threads > 1 {
@@ -844,15 +868,16 @@ pub fn solve<C: CameraBlock<D>, const D: usize>(
                 why: "could not start that many worker threads",
             })?;
         let par = Par::rayon(options.threads);
-        return pool.install(|| solve_with(problem, options, par));
+        return pool.install(|| solve_with(problem, options, par, abort));
     }
-    solve_with(problem, options, Par::Seq)
+    solve_with(problem, options, Par::Seq, abort)
 }
 
 fn solve_with<C: CameraBlock<D>, const D: usize>(
     problem: &mut Problem<C, D>,
     options: &SolverOptions,
     par: Par,
+    abort: Option<&AtomicBool>,
 ) -> Result<Summary, BaError> {
     let start = Instant::now();
     let mut timings = Timings::default();
@@ -929,6 +954,9 @@ fn solve_with<C: CameraBlock<D>, const D: usize>(
         loop {
             if summary.iterations >= options.max_iterations {
                 break 'outer Termination::MaxIterations;
+            }
+            if abort.is_some_and(|a| a.load(Ordering::Relaxed)) {
+                break 'outer Termination::Aborted;
             }
             summary.iterations += 1;
             let model_decrease = compute_step(
@@ -1160,5 +1188,34 @@ mod tests {
                 "{model} vs {expected_model}"
             );
         }
+    }
+    /// A set abort flag stops before the first step and leaves the problem as it was; an unset
+    /// one changes nothing.
+    #[test]
+    fn abort_flag_stops_before_the_next_iteration() {
+        let config = WindowConfig {
+            local_keyframes: 4,
+            fixed_keyframes: 2,
+            points_per_keyframe: 20,
+            ..WindowConfig::default()
+        };
+        let window = local_window(&config, 5).unwrap();
+        let options = SolverOptions::local_ba();
+        let abort = AtomicBool::new(true);
+        let mut aborted = window.problem.clone();
+        let summary = solve_abortable(&mut aborted, &options, &abort).unwrap();
+        assert_eq!(summary.termination, Termination::Aborted);
+        assert_eq!(summary.iterations, 0);
+        assert_eq!(aborted.cameras(), window.problem.cameras());
+        assert_eq!(aborted.points(), window.problem.points());
+
+        abort.store(false, Ordering::Relaxed);
+        let mut free = window.problem.clone();
+        let mut plain = window.problem.clone();
+        let a = solve_abortable(&mut free, &options, &abort).unwrap();
+        let b = solve(&mut plain, &options).unwrap();
+        assert!(a.iterations > 0);
+        assert_eq!((a.iterations, a.final_cost), (b.iterations, b.final_cost));
+        assert_eq!(free.points(), plain.points());
     }
 }
