@@ -14,6 +14,22 @@ const CERES_SECONDS: f64 = 0.60;
 const CERES_FINAL_COST: f64 = 3.037865e4;
 const RUNS: usize = 15;
 
+/// CPU time of the calling thread, seconds: on this shared 2-core machine wall time swings with
+/// other engineers' builds, the thread's own CPU time much less.
+fn thread_cpu_seconds() -> f64 {
+    let mut t = libc::timespec {
+        tv_sec: 0,
+        tv_nsec: 0,
+    };
+    // SAFETY: clock_gettime only writes the timespec we pass.
+    let rc = unsafe { libc::clock_gettime(libc::CLOCK_THREAD_CPUTIME_ID, &mut t) };
+    if rc == 0 {
+        t.tv_sec as f64 + t.tv_nsec as f64 * 1e-9
+    } else {
+        f64::NAN
+    }
+}
+
 fn percentile(sorted: &[f64], q: f64) -> f64 {
     // Nearest rank.
     let rank = ((q * sorted.len() as f64).ceil() as usize).clamp(1, sorted.len());
@@ -53,10 +69,12 @@ fn main() {
             ..SolverOptions::default()
         };
         let mut times = Vec::new();
+        let mut cpu = Vec::new();
         let mut last = None;
         for _ in 0..RUNS {
             let mut p = problem.clone();
             let t = Instant::now();
+            let c = thread_cpu_seconds();
             let summary = match solve(&mut p, &options) {
                 Ok(s) => s,
                 Err(e) => {
@@ -65,10 +83,12 @@ fn main() {
                 }
             };
             times.push(t.elapsed().as_secs_f64());
+            cpu.push(thread_cpu_seconds() - c);
             last = Some(summary);
         }
         let Some(s) = last else { return };
         times.sort_by(f64::total_cmp);
+        cpu.sort_by(f64::total_cmp);
         let median = percentile(&times, 0.5);
         let p95 = percentile(&times, 0.95);
         println!("--- threads = {threads}, {RUNS} runs");
@@ -87,6 +107,15 @@ fn main() {
             p95 * 1e3,
             median / CERES_SECONDS
         );
+        if threads == 1 {
+            let cpu_median = percentile(&cpu, 0.5);
+            println!(
+                "thread CPU time median {:.1} ms, p95 {:.1} ms; ratio to Ceres {:.3}",
+                cpu_median * 1e3,
+                percentile(&cpu, 0.95) * 1e3,
+                cpu_median / CERES_SECONDS
+            );
+        }
         let t = s.timings;
         println!(
             "last run: setup {:.1} ms, linearise {:.1} ms, schur {:.1} ms, factorise {:.1} ms, evaluate {:.1} ms",
