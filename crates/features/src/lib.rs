@@ -6,6 +6,7 @@
 #![allow(clippy::needless_range_loop)]
 
 pub mod blur;
+pub mod bow;
 pub mod describe;
 pub mod fast;
 pub mod grid;
