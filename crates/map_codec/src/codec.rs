@@ -1007,6 +1007,14 @@ pub fn decode(bytes: &[u8]) -> Result<Submap, DecodeError> {
             obs_keypoint.push(kp);
         }
         obs_offsets.push(obs_keyframe.len() as u32);
+        for reader in [&positions, &observations, &residuals, &keypoints] {
+            if reader.overran() {
+                return Err(reader.error(DecodeErrorKind::Truncated { needed: 1 }));
+            }
+        }
+    }
+    for reader in [&positions, &observations, &residuals, &keypoints] {
+        reader.finish()?;
     }
     if obs_keyframe.len() != n_obs {
         return Err(observations.error(DecodeErrorKind::Inconsistent(
@@ -1037,7 +1045,7 @@ pub fn decode(bytes: &[u8]) -> Result<Submap, DecodeError> {
     })
 }
 
-fn section_reader(c: &Container<'_>, kind: SectionKind) -> Result<Reader, DecodeError> {
+fn section_reader<'a>(c: &Container<'a>, kind: SectionKind) -> Result<Reader<'a>, DecodeError> {
     let s = c.section(kind)?;
     Reader::new(s.bytes, kind.name(), s.offset)
 }

@@ -47,16 +47,16 @@ impl SymbolTree {
         let mut node = 1usize;
         for i in (0..6).rev() {
             let b = (v >> i) & 1 == 1;
-            w.bit(&mut self.nodes[node], b)?;
+            w.bit(&mut self.nodes[node], b);
             node = 2 * node + b as usize;
         }
         Ok(())
     }
 
-    pub(crate) fn decode(&mut self, r: &mut Reader) -> Result<u32, DecodeError> {
+    pub(crate) fn decode(&mut self, r: &mut Reader<'_>) -> Result<u32, DecodeError> {
         let mut node = 1usize;
         for _ in 0..6 {
-            let b = r.bit(&mut self.nodes[node])?;
+            let b = r.bit(&mut self.nodes[node]);
             node = 2 * node + b as usize;
         }
         Ok((node - 64) as u32)
@@ -64,10 +64,20 @@ impl SymbolTree {
 }
 
 /// Contexts for one lossless f32 coordinate stream.
-#[derive(Debug, Clone, Default)]
+#[derive(Debug, Clone)]
 pub(crate) struct FloatModel {
     trailing_zeros: SymbolTree,
     delta: UIntModel,
+}
+
+impl Default for FloatModel {
+    fn default() -> Self {
+        FloatModel {
+            trailing_zeros: SymbolTree::default(),
+            // Differences of f32 codes usually have well over 6 significant bits.
+            delta: UIntModel::wide(),
+        }
+    }
 }
 
 impl FloatModel {
@@ -83,7 +93,7 @@ impl FloatModel {
         Ok(())
     }
 
-    pub(crate) fn decode(&mut self, r: &mut Reader, pred: f32) -> Result<f32, DecodeError> {
+    pub(crate) fn decode(&mut self, r: &mut Reader<'_>, pred: f32) -> Result<f32, DecodeError> {
         let s = self.trailing_zeros.decode(r)?;
         if s > 32 {
             return Err(r.error(DecodeErrorKind::OutOfRange {
@@ -121,7 +131,7 @@ impl QuantModel {
         self.delta.encode(w, zigzag(q - pred))
     }
 
-    pub(crate) fn decode(&mut self, r: &mut Reader, pred: i64) -> Result<i64, DecodeError> {
+    pub(crate) fn decode(&mut self, r: &mut Reader<'_>, pred: i64) -> Result<i64, DecodeError> {
         let q = pred + unzigzag(self.delta.decode(r, 34, "quantised difference")?);
         if q.abs() >= QUANT_LIMIT {
             return Err(r.error(DecodeErrorKind::OutOfRange {

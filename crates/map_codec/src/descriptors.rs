@@ -122,8 +122,10 @@ pub(crate) fn parent_from_symbol(j: u32, n: u32, symbol: u64) -> Option<u32> {
 /// among `max_gap + ones` positions (mean ≈ max_gap / (ones + 1), Rice k ≈ log2(mean · ln 2)).
 #[inline(always)]
 fn rice_k(max_gap: u32, ones: u32) -> u32 {
-    let t = (max_gap * 11) / (16 * (ones + 1));
-    if t == 0 { 0 } else { 31 - t.leading_zeros() }
+    // floor(log2(11·max_gap)) − floor(log2(16·(ones + 1))), without a division.
+    let a = 31 - (11 * max_gap).max(1).leading_zeros();
+    let b = 31 - (16 * (ones + 1)).leading_zeros();
+    a.saturating_sub(b).min(RICE_K_MAX as u32 - 1)
 }
 
 const RICE_K_MAX: usize = 8;
@@ -208,12 +210,12 @@ fn encode_positions(
         let q_max = max_gap >> k;
         let ctx = &mut prefix[k as usize];
         for c in 0..q {
-            w.bit(&mut ctx[(c as usize).min(PREFIX_CONTEXTS - 1)], true)?;
+            w.bit(&mut ctx[(c as usize).min(PREFIX_CONTEXTS - 1)], true);
         }
         if q < q_max {
-            w.bit(&mut ctx[(q as usize).min(PREFIX_CONTEXTS - 1)], false)?;
+            w.bit(&mut ctx[(q as usize).min(PREFIX_CONTEXTS - 1)], false);
         }
-        w.bypass((gap & ((1 << k) - 1)) as u64, k)?;
+        w.bypass((gap & ((1 << k) - 1)) as u64, k);
         next = pos + 1;
         ones -= 1;
     }
@@ -222,7 +224,7 @@ fn encode_positions(
 
 /// Inverse of [`encode_positions`]: `count ≤ space` positions into `out[..count]`.
 fn decode_positions(
-    r: &mut Reader,
+    r: &mut Reader<'_>,
     count: u32,
     space: u32,
     prefix: &mut Prefix,
@@ -245,10 +247,10 @@ fn decode_positions(
         let q_max = max_gap >> k;
         let ctx = &mut prefix[k as usize];
         let mut q = 0u32;
-        while q < q_max && r.bit(&mut ctx[(q as usize).min(PREFIX_CONTEXTS - 1)])? {
+        while q < q_max && r.bit(&mut ctx[(q as usize).min(PREFIX_CONTEXTS - 1)]) {
             q += 1;
         }
-        let gap = (q << k) | r.bypass(k)? as u32;
+        let gap = (q << k) | r.bypass(k) as u32;
         if gap > max_gap {
             return Err(r.error(DecodeErrorKind::OutOfRange {
                 field: "residual run length",
@@ -320,7 +322,7 @@ impl ResidualModels {
 
     pub(crate) fn decode(
         &mut self,
-        r: &mut Reader,
+        r: &mut Reader<'_>,
         parent_is_root: bool,
         history: &mut [u64; 4],
     ) -> Result<Descriptor, DecodeError> {

@@ -1,162 +1,80 @@
-//! Adaptive binary range coding on top of `constriction`'s range coder.
+//! Adaptive binary range coding.
 //!
 //! Every symbol is a binary decision with an adaptive probability (a "context", as in CABAC) or
-//! a block of equiprobable ("bypass") bits. Integers are binarised as (number of significant
-//! bits, coded through a binary tree of contexts) + (the bit below the leading one, adaptive) +
-//! (the rest, bypass). Descriptor residuals are binarised as Rice-coded run lengths between the
-//! set bits (see `descriptors.rs`), so a residual with `d` set bits costs about `2.5 d` coder
-//! operations instead of 256: measured with constriction on this machine, one binary decision
-//! costs ≈ 6–7 ns to decode, so coding all 256 residual bits one by one would cap decoding at
-//! ≈ 40 MB/s of raw submap, below the 100 MB/s target.
-
-use std::num::NonZeroU32;
-
-use constriction::backends::Cursor;
-use constriction::stream::model::{DecoderModel, EncoderModel, EntropyModel};
-use constriction::stream::queue::{DefaultRangeDecoder, DefaultRangeEncoder};
-use constriction::stream::{Decode, Encode};
+//! an equiprobable ("bypass") bit. Integers are binarised as (number of significant bits,
+//! through a binary tree of contexts) + (the bit below the leading one, adaptive) + (the rest,
+//! bypass). Descriptor residuals are binarised as Rice-coded run lengths between set bits (see
+//! `descriptors.rs`), so a residual with `d` set bits costs about `2.5 d` decisions instead of
+//! 256.
+//!
+//! The coder itself is a carry-less-cache binary range coder in the style of LZMA's (32-bit
+//! range, byte output, multiply-and-compare per decision). Hand-written because it is the hot
+//! loop and `constriction`'s generic range coder (tried first) spent most of the decode time
+//! in `decode_symbol`: measured on the default synthetic submap, decoding took 79 M
+//! instructions (≈ 6400 per observation, a 64-bit division per decision) and ran at
+//! ≈ 45–70 MB/s of raw submap, below the 100 MB/s target; see the benchmark for the figures
+//! with this coder. It also detects reads past the end of a section, which a truncated or
+//! forged section produces.
 
 use crate::error::{DecodeError, DecodeErrorKind, EncodeError};
 
 /// Probability precision of the binary models (bits).
-pub(crate) const PRECISION: usize = 16;
+const PRECISION: u32 = 16;
 const ONE: u32 = 1 << PRECISION;
-/// Probability floor (of 2^16): a mispredicted decision costs at most log2(2^16 / 32) = 11 bits,
-/// a near-certain one at least 0.0007 bits.
-const P_MIN: u32 = 32;
-/// Adaptation speed: the first decisions of a context move its probability fast (shift 1, 2, …),
-/// then settle at a window of about 2^5 = 32 decisions. Chosen by measuring residual and
-/// keypoint bytes on synthetic submaps with shifts 4, 5 and 6 (5 was smallest).
-const ADAPT_SHIFTS: [u32; 5] = [1, 2, 3, 4, 5];
+/// Adaptation speed: a window of about 2^5 = 32 decisions (LZMA's choice). The probability
+/// stays ≥ 31/2^16, so a mispredicted decision costs at most 11 bits.
+const ADAPT_SHIFT: u32 = 5;
+/// The range is renormalised (one byte shifted out) whenever it drops below 2^24.
+const TOP: u32 = 1 << 24;
+/// Bypass bits coded per step: the range stays ≥ 2^(24 − 8) before renormalising.
+const BYPASS_CHUNK: u32 = 8;
 
 /// An adaptive probability of a binary decision.
 #[derive(Debug, Clone, Copy)]
 pub(crate) struct Bin {
     /// Probability that the decision is 0, in 1/2^16.
     p0: u32,
-    seen: u8,
 }
 
 impl Default for Bin {
     fn default() -> Self {
-        Bin {
-            p0: ONE / 2,
-            seen: 0,
-        }
+        Bin { p0: ONE / 2 }
     }
 }
 
 impl Bin {
+    /// Moves the probability 1/32 of the way towards the observed decision. With a shift of
+    /// 5, `p0` stays within [31, 2^16 − 31] without clamping, so both decisions stay codable.
     #[inline(always)]
     fn update(&mut self, bit: bool) {
-        let shift = ADAPT_SHIFTS[self.seen as usize];
         if bit {
-            self.p0 -= self.p0 >> shift;
+            self.p0 -= self.p0 >> ADAPT_SHIFT;
         } else {
-            self.p0 += (ONE - self.p0) >> shift;
+            self.p0 += (ONE - self.p0) >> ADAPT_SHIFT;
         }
-        self.p0 = self.p0.clamp(P_MIN, ONE - P_MIN);
-        if (self.seen as usize) < ADAPT_SHIFTS.len() - 1 {
-            self.seen += 1;
-        }
-    }
-}
-
-#[derive(Clone, Copy)]
-struct BinaryModel {
-    p0: u32,
-}
-
-impl EntropyModel<PRECISION> for BinaryModel {
-    type Symbol = bool;
-    type Probability = u32;
-}
-
-#[inline(always)]
-fn nonzero(p: u32) -> NonZeroU32 {
-    NonZeroU32::new(p).unwrap_or(NonZeroU32::MIN)
-}
-
-impl EncoderModel<PRECISION> for BinaryModel {
-    #[inline(always)]
-    fn left_cumulative_and_probability(
-        &self,
-        symbol: impl std::borrow::Borrow<bool>,
-    ) -> Option<(u32, NonZeroU32)> {
-        if *symbol.borrow() {
-            Some((self.p0, NonZeroU32::new(ONE - self.p0)?))
-        } else {
-            Some((0, NonZeroU32::new(self.p0)?))
-        }
-    }
-}
-
-impl DecoderModel<PRECISION> for BinaryModel {
-    #[inline(always)]
-    fn quantile_function(&self, quantile: u32) -> (bool, u32, NonZeroU32) {
-        if quantile < self.p0 {
-            (false, 0, nonzero(self.p0))
-        } else {
-            (true, self.p0, nonzero(ONE - self.p0))
-        }
-    }
-}
-
-/// `bits` equiprobable bits (1 ≤ bits ≤ PRECISION) as one symbol.
-#[derive(Clone, Copy)]
-struct BypassModel {
-    bits: u32,
-}
-
-impl EntropyModel<PRECISION> for BypassModel {
-    type Symbol = u32;
-    type Probability = u32;
-}
-
-impl EncoderModel<PRECISION> for BypassModel {
-    #[inline(always)]
-    fn left_cumulative_and_probability(
-        &self,
-        symbol: impl std::borrow::Borrow<u32>,
-    ) -> Option<(u32, NonZeroU32)> {
-        let v = *symbol.borrow();
-        if v >> self.bits != 0 {
-            return None;
-        }
-        let shift = PRECISION as u32 - self.bits;
-        Some((v << shift, NonZeroU32::new(1 << shift)?))
-    }
-}
-
-impl DecoderModel<PRECISION> for BypassModel {
-    #[inline(always)]
-    fn quantile_function(&self, quantile: u32) -> (u32, u32, NonZeroU32) {
-        let shift = PRECISION as u32 - self.bits;
-        let v = quantile >> shift;
-        (v, v << shift, nonzero(1 << shift))
     }
 }
 
 /// Range encoder of one section.
 pub(crate) struct Writer {
-    enc: DefaultRangeEncoder,
-    section: &'static str,
+    low: u64,
+    range: u32,
+    cache: u8,
+    cache_size: u64,
+    out: Vec<u8>,
     /// Information content of everything coded so far (bits), when metering is on.
     cost_bits: Option<f64>,
 }
 
 impl Writer {
-    pub(crate) fn new(section: &'static str, metered: bool) -> Self {
+    pub(crate) fn new(_section: &'static str, metered: bool) -> Self {
         Writer {
-            enc: DefaultRangeEncoder::new(),
-            section,
+            low: 0,
+            range: u32::MAX,
+            cache: 0,
+            cache_size: 1,
+            out: Vec::new(),
             cost_bits: metered.then_some(0.0),
-        }
-    }
-
-    fn fail(&self) -> EncodeError {
-        EncodeError::EntropyCoder {
-            section: self.section,
         }
     }
 
@@ -166,130 +84,192 @@ impl Writer {
     }
 
     #[inline(always)]
-    pub(crate) fn bit(&mut self, ctx: &mut Bin, bit: bool) -> Result<(), EncodeError> {
-        let model = BinaryModel { p0: ctx.p0 };
+    fn shift_low(&mut self) {
+        if (self.low as u32) < 0xFF00_0000 || (self.low >> 32) != 0 {
+            let carry = (self.low >> 32) as u8;
+            let mut byte = self.cache;
+            loop {
+                self.out.push(byte.wrapping_add(carry));
+                byte = 0xFF;
+                self.cache_size -= 1;
+                if self.cache_size == 0 {
+                    break;
+                }
+            }
+            self.cache = (self.low >> 24) as u8;
+        }
+        self.cache_size += 1;
+        self.low = (self.low & 0x00FF_FFFF) << 8;
+    }
+
+    #[inline(always)]
+    fn normalise(&mut self) {
+        while self.range < TOP {
+            self.range <<= 8;
+            self.shift_low();
+        }
+    }
+
+    #[inline(always)]
+    pub(crate) fn bit(&mut self, ctx: &mut Bin, bit: bool) {
         if let Some(cost) = &mut self.cost_bits {
             let p = if bit { ONE - ctx.p0 } else { ctx.p0 };
             *cost += PRECISION as f64 - (p as f64).log2();
         }
-        self.enc
-            .encode_symbol(bit, model)
-            .map_err(|_| self.fail())?;
+        let bound = (self.range >> PRECISION) * ctx.p0;
+        if bit {
+            self.low += bound as u64;
+            self.range -= bound;
+        } else {
+            self.range = bound;
+        }
         ctx.update(bit);
-        Ok(())
+        self.normalise();
     }
 
-    /// The low `bits` bits of `value`, equiprobable.
+    /// The low `bits` bits of `value`, equiprobable, in chunks of up to 8 bits (one
+    /// multiplication per chunk instead of a branch per bit).
     #[inline(always)]
-    pub(crate) fn bypass(&mut self, value: u64, bits: u32) -> Result<(), EncodeError> {
+    pub(crate) fn bypass(&mut self, value: u64, bits: u32) {
         let mut left = bits;
         while left > 0 {
-            let chunk = left.min(PRECISION as u32);
+            let chunk = left.min(BYPASS_CHUNK);
             left -= chunk;
             let v = ((value >> left) & ((1u64 << chunk) - 1)) as u32;
-            self.enc
-                .encode_symbol(v, BypassModel { bits: chunk })
-                .map_err(|_| self.fail())?;
+            self.range >>= chunk;
+            self.low += (v as u64) * (self.range as u64);
+            self.normalise();
         }
         if let Some(cost) = &mut self.cost_bits {
             *cost += bits as f64;
         }
-        Ok(())
     }
 
-    /// The section bytes (32-bit little-endian words).
-    pub(crate) fn finish(self) -> Result<Vec<u8>, EncodeError> {
-        let section = self.section;
-        let words = self
-            .enc
-            .into_compressed()
-            .map_err(|_| EncodeError::EntropyCoder { section })?;
-        let mut out = Vec::with_capacity(words.len() * 4);
-        for w in words {
-            out.extend_from_slice(&w.to_le_bytes());
+    /// The section bytes.
+    pub(crate) fn finish(mut self) -> Result<Vec<u8>, EncodeError> {
+        for _ in 0..5 {
+            self.shift_low();
         }
-        Ok(out)
+        Ok(self.out)
     }
 }
 
 /// Range decoder of one section.
-pub(crate) struct Reader {
-    dec: DefaultRangeDecoder<Cursor<u32, Vec<u32>>>,
+pub(crate) struct Reader<'a> {
+    data: &'a [u8],
+    pos: usize,
+    code: u32,
+    range: u32,
     section: &'static str,
     offset: usize,
 }
 
-impl Reader {
+impl<'a> Reader<'a> {
     /// `offset` is the section's position in the whole input (for error messages).
     pub(crate) fn new(
-        bytes: &[u8],
+        data: &'a [u8],
         section: &'static str,
         offset: usize,
     ) -> Result<Self, DecodeError> {
-        if !bytes.len().is_multiple_of(4) {
-            return Err(DecodeError {
-                section,
-                offset,
-                kind: DecodeErrorKind::BadSectionTable(
-                    "entropy-coded section length is not a multiple of 4",
-                ),
-            });
-        }
-        let words: Vec<u32> = bytes
-            .chunks_exact(4)
-            .map(|c| u32::from_le_bytes([c[0], c[1], c[2], c[3]]))
-            .collect();
-        let dec = match DefaultRangeDecoder::from_compressed(words) {
-            Ok(d) => d,
-            Err(never) => match never {},
-        };
-        Ok(Reader {
-            dec,
+        let mut r = Reader {
+            data,
+            pos: 0,
+            code: 0,
+            range: u32::MAX,
             section,
             offset,
-        })
+        };
+        if data.len() < 5 || data[0] != 0 {
+            return Err(r.error(DecodeErrorKind::InvalidEntropyData));
+        }
+        for _ in 0..5 {
+            r.code = (r.code << 8) | r.next_byte() as u32;
+        }
+        Ok(r)
     }
 
     pub(crate) fn error(&self, kind: DecodeErrorKind) -> DecodeError {
         DecodeError {
             section: self.section,
-            offset: self.offset,
+            offset: self.offset + self.pos.min(self.data.len()),
             kind,
         }
     }
 
+    /// Past the end, reads zeros and counts them (see [`Reader::finish`]).
     #[inline(always)]
-    pub(crate) fn bit(&mut self, ctx: &mut Bin) -> Result<bool, DecodeError> {
-        let bit = self
-            .dec
-            .decode_symbol(BinaryModel { p0: ctx.p0 })
-            .map_err(|_| self.error(DecodeErrorKind::InvalidEntropyData))?;
-        ctx.update(bit);
-        Ok(bit)
+    fn next_byte(&mut self) -> u8 {
+        let b = self.data.get(self.pos).copied().unwrap_or(0);
+        self.pos += 1;
+        b
     }
 
     #[inline(always)]
-    pub(crate) fn bypass(&mut self, bits: u32) -> Result<u64, DecodeError> {
-        let mut left = bits;
-        let mut value = 0u64;
-        while left > 0 {
-            let chunk = left.min(PRECISION as u32);
-            left -= chunk;
-            let v = self
-                .dec
-                .decode_symbol(BypassModel { bits: chunk })
-                .map_err(|_| self.error(DecodeErrorKind::InvalidEntropyData))?;
-            value = (value << chunk) | v as u64;
+    fn normalise(&mut self) {
+        while self.range < TOP {
+            self.range <<= 8;
+            self.code = (self.code << 8) | self.next_byte() as u32;
         }
-        Ok(value)
+    }
+
+    #[inline(always)]
+    pub(crate) fn bit(&mut self, ctx: &mut Bin) -> bool {
+        let bound = (self.range >> PRECISION) * ctx.p0;
+        let bit = self.code >= bound;
+        if bit {
+            self.code -= bound;
+            self.range -= bound;
+        } else {
+            self.range = bound;
+        }
+        ctx.update(bit);
+        self.normalise();
+        bit
+    }
+
+    #[inline(always)]
+    pub(crate) fn bypass(&mut self, bits: u32) -> u64 {
+        let mut value = 0u64;
+        let mut left = bits;
+        while left > 0 {
+            let chunk = left.min(BYPASS_CHUNK);
+            left -= chunk;
+            self.range >>= chunk;
+            // Garbage can put the code above the range; clamp so the state stays consistent.
+            let v = (self.code / self.range).min((1 << chunk) - 1);
+            self.code -= v * self.range;
+            value = (value << chunk) | v as u64;
+            self.normalise();
+        }
+        value
+    }
+
+    /// Checks that the section was consumed exactly: a valid stream is read to its last byte,
+    /// never past it, and leaves the code inside the range.
+    pub(crate) fn finish(&self) -> Result<(), DecodeError> {
+        if self.pos != self.data.len() || self.code >= self.range {
+            return Err(self.error(DecodeErrorKind::InvalidEntropyData));
+        }
+        Ok(())
+    }
+
+    /// True once the decoder has read past the end of its section (garbage input).
+    #[inline(always)]
+    pub(crate) fn overran(&self) -> bool {
+        self.pos > self.data.len()
     }
 }
 
-/// Adaptive model of an unsigned integer below 2^63: the number of significant bits `nb` is
-/// coded through a 6-level binary tree of contexts, the bit under the leading one with a
-/// context per `nb`, the remaining `nb - 2` bits bypass.
+/// Adaptive model of an unsigned integer below 2^63. Binarisation: the number of significant
+/// bits `nb`, then the bit under the leading one (a context per `nb`), then the remaining
+/// `nb − 2` bits bypass. `nb` goes through a binary tree of contexts: for small values (the
+/// default) a 3-level tree over 0..=6 with an escape to a 6-level tree, so typical counts and
+/// small differences cost 3 tree decisions; [`UIntModel::wide`] uses the 6-level tree directly
+/// (for values that usually have ≥ 7 bits).
 #[derive(Debug, Clone)]
 pub(crate) struct UIntModel {
+    wide: bool,
+    small: [Bin; 8],
     tree: [Bin; 64],
     second: [Bin; 64],
 }
@@ -297,30 +277,64 @@ pub(crate) struct UIntModel {
 impl Default for UIntModel {
     fn default() -> Self {
         UIntModel {
+            wide: false,
+            small: [Bin::default(); 8],
             tree: [Bin::default(); 64],
             second: [Bin::default(); 64],
         }
     }
 }
 
-const UINT_TREE_DEPTH: u32 = 6;
+const SMALL_TREE_DEPTH: u32 = 3;
+/// Symbol of the small tree that escapes to the wide tree.
+const SMALL_ESCAPE: u32 = 7;
+const WIDE_TREE_DEPTH: u32 = 6;
+
+#[inline(always)]
+fn encode_tree(w: &mut Writer, nodes: &mut [Bin], depth: u32, v: u32) -> Result<(), EncodeError> {
+    let mut node = 1usize;
+    for i in (0..depth).rev() {
+        let b = (v >> i) & 1 == 1;
+        w.bit(&mut nodes[node], b);
+        node = 2 * node + b as usize;
+    }
+    Ok(())
+}
+
+#[inline(always)]
+fn decode_tree(r: &mut Reader<'_>, nodes: &mut [Bin], depth: u32) -> Result<u32, DecodeError> {
+    let mut node = 1usize;
+    for _ in 0..depth {
+        let b = r.bit(&mut nodes[node]);
+        node = 2 * node + b as usize;
+    }
+    Ok((node - (1 << depth)) as u32)
+}
 
 impl UIntModel {
+    pub(crate) fn wide() -> Self {
+        UIntModel {
+            wide: true,
+            ..UIntModel::default()
+        }
+    }
+
     #[inline]
     pub(crate) fn encode(&mut self, w: &mut Writer, value: u64) -> Result<(), EncodeError> {
-        let nb = 64 - value.leading_zeros();
         // value < 2^63 holds for every caller (zigzagged 33-bit deltas, counts, indices).
-        let nb = nb.min(63);
-        let mut node = 1usize;
-        for i in (0..UINT_TREE_DEPTH).rev() {
-            let b = (nb >> i) & 1 == 1;
-            w.bit(&mut self.tree[node], b)?;
-            node = 2 * node + b as usize;
+        let nb = (64 - value.leading_zeros()).min(63);
+        if self.wide {
+            encode_tree(w, &mut self.tree, WIDE_TREE_DEPTH, nb)?;
+        } else {
+            encode_tree(w, &mut self.small, SMALL_TREE_DEPTH, nb.min(SMALL_ESCAPE))?;
+            if nb >= SMALL_ESCAPE {
+                encode_tree(w, &mut self.tree, WIDE_TREE_DEPTH, nb)?;
+            }
         }
         if nb >= 2 {
             let second = (value >> (nb - 2)) & 1 == 1;
-            w.bit(&mut self.second[nb as usize], second)?;
-            w.bypass(value, nb - 2)?;
+            w.bit(&mut self.second[nb as usize], second);
+            w.bypass(value, nb - 2);
         }
         Ok(())
     }
@@ -329,16 +343,18 @@ impl UIntModel {
     #[inline]
     pub(crate) fn decode(
         &mut self,
-        r: &mut Reader,
+        r: &mut Reader<'_>,
         max_bits: u32,
         field: &'static str,
     ) -> Result<u64, DecodeError> {
-        let mut node = 1usize;
-        for _ in 0..UINT_TREE_DEPTH {
-            let b = r.bit(&mut self.tree[node])?;
-            node = 2 * node + b as usize;
-        }
-        let nb = (node - 64) as u32;
+        let nb = if self.wide {
+            decode_tree(r, &mut self.tree, WIDE_TREE_DEPTH)?
+        } else {
+            match decode_tree(r, &mut self.small, SMALL_TREE_DEPTH)? {
+                SMALL_ESCAPE => decode_tree(r, &mut self.tree, WIDE_TREE_DEPTH)?,
+                nb => nb,
+            }
+        };
         if nb > max_bits {
             return Err(r.error(DecodeErrorKind::OutOfRange {
                 field,
@@ -349,8 +365,8 @@ impl UIntModel {
             0 => Ok(0),
             1 => Ok(1),
             _ => {
-                let second = r.bit(&mut self.second[nb as usize])? as u64;
-                let rest = r.bypass(nb - 2)?;
+                let second = r.bit(&mut self.second[nb as usize]) as u64;
+                let rest = r.bypass(nb - 2);
                 Ok((1u64 << (nb - 1)) | (second << (nb - 2)) | rest)
             }
         }
@@ -379,20 +395,24 @@ mod tests {
             .collect();
         let mut w = Writer::new("test", false);
         let mut m = UIntModel::default();
+        let mut wide = UIntModel::wide();
         let mut ctx = Bin::default();
         for (i, &v) in values.iter().enumerate() {
             m.encode(&mut w, v).unwrap();
-            w.bit(&mut ctx, i % 3 == 0).unwrap();
-            w.bypass(v & 0x1F_FFFF, 21).unwrap();
+            wide.encode(&mut w, v).unwrap();
+            w.bit(&mut ctx, i % 3 == 0);
+            w.bypass(v & 0x1F_FFFF, 21);
         }
         let bytes = w.finish().unwrap();
         let mut r = Reader::new(&bytes, "test", 0).unwrap();
         let mut m = UIntModel::default();
+        let mut wide = UIntModel::wide();
         let mut ctx = Bin::default();
         for (i, &v) in values.iter().enumerate() {
             assert_eq!(m.decode(&mut r, 63, "v").unwrap(), v);
-            assert_eq!(r.bit(&mut ctx).unwrap(), i % 3 == 0);
-            assert_eq!(r.bypass(21).unwrap(), v & 0x1F_FFFF);
+            assert_eq!(wide.decode(&mut r, 63, "v").unwrap(), v);
+            assert_eq!(r.bit(&mut ctx), i % 3 == 0);
+            assert_eq!(r.bypass(21), v & 0x1F_FFFF);
         }
     }
 

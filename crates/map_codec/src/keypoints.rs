@@ -8,6 +8,9 @@
 //! coded as lossless f32 or on the quantisation grid. Each keypoint is predicted from the
 //! previous observation of the same point (its first one from the previous point's first).
 
+// Axis loops index several parallel per-axis arrays at once.
+#![allow(clippy::needless_range_loop)]
+
 use crate::coords::{FloatModel, QuantModel, SymbolTree, quantise};
 use crate::entropy::{Bin, Reader, UIntModel, Writer, unzigzag, zigzag};
 use crate::error::{DecodeError, DecodeErrorKind, EncodeError};
@@ -60,7 +63,7 @@ impl KeypointLattice {
             let mut out = [0i64; 2];
             for a in 0..2 {
                 let i = (kp[a] as f64 / s as f64).round();
-                if !(i.abs() < LATTICE_LIMIT as f64) {
+                if i.is_nan() || i.abs() >= LATTICE_LIMIT as f64 {
                     return None;
                 }
                 // Through i64, so that −0.0 (which the decoder cannot rebuild) escapes.
@@ -128,7 +131,11 @@ impl KeypointCoder {
             step,
             same_mode: [[Bin::default(); MODE_CONTEXTS]; STREAMS],
             mode: std::array::from_fn(|_| SymbolTree::default()),
-            lattice: std::array::from_fn(|_| std::array::from_fn(|_| UIntModel::default())),
+            // A point's first keypoint is predicted from another point's: large differences.
+            lattice: [
+                std::array::from_fn(|_| UIntModel::wide()),
+                std::array::from_fn(|_| UIntModel::default()),
+            ],
             float: std::array::from_fn(|_| std::array::from_fn(|_| FloatModel::default())),
             grid: std::array::from_fn(|_| std::array::from_fn(|_| QuantModel::default())),
         }
@@ -163,7 +170,7 @@ impl KeypointCoder {
         }
         if !self.scales.is_empty() {
             let same = mode == pred_mode;
-            w.bit(&mut self.same_mode[stream][pred_mode as usize], same)?;
+            w.bit(&mut self.same_mode[stream][pred_mode as usize], same);
             if !same {
                 self.mode[stream].encode(w, mode)?;
             }
@@ -200,7 +207,7 @@ impl KeypointCoder {
 
     pub(crate) fn decode(
         &mut self,
-        r: &mut Reader,
+        r: &mut Reader<'_>,
         pred: KeypointPrediction,
         stream: usize,
     ) -> Result<([f32; 2], u32), DecodeError> {
@@ -208,7 +215,7 @@ impl KeypointCoder {
         let pred_mode = pred.mode.min(escape);
         let mut mode = escape;
         if !self.scales.is_empty() {
-            mode = if r.bit(&mut self.same_mode[stream][pred_mode as usize])? {
+            mode = if r.bit(&mut self.same_mode[stream][pred_mode as usize]) {
                 pred_mode
             } else {
                 self.mode[stream].decode(r)?
