@@ -24,6 +24,14 @@
 //!
 //! Cost convention: `½ Σ ρ(chi²)` with `chi² = information · ‖predicted − measured‖²` (Ceres's).
 //! Everything runs on the calling thread unless [`SolverOptions::threads`] asks for more.
+//!
+//! Local mapping: `solve_abortable(&mut problem, &SolverOptions::local_ba(), &abort)`, then
+//! drop `problem.outliers(CHI2_2DOF_95)`. To feed the `local_window` benchmark with real windows,
+//! dump the problem first with [`window::write_window`] and run it with `BA_WINDOWS=<dir>`.
+//!
+//! Benchmarks (`cargo bench -p ba --bench ...`): `bal` (Trafalgar against Ceres 2.2),
+//! `local_window` (10–20-keyframe windows, ms per call), `schur_solvers` (dense versus sparse
+//! Cholesky by camera count, behind [`DENSE_MAX_DIMENSION`]).
 
 pub mod bal;
 mod camera;
