@@ -36,7 +36,9 @@
 
 mod ransac;
 
+pub mod pnp;
 pub mod pose;
+pub mod sim3;
 pub mod triangulation;
 pub mod two_view;
 
@@ -47,8 +49,13 @@ pub use triangulation::{
     parallax_cosine, parallax_deg, reprojection_chi2, triangulate, triangulate_normalised,
 };
 
+pub use pnp::{PnpCorrespondence, PnpError, PnpResult, PnpSettings, solve_p3p, solve_pnp_ransac};
 pub use pose::{
     PoseError, PoseObservation, PoseOptimization, PoseOptimizationSettings, optimize_pose,
+    optimize_pose_into,
+};
+pub use sim3::{
+    Sim3Error, Sim3Match, Sim3Result, Sim3Settings, horn_sim3, solve_sim3_ransac, umeyama_sim3,
 };
 
 pub use two_view::{

@@ -34,6 +34,37 @@ pub(crate) fn smallest_eigenvector_9(m: &Matrix9) -> Option<Vector9> {
     Some(eigen.eigenvectors.column(smallest).into_owned())
 }
 
+/// Eigen-decomposition of a symmetric 4×4 matrix: the eigenvector of the largest eigenvalue.
+pub(crate) fn largest_eigenvector_4(m: &Matrix4<f64>) -> Option<Vector4<f64>> {
+    if !m.iter().all(|x| x.is_finite()) {
+        return None;
+    }
+    let eigen = SymmetricEigen::try_new(*m, DECOMPOSITION_EPS, DECOMPOSITION_MAX_ITERATIONS)?;
+    let largest = eigen.eigenvalues.imax();
+    Some(eigen.eigenvectors.column(largest).into_owned())
+}
+
+/// Eigenvalues (ascending) and matching eigenvectors (columns) of a symmetric 3×3 matrix.
+pub(crate) fn symmetric_eigen_3(m: &Matrix3<f64>) -> Option<(Vector3<f64>, Matrix3<f64>)> {
+    if !m.iter().all(|x| x.is_finite()) {
+        return None;
+    }
+    let eigen = SymmetricEigen::try_new(*m, DECOMPOSITION_EPS, DECOMPOSITION_MAX_ITERATIONS)?;
+    let mut order = [0usize, 1, 2];
+    order.sort_by(|&i, &j| eigen.eigenvalues[i].total_cmp(&eigen.eigenvalues[j]));
+    let values = Vector3::new(
+        eigen.eigenvalues[order[0]],
+        eigen.eigenvalues[order[1]],
+        eigen.eigenvalues[order[2]],
+    );
+    let vectors = Matrix3::from_columns(&[
+        eigen.eigenvectors.column(order[0]).into_owned(),
+        eigen.eigenvectors.column(order[1]).into_owned(),
+        eigen.eigenvectors.column(order[2]).into_owned(),
+    ]);
+    Some((values, vectors))
+}
+
 /// SVD `m = U diag(s) Vᵀ` of a 3×3 matrix with `s` in descending order; returns `(U, s, V)`.
 pub(crate) fn svd3_sorted(m: &Matrix3<f64>) -> Option<(Matrix3<f64>, Vector3<f64>, Matrix3<f64>)> {
     if !m.iter().all(|x| x.is_finite()) {
