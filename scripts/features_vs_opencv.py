@@ -286,12 +286,53 @@ def bench_match_quality(cli, sets, tmp, pairs):
               f" of {our_all} matches ({np.mean(res['n_features']):.0f} features/frame); target: ours >= cv2")
 
 
+def low_contrast_set(base, tmp: Path, factor: float):
+    """The same frames with contrast scaled by `factor` around mid-grey: a low-texture stand-in."""
+    files = []
+    for i, f in enumerate(base["files"]):
+        img = cv2.imread(str(f), cv2.IMREAD_GRAYSCALE).astype(np.float32)
+        out = tmp / f"low_{abs(hash(base['name']))}_{i}.pgm"
+        cv2.imwrite(str(out), np.clip(128 + factor * (img - 128), 0, 255).astype(np.uint8))
+        files.append(out)
+    return dict(base, name=f"{base['name']} contrast x{factor}", files=files)
+
+
+def epipolar_inliers(cli, s, tmp, n_pairs, flags):
+    """Per consecutive pair: ratio-test matches of ours with Sampson error < 2 px."""
+    out_dir = tmp / ("adaptive_" + str(abs(hash((s["name"], tuple(flags))))))
+    res = run_cli(cli, "extract", "--repeat", 3, *flags, "--out", out_dir, *s["files"][:n_pairs + 1])
+    inliers = []
+    for i in range(n_pairs):
+        pa = np.fromfile(out_dir / f"{i}.kp", np.float32).reshape(-1, 6)[:, :2]
+        pb = np.fromfile(out_dir / f"{i + 1}.kp", np.float32).reshape(-1, 6)[:, :2]
+        mfile = tmp / "m.bin"
+        subprocess.run([str(cli), "match", "--ratio", str(RATIO), str(out_dir / f"{i}.desc"),
+                        str(out_dir / f"{i + 1}.desc"), str(mfile)], check=True)
+        m = np.fromfile(mfile, np.uint32).reshape(-1, 2)
+        fm = fundamental(s["K"], s["poses"][i], s["poses"][i + 1])
+        inliers.append(int((sampson(fm, pa[m[:, 0]], pb[m[:, 1]]) < SAMPSON_PX).sum()))
+    return inliers, res
+
+
+def bench_adaptive(cli, sets, tmp, pairs):
+    print("\n== Adaptive parameters in low texture: epipolar-consistent matches per consecutive pair"
+          " (what tracking feeds on), fixed vs adaptive")
+    for s in sets:
+        if s["poses"] is None:
+            continue
+        n_pairs = min(pairs, len(s["files"]) - 1)
+        for label, flags in (("fixed", ["--fixed"]), ("adaptive", [])):
+            inl, res = epipolar_inliers(cli, s, tmp, n_pairs, flags)
+            print(f"{s['name']:>40} {label:>8}: median {median(inl):6.1f} inliers/pair, min {min(inl):4d},"
+                  f" {np.mean(res['n_features']):6.0f} features/frame, {res['median_ms']:5.2f} ms/frame")
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--frames", type=int, default=20, help="images per set")
     ap.add_argument("--repeat", type=int, default=15, help="timed runs per image")
     ap.add_argument("--pairs", type=int, default=30, help="consecutive pairs for match quality")
-    ap.add_argument("--only", default="extract,knn,describe,quality")
+    ap.add_argument("--only", default="extract,knn,describe,quality,adaptive")
     ap.add_argument("--ours", default="", help="extra bench_cli extract flags, e.g. '--spread-cell 0'")
     args = ap.parse_args()
     only = set(args.only.split(","))
@@ -315,6 +356,9 @@ def main():
             bench_descriptor_agreement(cli, timing_sets, tmp)
         if "quality" in only and sets:
             bench_match_quality(cli, sets, tmp, args.pairs)
+        if "adaptive" in only and sets:
+            low = [low_contrast_set(dict(s, files=s["files"][:args.pairs + 1]), tmp, 0.2) for s in sets]
+            bench_adaptive(cli, sets + low, tmp, args.pairs)
     print(f"\nload average at the end {os.getloadavg()[0]:.2f}")
 
 

@@ -3,7 +3,7 @@
 //!
 //! ```text
 //! bench_cli extract [--repeat R] [--features N] [--levels L] [--parallel] [--order before|after]
-//!                   [--adaptive] [--out DIR] IMAGE...       -> JSON timings; DIR/<i>.kp, DIR/<i>.desc
+//!                   [--fixed] [--out DIR] IMAGE...       -> JSON timings; DIR/<i>.kp, DIR/<i>.desc
 //! bench_cli describe IMAGE KEYPOINTS.f32 OUT                 -> OUT: N x (1 valid byte + 32)
 //! bench_cli knn [--repeat R] [--parallel] A.desc B.desc      -> JSON timing of k=2 brute force
 //! bench_cli match --ratio F A.desc B.desc OUT                -> OUT: u32 pairs (query, train)
@@ -137,6 +137,9 @@ fn extract(args: &Args) -> Result<()> {
         spread_cell_size: args.value("spread-cell", features::orb::DEFAULT_SPREAD_CELL_SIZE)?,
         ..OrbConfig::default()
     };
+    if args.has("fixed") {
+        config.adaptive = None;
+    }
     if args.has("no-fallback") {
         config.min_fast_threshold = config.fast_threshold;
     }
@@ -145,7 +148,6 @@ fn extract(args: &Args) -> Result<()> {
         "after" => DescribeOrder::AfterFilter,
         other => bail!("--order: {other:?} is not before|after"),
     };
-    let adaptive = args.has("adaptive");
     let out_dir: Option<PathBuf> = args
         .value::<String>("out", String::new())
         .map(|s| (!s.is_empty()).then(|| s.into()))?;
@@ -155,13 +157,7 @@ fn extract(args: &Args) -> Result<()> {
     let mut all = Vec::new();
     for (i, path) in args.positional.iter().enumerate() {
         let img = load_gray(Path::new(path))?;
-        let run = |ex: &mut OrbExtractor| {
-            if adaptive {
-                ex.extract_adaptive(img.view(), None).map(|(f, _)| f)
-            } else {
-                ex.extract(img.view(), None)
-            }
-        };
+        let run = |ex: &mut OrbExtractor| ex.extract(img.view(), None);
         let f = run(&mut extractor).map_err(|e| e.to_string())?; // warm-up
         let mut times = Vec::with_capacity(repeat);
         for _ in 0..repeat {

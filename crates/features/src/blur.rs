@@ -103,7 +103,7 @@ fn vertical_generic(rows: [&[u16]; 7], k: &[u32; 4], out: &mut [u8]) {
     }
 }
 
-dispatch!(fn horizontal(src: &[u8], k: &[u32; 4], out: &mut [u16]) => horizontal_generic);
+dispatch!(pub(crate) fn horizontal(src: &[u8], k: &[u32; 4], out: &mut [u16]) => horizontal_generic);
 /// Vertical pass: AVX2 intrinsics on x86-64 (LLVM kept the portable form in 32-bit lanes,
 /// measured at a seventh of the extraction), the portable form elsewhere.
 fn vertical(rows: [&[u16]; 7], k: &[u32; 4], out: &mut [u8]) {

@@ -76,12 +76,19 @@ fn harris_generic(image: GrayView<'_>, x: usize, y: usize) -> f32 {
 
 dispatch!(
     /// Harris response at an integer position with at least `HARRIS_RADIUS` pixels of margin.
-    fn harris_response(image: GrayView<'_>, x: usize, y: usize) -> f32 => harris_generic
+    pub(crate) fn harris_unchecked(image: GrayView<'_>, x: usize, y: usize) -> f32 => harris_generic
 );
+
+/// Harris response at (x, y), `None` within `HARRIS_RADIUS` of the border.
+pub fn harris_response(image: GrayView<'_>, x: usize, y: usize) -> Option<f32> {
+    let r = HARRIS_RADIUS;
+    (x >= r && y >= r && x + r < image.width() && y + r < image.height())
+        .then(|| harris_unchecked(image, x, y))
+}
 
 /// Intensity-centroid orientation in degrees, in [0, 360) (OpenCV's convention: the angle of
 /// (m10, m01) in image axes, y down). The caller guarantees PATCH_RADIUS pixels of margin.
-pub fn ic_angle(image: GrayView<'_>, x: usize, y: usize) -> f32 {
+pub(crate) fn ic_angle_unchecked(image: GrayView<'_>, x: usize, y: usize) -> f32 {
     thread_local! {
         static UMAX: [usize; PATCH_RADIUS + 1] = patch_umax();
     }
@@ -127,7 +134,14 @@ fn ic_angle_generic(
     if angle < 0.0 { angle + 360.0 } else { angle }
 }
 
-dispatch!(fn ic_angle_with(image: GrayView<'_>, x: usize, y: usize, umax: &[usize; PATCH_RADIUS + 1]) -> f32 => ic_angle_generic);
+dispatch!(pub(crate) fn ic_angle_with(image: GrayView<'_>, x: usize, y: usize, umax: &[usize; PATCH_RADIUS + 1]) -> f32 => ic_angle_generic);
+
+/// Intensity-centroid orientation at (x, y), `None` within `PATCH_RADIUS` of the border.
+pub fn ic_angle(image: GrayView<'_>, x: usize, y: usize) -> Option<f32> {
+    let r = PATCH_RADIUS;
+    (x >= r && y >= r && x + r < image.width() && y + r < image.height())
+        .then(|| ic_angle_unchecked(image, x, y))
+}
 
 /// Rotated BRIEF at integer (x, y) of the smoothed level image, rotated by `angle_deg`. Sample
 /// points are rounded half to even, as OpenCV's `cvRound`, so that our bits match OpenCV's.
@@ -202,7 +216,7 @@ fn describe_generic(blurred: GrayView<'_>, x: usize, y: usize, angle_deg: f32) -
 
 dispatch!(
     /// Rotated BRIEF descriptor at (x, y) with margin `pattern_radius()`.
-    fn describe(blurred: GrayView<'_>, x: usize, y: usize, angle_deg: f32) -> Descriptor => describe_generic
+    pub(crate) fn describe(blurred: GrayView<'_>, x: usize, y: usize, angle_deg: f32) -> Descriptor => describe_generic
 );
 
 /// Descriptor at (x, y) or `None` when the rotated pattern would leave the image.
@@ -250,7 +264,7 @@ mod tests {
                 }
             }
             let img = GrayImage::from_vec(data, w, h).unwrap();
-            let a = ic_angle(img.view(), 32, 32);
+            let a = ic_angle(img.view(), 32, 32).unwrap();
             let diff = ((a - expected + 540.0) % 360.0 - 180.0).abs();
             assert!(diff < 1.0, "expected {expected}, got {a}");
         }
@@ -311,8 +325,8 @@ mod tests {
         }
         let c = GrayImage::from_vec(corner, w, h).unwrap();
         let e = GrayImage::from_vec(edge, w, h).unwrap();
-        let rc = harris_response(c.view(), 20, 20);
-        let re = harris_response(e.view(), 20, 20);
+        let rc = harris_response(c.view(), 20, 20).unwrap();
+        let re = harris_response(e.view(), 20, 20).unwrap();
         assert!(rc > 0.0 && re < 0.0, "corner {rc}, edge {re}");
     }
 }

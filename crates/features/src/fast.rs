@@ -188,7 +188,7 @@ fn block_scores(rows: &[&[u8]; 7], start: usize, t: u8) -> [u8; LANES] {
     out
 }
 
-dispatch!(fn row_scores(rows: [&[u8]; 7], xa: usize, xb: usize, t: u8, scores: &mut [u8]) => row_scores_generic);
+dispatch!(pub(crate) fn row_scores(rows: [&[u8]; 7], xa: usize, xb: usize, t: u8, scores: &mut [u8]) => row_scores_generic);
 
 /// A rectangle `[x0, x1) x [y0, y1)` in pixels.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -321,7 +321,7 @@ fn nms_row_generic(
 
 dispatch!(
     #[allow(clippy::too_many_arguments)]
-    fn nms_row(prev: &[u8], cur: &[u8], next: &[u8], ia: usize, ib: usize, x_offset: usize, y: u32, out: &mut Vec<Corner>) => nms_row_generic
+    pub(crate) fn nms_row(prev: &[u8], cur: &[u8], next: &[u8], ia: usize, ib: usize, x_offset: usize, y: u32, out: &mut Vec<Corner>) => nms_row_generic
 );
 
 #[cfg(test)]

@@ -1,5 +1,30 @@
-//! features: ORB extraction, Hamming matching and bag of words for edgeslam2's tracker.
-//! (docs in progress)
+//! features: the tracker's hot path — ORB extraction, Hamming matching and bag of words.
+//!
+//! * **Extraction** ([`OrbExtractor`]): an image pyramid (scale factor and level count
+//!   configurable, defaults 1.2 and 8), FAST-9 with an initial and a fallback threshold per
+//!   30 px cell (as ORB-SLAM), Harris ranking through a max-heap, intensity-centroid
+//!   orientation and rotated BRIEF with ORB's 256-pair pattern (bit-compatible with OpenCV and
+//!   ORB-SLAM: the pattern was measured from OpenCV by `tools/derive_orb_pattern.py`). Per level
+//!   it follows edgeSLAM2's reordered pipeline (§III-D: detect and describe, then filter);
+//!   levels run in parallel on request. Frames short of features are re-extracted with relaxed
+//!   thresholds / more levels ([`AdaptiveConfig`], after the adaptive-ORB paper).
+//!   Output: [`Features`] with level-0 keypoints in OpenCV's conventions, undistorted positions
+//!   (through `geometry::PinholeCamera::undistort_pixel`) and contiguous 32-byte descriptors.
+//! * **Matching** ([`matching`]): brute-force k=2 over four 64-bit popcount lanes with a 4-way
+//!   unroll (edgeSLAM2's Algorithm 1), ratio test, cross-check, ORB-SLAM's 30-bin rotation
+//!   consistency, projection-guided search through a [`grid::FeatureGrid`]
+//!   (`features_in_area`), and BoW-guided matching ([`bow::match_by_bow`]).
+//! * **Bag of words** ([`bow`]): hierarchical k-medians vocabulary, TF-IDF, L1 score, inverse
+//!   index database and direct index; a compact checksummed binary format and DBoW2's text
+//!   format (`ORBvoc.txt`).
+//!
+//! Input images are borrowed ([`GrayView`], zero-copy over `&[u8]` + width, height, stride).
+//! Kernels are written once as fixed-width lane loops and compiled twice (AVX2, chosen at run
+//! time with `is_x86_feature_detected!`, and portable for ARM/NEON and older x86); the pyramid
+//! shuffle and the blur's vertical pass use explicit SSSE3/AVX2 intrinsics with scalar twins.
+//!
+//! The comparison with OpenCV (timings, descriptor agreement, match quality) is
+//! `scripts/features_vs_opencv.py`; per-kernel criterion benches are in `benches/`.
 
 // Lane loops over fixed-width arrays are written as index loops: that is the form LLVM
 // vectorises reliably (checked with perf annotate on the FAST and descriptor kernels).

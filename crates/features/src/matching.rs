@@ -124,7 +124,7 @@ fn knn2_generic(query: &[Descriptor], train: &[Descriptor], out: &mut [Nearest2]
     }
 }
 
-dispatch!(fn knn2_into(query: &[Descriptor], train: &[Descriptor], out: &mut [Nearest2]) => knn2_generic);
+dispatch!(pub(crate) fn knn2_into(query: &[Descriptor], train: &[Descriptor], out: &mut [Nearest2]) => knn2_generic);
 
 /// For every query, its two nearest train descriptors by brute force (single thread).
 pub fn knn2(query: &[Descriptor], train: &[Descriptor]) -> Vec<Nearest2> {

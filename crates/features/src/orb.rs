@@ -17,7 +17,8 @@ use rayon::prelude::*;
 use crate::FeatureError;
 use crate::blur::gaussian_blur_7x7;
 use crate::describe::{
-    Descriptor, HARRIS_RADIUS, PATCH_RADIUS, describe, harris_response, ic_angle, pattern_radius,
+    Descriptor, HARRIS_RADIUS, PATCH_RADIUS, describe, harris_unchecked, ic_angle_unchecked,
+    pattern_radius,
 };
 use crate::fast::{self, Corner, Rect};
 use crate::image::{GrayImage, GrayView};
@@ -77,6 +78,12 @@ pub struct OrbConfig {
     /// Side of the cells of the per-cell quota in the Harris selection, in level pixels
     /// (0 = no quota: the best N by Harris score wherever they are).
     pub spread_cell_size: usize,
+    /// Adaptive thresholds / levels for frames short of features (`None` = fixed settings).
+    /// On by default: on ICL-NUIM kt3 at contrast x0.2 it raised the epipolar-consistent
+    /// ratio-test matches per consecutive pair from a median of 121 to 436 (195 -> 642 features,
+    /// ~4x the time on those frames; `scripts/features_vs_opencv.py --only adaptive`), and frames
+    /// that reach the target at once (KITTI, ICL-NUIM as recorded) run a single attempt.
+    pub adaptive: Option<AdaptiveConfig>,
 }
 
 impl Default for OrbConfig {
@@ -91,6 +98,7 @@ impl Default for OrbConfig {
             parallel_levels: false,
             describe_order: DescribeOrder::BeforeFilter,
             spread_cell_size: DEFAULT_SPREAD_CELL_SIZE,
+            adaptive: Some(AdaptiveConfig::default()),
         }
     }
 }
@@ -130,6 +138,9 @@ impl OrbConfig {
         if self.cell_size < 8 {
             return bad("cell_size", format!("{} px is below 8", self.cell_size));
         }
+        if let Some(a) = &self.adaptive {
+            a.validate()?;
+        }
         Ok(())
     }
 
@@ -158,7 +169,7 @@ impl OrbConfig {
     }
 }
 
-/// Bounds of adaptive extraction ([`OrbExtractor::extract_adaptive`]).
+/// Bounds of adaptive extraction ([`OrbExtractor::extract_reporting`]).
 #[derive(Clone, Debug, PartialEq)]
 pub struct AdaptiveConfig {
     /// Accept a frame once it has this fraction of `n_features`.
@@ -294,7 +305,6 @@ pub struct OrbExtractor {
     per_level: Vec<usize>,
     pyramid: Vec<GrayImage>,
     blurred: Vec<GrayImage>,
-    adaptive: AdaptiveConfig,
 }
 
 impl std::fmt::Debug for OrbExtractor {
@@ -482,12 +492,12 @@ fn process_level(
     let describe_all = |cands: &mut [Candidate], blurred: &GrayImage| {
         for c in cands.iter_mut() {
             let (x, y) = (c.x as usize, c.y as usize);
-            c.angle = ic_angle(view, x, y);
+            c.angle = ic_angle_unchecked(view, x, y);
             c.descriptor = describe(blurred.view(), x, y, c.angle);
         }
     };
     for c in candidates.iter_mut() {
-        c.harris = harris_response(view, c.x as usize, c.y as usize);
+        c.harris = harris_unchecked(view, c.x as usize, c.y as usize);
     }
     let kept = match config.describe_order {
         DescribeOrder::BeforeFilter => {
@@ -514,7 +524,6 @@ impl OrbExtractor {
             per_level,
             pyramid: vec![GrayImage::default(); n],
             blurred: vec![GrayImage::default(); n],
-            adaptive: AdaptiveConfig::default(),
         })
     }
 
@@ -532,37 +541,38 @@ impl OrbExtractor {
         &self.blurred
     }
 
-    /// Extracts up to `n_features` ORB features. With a camera, `undistorted` holds
-    /// `camera.undistort_pixel` of each keypoint; keypoints whose undistortion fails (outside
-    /// the model's invertible region) are dropped.
+    /// Extracts up to `n_features` ORB features (adaptively when `config.adaptive` is set).
+    /// With a camera, `undistorted` holds `camera.undistort_pixel` of each keypoint; keypoints
+    /// whose undistortion fails (outside the model's invertible region) are dropped.
     pub fn extract(
         &mut self,
         image: GrayView<'_>,
         camera: Option<&PinholeCamera>,
     ) -> Result<Features, FeatureError> {
-        let config = self.config.clone();
-        let per_level = std::mem::take(&mut self.per_level);
-        let out = self.extract_with(&config, &per_level, image, camera);
-        self.per_level = per_level;
-        Ok(out)
+        Ok(self.extract_reporting(image, camera)?.0)
     }
 
-    /// Adaptive extraction (after the adaptive-ORB paper, §2): when the frame yields fewer than
-    /// `adaptive.accept_fraction * n_features`, retry with relaxed FAST thresholds, then with
-    /// more levels, within `adaptive`'s bounds; returns the best attempt and what it used.
-    pub fn extract_adaptive(
+    /// As [`Self::extract`], also saying what the adaptive loop used. Adaptive extraction (after
+    /// the adaptive-ORB paper, §2): when the frame yields fewer than
+    /// `accept_fraction * n_features`, retry with relaxed FAST thresholds, then with more
+    /// levels, within the bounds; the attempt with the most features is returned.
+    pub fn extract_reporting(
         &mut self,
         image: GrayView<'_>,
         camera: Option<&PinholeCamera>,
     ) -> Result<(Features, AdaptiveOutcome), FeatureError> {
-        let adaptive = self.adaptive.clone();
-        let target = (adaptive.accept_fraction * self.config.n_features as f32).ceil() as usize;
         let mut config = self.config.clone();
-        let mut best = self.extract(image, camera)?;
+        let per_level = std::mem::take(&mut self.per_level);
+        let mut best = self.extract_with(&config, &per_level, image, camera);
+        self.per_level = per_level;
         let mut outcome = AdaptiveOutcome {
             attempts: 1,
             config: config.clone(),
         };
+        let Some(adaptive) = self.config.adaptive.clone() else {
+            return Ok((best, outcome));
+        };
+        let target = (adaptive.accept_fraction * self.config.n_features as f32).ceil() as usize;
         while best.len() < target && outcome.attempts < adaptive.max_attempts {
             let relaxed_min =
                 ((config.min_fast_threshold as f32) * adaptive.threshold_step).floor() as u8;
@@ -585,13 +595,6 @@ impl OrbExtractor {
             }
         }
         Ok((best, outcome))
-    }
-
-    /// The adaptive bounds used by [`Self::extract_adaptive`].
-    pub fn set_adaptive(&mut self, adaptive: AdaptiveConfig) -> Result<(), FeatureError> {
-        adaptive.validate()?;
-        self.adaptive = adaptive;
-        Ok(())
     }
 
     fn extract_with(

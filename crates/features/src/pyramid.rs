@@ -139,7 +139,7 @@ fn blend_rows_generic(top: &[u16], bottom: &[u16], w1: u32, out: &mut [u8]) {
     }
 }
 
-dispatch!(fn blend_rows(top: &[u16], bottom: &[u16], w1: u32, out: &mut [u8]) => blend_rows_generic);
+dispatch!(pub(crate) fn blend_rows(top: &[u16], bottom: &[u16], w1: u32, out: &mut [u8]) => blend_rows_generic);
 
 /// Shrinks `src` into `dst` (whose size is already set) by bilinear interpolation.
 pub fn resize_bilinear(src: GrayView<'_>, dst: &mut GrayImage) {
