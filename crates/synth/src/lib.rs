@@ -17,7 +17,7 @@
 //!   loop. Paths are C² splines at constant speed with a small hand-held wobble.
 //! * Rendering: a deferred scanline rasteriser with z-buffer, exact perspective-correct
 //!   texture coordinates, trilinear mip-mapping (no texture flicker), ambient + directional
-//!   lighting, optional motion blur (sub-frames over half the frame interval), optional mild
+//!   lighting, optional motion blur (sub-frames over 0.3 frame intervals), optional mild
 //!   radial-tangential distortion applied exactly (via `geometry`'s model), and Gaussian
 //!   noise seeded by `(seed, frame)`.
 //! * Ground truth: `world_from_camera` per frame (camera x right, y down, z forward; world z

@@ -23,14 +23,16 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
 use crate::scene::{Scene, mix_seed};
+use crate::texture::TextureSet;
 
 /// Near clipping plane (m): closer surfaces are cut away (the paths keep ≥ 0.5 m clearance).
 const NEAR_PLANE: f64 = 0.05;
 /// Marks a pixel no polygon covers.
 const NO_POLYGON: u32 = u32::MAX;
-/// Motion blur: exposure as a fraction of the frame interval, and at most this many
-/// sub-frames (each moving the image by ≤ `BLUR_STEP_PIXELS`).
-pub(crate) const EXPOSURE_FRACTION: f64 = 0.5;
+/// Motion blur: exposure as a fraction of the frame interval (10 ms at 30 fps, what a
+/// machine-vision camera uses in a lit hall), and at most this many sub-frames (each moving
+/// the image by ≤ `BLUR_STEP_PIXELS`).
+pub(crate) const EXPOSURE_FRACTION: f64 = 0.3;
 const MAX_BLUR_SUBFRAMES: usize = 32;
 /// Exposures whose image moves by more than this (pixels) are integrated at half resolution:
 /// the blur removes detail much finer than 2 px anyway, and sub-frames cost 4× less.
@@ -289,14 +291,30 @@ impl Renderer {
                         out.chunks_mut(w).zip(scratch.ids.chunks(w)).enumerate()
                     {
                         let y = row as f32 - cy;
-                        for (col, (o, &id)) in out_row.iter_mut().zip(id_row).enumerate() {
-                            let x = col as f32 - cx;
-                            let value = if id == NO_POLYGON {
-                                background(x, y)
+                        // Runs of one polygon share their coefficients and texture.
+                        let mut start = 0;
+                        while start < w {
+                            let id = id_row[start];
+                            let end = id_row[start..]
+                                .iter()
+                                .position(|&other| other != id)
+                                .map_or(w, |n| start + n);
+                            let span = &mut out_row[start..end];
+                            if id == NO_POLYGON {
+                                for (k, o) in span.iter_mut().enumerate() {
+                                    *o += weight * background((start + k) as f32 - cx, y);
+                                }
                             } else {
-                                shade(id, x, y, 1.0)
-                            };
-                            *o += weight * value;
+                                shade_span(
+                                    &scratch.coefficients[id as usize],
+                                    &scene.textures,
+                                    start as f32 - cx,
+                                    y,
+                                    weight,
+                                    span,
+                                );
+                            }
+                            start = end;
                         }
                     }
                 }
@@ -566,6 +584,38 @@ fn upsample_add(
             let bottom = small[y1 * sw + x0] + (small[y1 * sw + x1] - small[y1 * sw + x0]) * fx;
             out[v * w + u] += top + (bottom - top) * fy;
         }
+    }
+}
+
+/// Shades consecutive pixels of one polygon in a row, from `x0` (relative to the principal
+/// point) on, adding `weight ×` radiance to `out`.
+fn shade_span(
+    c: &Coefficients,
+    textures: &TextureSet,
+    x0: f32,
+    y: f32,
+    weight: f32,
+    out: &mut [f32],
+) {
+    let texture = textures.get(c.texture);
+    let (p_row, u_row, v_row, s_row) = (
+        c.p[0] + c.p[2] * y,
+        c.u[0] + c.u[2] * y,
+        c.v[0] + c.v[2] * y,
+        c.s[0] + c.s[2] * y,
+    );
+    for (k, o) in out.iter_mut().enumerate() {
+        let x = x0 + k as f32;
+        let z = 1.0 / (p_row + c.p[1] * x);
+        let u = (u_row + c.u[1] * x) * z;
+        let v = (v_row + c.v[1] * x) * z;
+        let du_dx = (c.u[1] - u * c.p[1]) * z;
+        let dv_dx = (c.v[1] - v * c.p[1]) * z;
+        let du_dy = (c.u[2] - u * c.p[2]) * z;
+        let dv_dy = (c.v[2] - v * c.p[2]) * z;
+        let rho2 = (du_dx * du_dx + dv_dx * dv_dx).max(du_dy * du_dy + dv_dy * dv_dy);
+        let albedo = textures.sample(texture, u, v, 0.5 * fast_log2(rho2));
+        *o += weight * albedo * (s_row + c.s[1] * x) * z;
     }
 }
 

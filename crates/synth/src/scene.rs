@@ -111,34 +111,24 @@ fn distance_to_convex_polygon(
     normal: &Vector3<f64>,
 ) -> f64 {
     let height = (p - vertices[0]).dot(normal);
-    let projected = p - normal * height;
+    let foot = p - normal * height;
     let n = vertices.len();
-    let mut inside = true;
-    let mut edge_distance = f64::INFINITY;
-    for i in 0..n {
-        let a = vertices[i];
-        let b = vertices[(i + 1) % n];
-        let ab = b - a;
-        let t = ((projected - a).dot(&ab) / ab.norm_squared()).clamp(0.0, 1.0);
-        edge_distance = edge_distance.min((p - (a + ab * t)).norm());
-        // Consistent side for every edge of a convex polygon means inside.
-        let side = ab.cross(&(projected - a)).dot(normal);
-        if side < 0.0 {
-            inside = false;
-        }
+    let edges = (0..n).map(|i| (vertices[i], vertices[(i + 1) % n]));
+    // Inside when the foot is on the same side of every edge (either winding).
+    let sides: Vec<f64> = edges
+        .clone()
+        .map(|(a, b)| (b - a).cross(&(foot - a)).dot(normal))
+        .collect();
+    if sides.iter().all(|&s| s >= 0.0) || sides.iter().all(|&s| s <= 0.0) {
+        return height.abs();
     }
-    let inside_ccw = inside;
-    // The winding may be either way: test the other orientation too.
-    let inside_cw = (0..n).all(|i| {
-        let a = vertices[i];
-        let b = vertices[(i + 1) % n];
-        (b - a).cross(&(projected - a)).dot(normal) <= 0.0
-    });
-    if inside_ccw || inside_cw {
-        height.abs()
-    } else {
-        edge_distance
-    }
+    edges
+        .map(|(a, b)| {
+            let ab = b - a;
+            let t = ((p - a).dot(&ab) / ab.norm_squared()).clamp(0.0, 1.0);
+            (p - (a + ab * t)).norm()
+        })
+        .fold(f64::INFINITY, f64::min)
 }
 
 /// A texture to paint: size, material and where markers go (metres in face coordinates).
@@ -560,6 +550,72 @@ impl SceneBuilder {
             textures,
             landmarks: self.landmarks,
             sky: self.sky,
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn distance_to_a_square() {
+        let square = [
+            Point3::new(0.0, 0.0, 0.0),
+            Point3::new(1.0, 0.0, 0.0),
+            Point3::new(1.0, 1.0, 0.0),
+            Point3::new(0.0, 1.0, 0.0),
+        ];
+        let up = Vector3::z();
+        assert!(
+            (distance_to_convex_polygon(&Point3::new(0.5, 0.5, 2.0), &square, &up) - 2.0).abs()
+                < 1e-12
+        );
+        assert!(
+            (distance_to_convex_polygon(&Point3::new(2.0, 0.5, 0.0), &square, &up) - 1.0).abs()
+                < 1e-12
+        );
+        let reversed: Vec<Point3<f64>> = square.iter().rev().copied().collect();
+        assert!(
+            (distance_to_convex_polygon(&Point3::new(0.5, 0.5, -3.0), &reversed, &up) - 3.0).abs()
+                < 1e-12
+        );
+    }
+
+    /// Every polygon is planar, faces along its normal, and maps its vertices inside its
+    /// texture: what the renderer's closed-form texture coordinates rely on.
+    #[test]
+    fn scene_polygons_are_planar_and_textured_inside_their_maps() {
+        for scene in [crate::warehouse::build(3), crate::yard::build(3)] {
+            for polygon in &scene.polygons {
+                let vertices =
+                    &scene.vertices[polygon.vertices.start as usize..polygon.vertices.end as usize];
+                assert!(vertices.len() >= 3);
+                let texture = scene.textures.get(polygon.texture);
+                let (w, h) = (f64::from(texture.width()), f64::from(texture.height()));
+                for v in vertices {
+                    let offset = v - polygon.origin;
+                    assert!(
+                        offset.dot(&polygon.normal).abs() < 1e-9,
+                        "vertex off the plane"
+                    );
+                    let u = polygon.u_offset + offset.dot(&polygon.u_axis);
+                    let t = polygon.v_offset + offset.dot(&polygon.v_axis);
+                    assert!(
+                        (-1e-6..=w + 1e-6).contains(&u) && (-1e-6..=h + 1e-6).contains(&t),
+                        "({u}, {t}) outside {w}×{h}"
+                    );
+                }
+                // Texture axes lie in the polygon's plane.
+                assert!(
+                    polygon.u_axis.dot(&polygon.normal).abs()
+                        < 1e-9 * polygon.u_axis.norm().max(1.0)
+                );
+            }
+            assert!(!scene.landmarks.is_empty());
+            for landmark in &scene.landmarks {
+                assert!(scene.distance_to_surfaces(&landmark.position) < 1e-9);
+            }
         }
     }
 }

@@ -145,7 +145,7 @@ pub struct SyntheticSpec {
     pub fps: f64,
     /// Standard deviation of the Gaussian sensor noise, in grey levels.
     pub noise_sigma: f64,
-    /// Motion blur: each frame integrates the scene over an exposure of half the frame interval.
+    /// Motion blur: each frame integrates the scene over an exposure of 0.3 frame intervals.
     pub blur: bool,
     /// A mild radial-tangential distortion that the renderer applies exactly.
     pub distortion: bool,

@@ -241,6 +241,18 @@ pub(crate) struct Texture {
     count: usize,
 }
 
+#[cfg(test)]
+impl Texture {
+    /// Size of the finest level in texels.
+    pub fn width(&self) -> u32 {
+        self.levels[0].max_x as u32 + 1
+    }
+
+    pub fn height(&self) -> u32 {
+        self.levels[0].max_y as u32 + 1
+    }
+}
+
 /// All textures of a scene in one byte arena (albedo × 255, all levels).
 #[derive(Debug, Default)]
 pub(crate) struct TextureSet {
