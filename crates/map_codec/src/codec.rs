@@ -328,19 +328,25 @@ pub(crate) fn encode_canonical(
                 .encode(&mut residuals, &residual, parent == 0, &mut history)?;
         }
 
-        // Keypoints, each predicted from the previous observation of the same point.
-        let mut pred = prev.first_keypoint;
+        // Keypoints, predicted from the point's previous observations.
+        scratch.decoded.clear();
         for j in 0..n {
+            let pred = keypoint_prediction(
+                &scratch.decoded,
+                |i| refs[i].keyframe,
+                j,
+                prev.first_keypoint,
+            );
             let coded = models.keypoints.encode(
                 &mut keypoints,
                 scratch.keypoints[j],
                 pred,
-                (j > 0) as usize,
+                keypoint_stream(j),
             )?;
             if j == 0 {
                 prev.first_keypoint = coded;
             }
-            pred = coded;
+            scratch.decoded.push(coded);
         }
 
         if metered {
@@ -379,6 +385,8 @@ pub(crate) fn encode_canonical(
 
 #[derive(Default)]
 struct PointScratch {
+    /// Keypoints of the current point as the decoder sees them.
+    decoded: Vec<KeypointPrediction>,
     descriptors: Vec<Descriptor>,
     keypoints: Vec<[f32; 2]>,
     parent: Vec<u32>,
@@ -387,6 +395,52 @@ struct PointScratch {
     first_child: Vec<u32>,
     next_sibling: Vec<u32>,
 }
+
+/// Keypoint context: a point's first observation, its second, the later ones.
+#[inline]
+fn keypoint_stream(j: usize) -> usize {
+    j.min(2)
+}
+
+/// Prediction of observation `j` of a point from its earlier ones (`decoded`): the previous
+/// point's first keypoint for `j = 0`, the previous observation for `j = 1`, and a linear
+/// extrapolation in keyframe index from the last two after that (camera motion is smooth).
+fn keypoint_prediction(
+    decoded: &[KeypointPrediction],
+    keyframe: impl Fn(usize) -> u32,
+    j: usize,
+    first: KeypointPrediction,
+) -> KeypointPrediction {
+    match j {
+        0 => first,
+        1 => decoded[0],
+        _ => {
+            let (a, b) = (decoded[j - 2], decoded[j - 1]);
+            let (ka, kb, k) = (
+                keyframe(j - 2) as f64,
+                keyframe(j - 1) as f64,
+                keyframe(j) as f64,
+            );
+            let t = (k - kb) / (kb - ka).max(1.0);
+            let mut keypoint = b.keypoint;
+            for axis in 0..2 {
+                let (pa, pb) = (a.keypoint[axis] as f64, b.keypoint[axis] as f64);
+                let p = pb + (pb - pa) * t;
+                if p.is_finite() && (pa - pb).abs() < EXTRAPOLATION_LIMIT_PX {
+                    keypoint[axis] = p as f32;
+                }
+            }
+            KeypointPrediction {
+                keypoint,
+                mode: b.mode,
+            }
+        }
+    }
+}
+
+/// Largest step between two observations that is extrapolated (beyond it the two keypoints are
+/// unlikely to be a smooth track, e.g. a point re-found after a loop).
+const EXTRAPOLATION_LIMIT_PX: f64 = 200.0;
 
 /// Predictions carried from one point to the next.
 #[derive(Default)]
@@ -995,15 +1049,22 @@ pub fn decode(bytes: &[u8]) -> Result<Submap, DecodeError> {
         }
 
         // Keypoints.
-        let mut pred = prev.first_keypoint;
+        scratch.decoded.clear();
         for j in 0..n {
+            let pred = keypoint_prediction(
+                &scratch.decoded,
+                |i| obs_keyframe[start + i],
+                j,
+                prev.first_keypoint,
+            );
             let (kp, mode) = models
                 .keypoints
-                .decode(&mut keypoints, pred, (j > 0) as usize)?;
-            pred = KeypointPrediction { keypoint: kp, mode };
+                .decode(&mut keypoints, pred, keypoint_stream(j))?;
+            let decoded = KeypointPrediction { keypoint: kp, mode };
             if j == 0 {
-                prev.first_keypoint = pred;
+                prev.first_keypoint = decoded;
             }
+            scratch.decoded.push(decoded);
             obs_keypoint.push(kp);
         }
         obs_offsets.push(obs_keyframe.len() as u32);

@@ -1,0 +1,38 @@
+//! Feeds arbitrary bytes to the decoder. Any panic, hang or oversized allocation is a bug.
+//! Each input is decoded as is (almost always stopped by the checksum) and with its checksum
+//! recomputed, so that mutations reach the section parsers. Whatever decodes must survive a
+//! lossless re-encode: `decode(encode(d)) == d.streamlined()`.
+#![no_main]
+
+use libfuzzer_sys::fuzz_target;
+use map_codec::{CodecConfig, decode, encode, stats};
+
+/// Offset of the CRC-32 in the container header (see `map_codec::codec`).
+const CRC_OFFSET: usize = 8;
+
+fn check(data: &[u8]) {
+    let _ = stats(data);
+    if let Ok(submap) = decode(data)
+        && let Ok(s) = stats(data)
+        && !s.quantised
+    {
+        let canonical = submap.streamlined().expect("decoded submaps are consistent");
+        let again = encode(&submap, &CodecConfig::default()).expect("decoded submaps encode");
+        let redecoded = decode(&again).expect("re-encoded container must decode");
+        // Debug form: NaN keypoints compare unequal with `==`.
+        assert_eq!(format!("{redecoded:?}"), format!("{canonical:?}"));
+    }
+}
+
+fuzz_target!(|data: &[u8]| {
+    check(data);
+    if data.len() >= CRC_OFFSET + 4 {
+        let mut fixed = data.to_vec();
+        let mut h = crc32fast::Hasher::new();
+        h.update(&fixed[..CRC_OFFSET]);
+        h.update(&fixed[CRC_OFFSET + 4..]);
+        let crc = h.finalize();
+        fixed[CRC_OFFSET..CRC_OFFSET + 4].copy_from_slice(&crc.to_le_bytes());
+        check(&fixed);
+    }
+});
