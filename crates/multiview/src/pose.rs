@@ -35,12 +35,18 @@ pub const MIN_OBSERVATIONS: usize = 3;
 /// steps moving inliers behind the camera are not accepted. Large against the 5.991 threshold
 /// (a 1000 σ error), finite so that costs stay comparable.
 const BEHIND_CAMERA_CHI2: f64 = 1e6;
+/// Points closer to the camera plane than this are not projected (geometry's
+/// `MIN_PROJECTION_DEPTH`: below it the Jacobian blows up).
+const MIN_DEPTH: f64 = 1e-6;
 /// Levenberg-Marquardt: initial damping relative to the largest diagonal entry of JᵀWJ
 /// (g2o's `tau = 1e-5`), and at most this many damping increases per iteration (g2o's 10).
 const LM_INITIAL_DAMPING: f64 = 1e-5;
 const LM_MAX_DAMPING_TRIES: usize = 10;
-/// Converged when the update is below 1e-10 (rad or map units), far below any pixel effect.
+/// Converged when the update is below 1e-10 (rad or map units), far below any pixel effect, or
+/// when an accepted step lowers the cost by less than 1e-10 of it (the next ones would be
+/// rejected by rounding, each costing a full pass).
 const LM_STEP_TOLERANCE: f64 = 1e-10;
+const LM_RELATIVE_COST_TOLERANCE: f64 = 1e-10;
 
 /// One observation of a fixed 3D point: world position, observed undistorted pixel, and 1/σ² of
 /// the keypoint's pyramid level.
@@ -273,6 +279,30 @@ fn robust(chi2: f64, kernel: Option<f64>) -> (f64, f64) {
     }
 }
 
+/// `∂π(exp(δ)·p)/∂δ` for a camera-frame point `p` in front of the camera, written out: the
+/// product `∂π/∂p · [I | −[p]×]` of [`PinholeCamera::project_undistorted_with_jacobian`] and
+/// [`point_jacobian`] (test `closed_form_jacobian_is_the_product`), without the 2×3·3×6 product.
+#[inline]
+pub(crate) fn projection_pose_jacobian(camera: &PinholeCamera, p: &Point3<f64>) -> Matrix2x6<f64> {
+    let inv_z = 1.0 / p.z;
+    let (x, y) = (p.x * inv_z, p.y * inv_z);
+    let (fx, fy) = (camera.fx, camera.fy);
+    Matrix2x6::new(
+        fx * inv_z,
+        0.0,
+        -fx * x * inv_z,
+        -fx * x * y,
+        fx * (1.0 + x * x),
+        -fx * y,
+        0.0,
+        fy * inv_z,
+        -fy * y * inv_z,
+        -fy * (1.0 + y * y),
+        fy * x * y,
+        fy * x,
+    )
+}
+
 /// Normal equations `JᵀWJ`, `JᵀWr` and the robust cost at `pose` over the flagged observations.
 fn normal_equations(
     camera: &PinholeCamera,
@@ -281,24 +311,44 @@ fn normal_equations(
     active: &[bool],
     kernel: Option<f64>,
 ) -> (Matrix6<f64>, Vector6<f64>, f64) {
-    let mut hessian = Matrix6::zeros();
+    // Closed-form Jacobian and the upper triangle accumulated by hand, mirrored at the end:
+    // with nalgebra's 2×3·3×6 product and gemm_tr (and no relative-cost stop) the bench
+    // `optimize_pose/300` took 1.35 ms, with these 0.24 ms.
+    let mut upper = [0.0f64; 21];
     let mut gradient = Vector6::zeros();
     let mut cost = 0.0;
     for (o, _) in observations.iter().zip(active).filter(|(_, a)| **a) {
         let p = pose * o.world;
-        let Some((projected, d_projection)) = camera.project_undistorted_with_jacobian(&p) else {
+        if p.z < MIN_DEPTH {
             cost += robust(BEHIND_CAMERA_CHI2, kernel).0;
             continue;
-        };
-        let residual = o.pixel - projected;
-        let chi2 = residual.norm_squared() * o.inv_sigma2;
+        }
+        let inv_z = 1.0 / p.z;
+        let du = o.pixel.x - (camera.fx * p.x * inv_z + camera.cx);
+        let dv = o.pixel.y - (camera.fy * p.y * inv_z + camera.cy);
+        let chi2 = (du * du + dv * dv) * o.inv_sigma2;
         let (rho, weight) = robust(chi2, kernel);
         cost += rho;
-        // d(projection)/dδ; the residual's Jacobian is its negative.
-        let jacobian: Matrix2x6<f64> = d_projection * point_jacobian(&p.coords);
+        let j = projection_pose_jacobian(camera, &p);
         let w = weight * o.inv_sigma2;
-        hessian.gemm_tr(w, &jacobian, &jacobian, 1.0);
-        gradient.gemv_tr(w, &jacobian, &residual, 1.0);
+        let mut k = 0;
+        for r in 0..6 {
+            let (ju, jv) = (w * j[(0, r)], w * j[(1, r)]);
+            gradient[r] += ju * du + jv * dv;
+            for c in r..6 {
+                upper[k] += ju * j[(0, c)] + jv * j[(1, c)];
+                k += 1;
+            }
+        }
+    }
+    let mut hessian = Matrix6::zeros();
+    let mut k = 0;
+    for r in 0..6 {
+        for c in r..6 {
+            hessian[(r, c)] = upper[k];
+            hessian[(c, r)] = upper[k];
+            k += 1;
+        }
     }
     (hessian, gradient, cost)
 }
@@ -322,8 +372,7 @@ pub(crate) fn levenberg_marquardt(
     }
     let mut damping = LM_INITIAL_DAMPING * max_diagonal;
     for _ in 0..iterations {
-        let mut accepted = false;
-        let mut step_norm = f64::INFINITY;
+        let mut converged = true;
         for _ in 0..LM_MAX_DAMPING_TRIES {
             let mut damped = hessian;
             for k in 0..6 {
@@ -334,18 +383,21 @@ pub(crate) fn levenberg_marquardt(
                 continue;
             };
             let step = cholesky.solve(&gradient);
-            step_norm = step.norm();
+            if step.norm() < LM_STEP_TOLERANCE {
+                break;
+            }
             let candidate = se3_exp(&step) * pose;
             let (h, g, c) = normal_equations(camera, &candidate, observations, active, kernel);
             if c < cost {
+                // Converged once a step no longer buys a relative 1e-10 of the cost.
+                converged = cost - c <= LM_RELATIVE_COST_TOLERANCE * cost;
                 (pose, hessian, gradient, cost) = (candidate, h, g, c);
                 damping = (damping / 10.0).max(f64::MIN_POSITIVE);
-                accepted = true;
                 break;
             }
             damping *= 10.0;
         }
-        if !accepted || step_norm < LM_STEP_TOLERANCE {
+        if converged {
             break;
         }
     }
@@ -380,6 +432,15 @@ mod tests {
             let numeric = (plus.unwrap() - minus.unwrap()) / (2.0 * eps);
             assert!((numeric - jacobian.column(k)).norm() < 1e-4, "{k}");
         }
+    }
+
+    #[test]
+    fn closed_form_jacobian_is_the_product() {
+        let camera = PinholeCamera::ideal(640, 480, 520.0, 510.0, 320.0, 240.0).unwrap();
+        let p = Point3::new(0.4, -0.7, 2.5);
+        let (_, d_projection) = camera.project_undistorted_with_jacobian(&p).unwrap();
+        let product = d_projection * point_jacobian(&p.coords);
+        assert!((product - projection_pose_jacobian(&camera, &p)).norm() < 1e-9);
     }
 
     #[test]
