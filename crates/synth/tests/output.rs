@@ -165,3 +165,24 @@ fn write_errors_name_the_path() {
     let err = s.write_tum(&blocker.join("out")).unwrap_err();
     assert!(err.to_string().contains("file"), "{err}");
 }
+
+#[test]
+fn every_scene_and_trajectory_renders_at_odd_sizes_with_every_option() {
+    for scene in synth::SceneKind::ALL {
+        for trajectory in synth::TrajectoryKind::ALL {
+            let mut spec = SyntheticSpec::new(scene, trajectory);
+            spec.width = 33;
+            spec.height = 17;
+            spec.blur = true;
+            spec.distortion = true;
+            spec.frames = 150;
+            let s = SyntheticSequence::new(&spec).unwrap();
+            for k in [0, 75, 149] {
+                let image = s.render(k);
+                assert_eq!(image.dimensions(), (33, 17));
+                assert_eq!(s.render_depth(k).dimensions(), (33, 17));
+            }
+            assert!((s.camera().cx - 16.0).abs() < 1e-12 && (s.camera().cy - 8.0).abs() < 1e-12);
+        }
+    }
+}
