@@ -12,7 +12,7 @@
 //! flag and χ² buffers); [`optimize_pose`] allocates only its two output vectors.
 
 use geometry::PinholeCamera;
-use geometry::se3::{point_jacobian, se3_exp};
+use geometry::se3::se3_exp;
 use nalgebra::{Isometry3, Matrix2x6, Matrix6, Point2, Point3, Vector6};
 use thiserror::Error;
 
@@ -281,7 +281,7 @@ fn robust(chi2: f64, kernel: Option<f64>) -> (f64, f64) {
 
 /// `∂π(exp(δ)·p)/∂δ` for a camera-frame point `p` in front of the camera, written out: the
 /// product `∂π/∂p · [I | −[p]×]` of [`PinholeCamera::project_undistorted_with_jacobian`] and
-/// [`point_jacobian`] (test `closed_form_jacobian_is_the_product`), without the 2×3·3×6 product.
+/// [`geometry::se3::point_jacobian`] (test `closed_form_jacobian_is_the_product`), without the 2×3·3×6 product.
 #[inline]
 pub(crate) fn projection_pose_jacobian(camera: &PinholeCamera, p: &Point3<f64>) -> Matrix2x6<f64> {
     let inv_z = 1.0 / p.z;
@@ -407,7 +407,7 @@ pub(crate) fn levenberg_marquardt(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use geometry::se3::left_perturb;
+    use geometry::se3::{left_perturb, point_jacobian};
     use nalgebra::{Matrix2x3, Translation3, UnitQuaternion, Vector3};
 
     #[test]
