@@ -8,7 +8,8 @@ Prints medians and ratios for:
   4. match quality on consecutive real frames: the fraction of ratio-test matches whose Sampson
      error w.r.t. the ground-truth epipolar geometry is below 2 px.
 
-Our side runs through `cargo run --release -p features --example bench_cli` (built first), OpenCV
+Our side runs through `cargo run --release -p features --example bench_cli` (built first, or
+$FEATURES_BENCH_CLI if set), OpenCV
 in-process (`pip install opencv-python-headless numpy`). Data: $EDGESLAM2_DATA or
 <repo>/../shared/datasets; sets that are missing are skipped with a message.
 
@@ -41,6 +42,9 @@ def data_dir() -> Path:
 
 
 def build_cli() -> Path:
+    prebuilt = os.environ.get("FEATURES_BENCH_CLI")
+    if prebuilt:  # a bench_cli built elsewhere (e.g. while the workspace is mid-edit)
+        return Path(prebuilt)
     subprocess.run(
         ["cargo", "build", "--release", "-q", "-p", "features", "--example", "bench_cli"],
         cwd=REPO, check=True)

@@ -402,15 +402,6 @@ impl CellGrid {
         let cy = ((y as usize - self.area.y0) / self.size).min(self.rows - 1);
         (cy * self.cols + cx) as u32
     }
-    fn rect(&self, cell: usize) -> Rect {
-        let (cx, cy) = (cell % self.cols, cell / self.cols);
-        Rect {
-            x0: self.area.x0 + cx * self.size,
-            y0: self.area.y0 + cy * self.size,
-            x1: (self.area.x0 + (cx + 1) * self.size).min(self.area.x1),
-            y1: (self.area.y0 + (cy + 1) * self.size).min(self.area.y1),
-        }
-    }
 }
 
 /// Margin (level pixels) a keypoint keeps from the level border: the rotated pattern's reach;
@@ -441,25 +432,27 @@ fn process_level(
     let grid = CellGrid::new(area, config.cell_size);
     let view = level.view();
 
-    // Detection: FAST at the initial threshold everywhere, then the fallback in empty cells.
+    // Detection: FAST at the initial threshold in every cell, the fallback threshold in cells
+    // where the initial one finds nothing (ORB-SLAM's rule). Done as one pass at the fallback
+    // threshold: the suppression survivors scoring >= the initial threshold are exactly what a
+    // pass at the initial threshold finds (a stronger neighbour is a corner at both), so
+    // filtering per cell afterwards gives the same set without re-running FAST per empty cell
+    // (which cost more than the whole-level pass on ICL-NUIM's many empty cells).
     let mut corners: Vec<Corner> = Vec::new();
-    fast::detect(view, area, config.fast_threshold, &mut corners);
     let n_cells = grid.cols * grid.rows;
     if config.min_fast_threshold < config.fast_threshold {
-        let mut occupied = vec![false; n_cells];
+        fast::detect(view, area, config.min_fast_threshold, &mut corners);
+        let mut strong = vec![false; n_cells];
         for c in &corners {
-            occupied[grid.cell_of(c.x, c.y) as usize] = true;
-        }
-        for (cell, &occ) in occupied.iter().enumerate() {
-            if !occ {
-                fast::detect(
-                    view,
-                    grid.rect(cell),
-                    config.min_fast_threshold,
-                    &mut corners,
-                );
+            if c.score >= config.fast_threshold {
+                strong[grid.cell_of(c.x, c.y) as usize] = true;
             }
         }
+        corners.retain(|c| {
+            c.score >= config.fast_threshold || !strong[grid.cell_of(c.x, c.y) as usize]
+        });
+    } else {
+        fast::detect(view, area, config.fast_threshold, &mut corners);
     }
     // Cells of the selection quota (one cell = no quota).
     let (spread, n_spread) = if config.spread_cell_size > 0 {
