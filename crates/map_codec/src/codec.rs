@@ -12,7 +12,7 @@
 //! ..  section payloads, in table order
 //! ```
 //!
-//! Sections, in this order: `meta`, `keyframes`, `point_ids` (plain varints and raw fields),
+//! Sections, in this order: `meta`, `keyframes` (plain varints and raw fields), `point_ids`,
 //! `positions`, `observations` (range-coded), `root_descriptors` (32 raw bytes per point),
 //! `residuals`, `keypoints` (range-coded), then an optional `padding` section (see
 //! [`MAX_DECODED_BYTES_PER_INPUT_BYTE`]).
@@ -225,7 +225,7 @@ pub(crate) fn encode_canonical(
     let meta = encode_meta(s, index, steps, config.keypoint_lattice);
     let keyframes = encode_keyframes(s, steps)?;
 
-    let mut point_ids = ByteWriter::default();
+    let mut point_ids = Writer::new("point_ids", metered);
     let mut roots = ByteWriter::default();
     let mut positions = Writer::new("positions", metered);
     let mut observations = Writer::new("observations", metered);
@@ -238,15 +238,19 @@ pub(crate) fn encode_canonical(
 
     for (p, point) in s.points.iter().enumerate() {
         let before = [
+            point_ids.cost_bits(),
             positions.cost_bits(),
             observations.cost_bits(),
             residuals.cost_bits(),
             keypoints.cost_bits(),
         ];
-        let id_bytes_before = point_ids.buf.len();
         match prev.id {
-            None => point_ids.varint(point.id),
-            Some(prev_id) => point_ids.varint(point.id - prev_id - 1),
+            None => point_ids.bypass(point.id, 64),
+            Some(prev_id) => {
+                let gap = point.id - prev_id - 1;
+                models.id_gap[0].encode(&mut point_ids, gap >> 32)?;
+                models.id_gap[1].encode(&mut point_ids, gap & 0xFFFF_FFFF)?;
+            }
         }
         prev.id = Some(point.id);
         roots.bytes(&point.descriptor);
@@ -351,21 +355,22 @@ pub(crate) fn encode_canonical(
 
         if metered {
             let after = [
+                point_ids.cost_bits(),
                 positions.cost_bits(),
                 observations.cost_bits(),
                 residuals.cost_bits(),
                 keypoints.cost_bits(),
             ];
             let coded: f64 = after.iter().zip(before).map(|(a, b)| a - b).sum();
-            let plain = (point_ids.buf.len() - id_bytes_before + 32) as f64;
-            costs.push(coded / 8.0 + plain);
+            // + the root descriptor, 32 plain bytes.
+            costs.push(coded / 8.0 + 32.0);
         }
     }
 
     let sections: Vec<(SectionKind, Vec<u8>)> = vec![
         (SectionKind::Meta, meta),
         (SectionKind::Keyframes, keyframes),
-        (SectionKind::PointIds, point_ids.buf),
+        (SectionKind::PointIds, point_ids.finish()?),
         (SectionKind::Positions, positions.finish()?),
         (SectionKind::Observations, observations.finish()?),
         (SectionKind::RootDescriptors, roots.buf),
@@ -423,11 +428,11 @@ fn keypoint_prediction(
             );
             let t = (k - kb) / (kb - ka).max(1.0);
             let mut keypoint = b.keypoint;
-            for axis in 0..2 {
+            for (axis, k) in keypoint.iter_mut().enumerate() {
                 let (pa, pb) = (a.keypoint[axis] as f64, b.keypoint[axis] as f64);
                 let p = pb + (pb - pa) * t;
                 if p.is_finite() && (pa - pb).abs() < EXTRAPOLATION_LIMIT_PX {
-                    keypoint[axis] = p as f32;
+                    *k = p as f32;
                 }
             }
             KeypointPrediction {
@@ -453,6 +458,8 @@ struct PointState {
 }
 
 struct PointModels {
+    /// Gaps between consecutive point ids: high and low 32 bits.
+    id_gap: [UIntModel; 2],
     position_f: [FloatModel; 3],
     position_q: [QuantModel; 3],
     count: UIntModel,
@@ -466,6 +473,7 @@ struct PointModels {
 impl PointModels {
     fn new(lattice: Option<KeypointLattice>, steps: Option<QuantisationSteps>) -> Self {
         PointModels {
+            id_gap: [UIntModel::default(), UIntModel::default()],
             position_f: Default::default(),
             position_q: Default::default(),
             count: UIntModel::default(),
@@ -868,7 +876,6 @@ fn parse_meta(c: &Container<'_>) -> Result<Meta, DecodeError> {
 fn check_counts(c: &Container<'_>, input_len: usize, counts: &Counts) -> Result<(), DecodeError> {
     let kf = c.section(SectionKind::Keyframes)?;
     let roots = c.section(SectionKind::RootDescriptors)?;
-    let ids = c.section(SectionKind::PointIds)?;
     let bad = |section: &Section<'_>, field: &'static str, value: u64| DecodeError {
         section: section.kind.name(),
         offset: section.offset,
@@ -886,9 +893,6 @@ fn check_counts(c: &Container<'_>, input_len: usize, counts: &Counts) -> Result<
     }
     if counts.points.saturating_mul(32) != roots.bytes.len() as u64 {
         return Err(bad(roots, "map point count", counts.points));
-    }
-    if counts.points > ids.bytes.len() as u64 {
-        return Err(bad(ids, "map point count", counts.points));
     }
     if counts.observations > counts.keyframes.saturating_mul(counts.points) {
         let obs = c.section(SectionKind::Observations)?;
@@ -920,23 +924,28 @@ pub fn decode(bytes: &[u8]) -> Result<Submap, DecodeError> {
     let mut keyframes = decode_keyframes(&c, &meta)?;
 
     // Point ids.
-    let s = c.section(SectionKind::PointIds)?;
-    let mut r = ByteReader::new(s.bytes, s.offset, "point_ids");
+    let mut ids = section_reader(&c, SectionKind::PointIds)?;
+    let mut id_gap = [UIntModel::default(), UIntModel::default()];
     let mut point_ids = Vec::with_capacity(n_points);
     let mut prev: Option<u64> = None;
     for _ in 0..n_points {
-        let v = r.varint()?;
         let id = match prev {
-            None => v,
-            Some(p) => p
-                .checked_add(v)
-                .and_then(|x| x.checked_add(1))
-                .ok_or(r.error(DecodeErrorKind::UnsortedIds))?,
+            None => ids.bypass(64),
+            Some(p) => {
+                let hi = id_gap[0].decode(&mut ids, 32, "point id gap")?;
+                let lo = id_gap[1].decode(&mut ids, 32, "point id gap")?;
+                p.checked_add((hi << 32) | lo)
+                    .and_then(|x| x.checked_add(1))
+                    .ok_or(ids.error(DecodeErrorKind::UnsortedIds))?
+            }
         };
         point_ids.push(id);
         prev = Some(id);
+        if ids.overran() {
+            return Err(ids.error(DecodeErrorKind::Truncated { needed: 1 }));
+        }
     }
-    r.finish()?;
+    ids.finish()?;
 
     let roots = c.section(SectionKind::RootDescriptors)?;
     let mut positions = section_reader(&c, SectionKind::Positions)?;
