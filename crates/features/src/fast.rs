@@ -188,7 +188,134 @@ fn block_scores(rows: &[&[u8]; 7], start: usize, t: u8) -> [u8; LANES] {
     out
 }
 
-dispatch!(pub(crate) fn row_scores(rows: [&[u8]; 7], xa: usize, xb: usize, t: u8, scores: &mut [u8]) => row_scores_generic);
+/// FAST scores of one row: hand-written AVX2 blocks on x86-64 (the portable form compiled for
+/// AVX2 kept stack arrays and per-load bounds checks and ran at ~1.5 ns/pixel), portable
+/// elsewhere and for the row ends.
+pub(crate) fn row_scores(rows: [&[u8]; 7], xa: usize, xb: usize, t: u8, scores: &mut [u8]) {
+    #[cfg(target_arch = "x86_64")]
+    {
+        let width = rows[3].len();
+        let same_width = rows.iter().all(|r| r.len() == width);
+        if same_width
+            && xb <= width.saturating_sub(FAST_RADIUS)
+            && xa >= FAST_RADIUS
+            && scores.len() >= xb - xa
+            && std::arch::is_x86_feature_detected!("avx2")
+        {
+            let mut x = xa;
+            while x + LANES <= xb && x + LANES + FAST_RADIUS <= width {
+                // SAFETY: AVX2 detected; x - 3 >= 0 and x + 32 + 3 <= width for all 7 rows
+                // (same length, checked above), and x - xa + 32 <= scores.len().
+                unsafe { block_scores_avx2(&rows, x, t, scores.as_mut_ptr().add(x - xa)) };
+                x += LANES;
+            }
+            if x < xb {
+                row_scores_generic(rows, x, xb, t, &mut scores[x - xa..]);
+            }
+            return;
+        }
+    }
+    row_scores_generic(rows, xa, xb, t, scores)
+}
+
+/// Max over the 16 arcs of the min over 9 consecutive entries (doubling: 2, 4, 8, 9).
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+#[inline]
+fn arc_max_min_avx2(d: &[std::arch::x86_64::__m256i; 16]) -> std::arch::x86_64::__m256i {
+    use std::arch::x86_64::*;
+    let mut m2 = [_mm256_setzero_si256(); 16];
+    for k in 0..16 {
+        m2[k] = _mm256_min_epu8(d[k], d[(k + 1) % 16]);
+    }
+    let mut m4 = [_mm256_setzero_si256(); 16];
+    for k in 0..16 {
+        m4[k] = _mm256_min_epu8(m2[k], m2[(k + 2) % 16]);
+    }
+    let mut best = _mm256_setzero_si256();
+    for k in 0..16 {
+        let m9 = _mm256_min_epu8(_mm256_min_epu8(m4[k], m4[(k + 4) % 16]), d[(k + 8) % 16]);
+        best = _mm256_max_epu8(best, m9);
+    }
+    best
+}
+
+/// One 32-pixel block of `row_scores` in AVX2; writes 32 scores to `out`.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn block_scores_avx2(rows: &[&[u8]; 7], start: usize, t: u8, out: *mut u8) {
+    use std::arch::x86_64::*;
+    // SAFETY (whole body): the caller guarantees every load below lies inside its row and the
+    // 32-byte store inside the score buffer.
+    unsafe {
+        let at = |k: usize| {
+            let (dx, dy) = CIRCLE[k];
+            _mm256_loadu_si256(
+                rows[(dy + 3) as usize].as_ptr().offset(start as isize + dx) as *const __m256i
+            )
+        };
+        let centre = _mm256_loadu_si256(rows[3].as_ptr().add(start) as *const __m256i);
+        let tv = _mm256_set1_epi8(t as i8);
+        let (c0, c4, c8, c12) = (at(0), at(4), at(8), at(12));
+        let eb = |c| _mm256_subs_epu8(_mm256_subs_epu8(c, centre), tv);
+        let ed = |c| _mm256_subs_epu8(_mm256_subs_epu8(centre, c), tv);
+        let pass_b = _mm256_min_epu8(
+            _mm256_max_epu8(eb(c0), eb(c8)),
+            _mm256_max_epu8(eb(c4), eb(c12)),
+        );
+        let pass_d = _mm256_min_epu8(
+            _mm256_max_epu8(ed(c0), ed(c8)),
+            _mm256_max_epu8(ed(c4), ed(c12)),
+        );
+        let zero = _mm256_setzero_si256();
+        let any_b = _mm256_testz_si256(pass_b, pass_b) == 0;
+        let any_d = _mm256_testz_si256(pass_d, pass_d) == 0;
+        if !any_b && !any_d {
+            _mm256_storeu_si256(out as *mut __m256i, zero);
+            return;
+        }
+        let circle: [__m256i; 16] = [
+            c0,
+            at(1),
+            at(2),
+            at(3),
+            c4,
+            at(5),
+            at(6),
+            at(7),
+            c8,
+            at(9),
+            at(10),
+            at(11),
+            c12,
+            at(13),
+            at(14),
+            at(15),
+        ];
+        let sb = if any_b {
+            let mut d = [zero; 16];
+            for k in 0..16 {
+                d[k] = _mm256_subs_epu8(circle[k], centre);
+            }
+            arc_max_min_avx2(&d)
+        } else {
+            zero
+        };
+        let sd = if any_d {
+            let mut d = [zero; 16];
+            for k in 0..16 {
+                d[k] = _mm256_subs_epu8(centre, circle[k]);
+            }
+            arc_max_min_avx2(&d)
+        } else {
+            zero
+        };
+        let score = _mm256_subs_epu8(_mm256_max_epu8(sb, sd), _mm256_set1_epi8(1));
+        // Keep s where s >= t, i.e. where max(s, t) == s.
+        let keep = _mm256_cmpeq_epi8(_mm256_max_epu8(score, tv), score);
+        _mm256_storeu_si256(out as *mut __m256i, _mm256_and_si256(score, keep));
+    }
+}
 
 /// A rectangle `[x0, x1) x [y0, y1)` in pixels.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -319,9 +446,81 @@ fn nms_row_generic(
     }
 }
 
+#[allow(clippy::too_many_arguments)]
+fn nms_row(
+    prev: &[u8],
+    cur: &[u8],
+    next: &[u8],
+    ia: usize,
+    ib: usize,
+    x_offset: usize,
+    y: u32,
+    out: &mut Vec<Corner>,
+) {
+    #[cfg(target_arch = "x86_64")]
+    {
+        let len = cur.len();
+        if prev.len() == len
+            && next.len() == len
+            && ia >= 1
+            && ib < len
+            && std::arch::is_x86_feature_detected!("avx2")
+        {
+            let mut i = ia;
+            while i + 32 <= ib {
+                // SAFETY: AVX2 detected; lanes i-1 ..= i+32 lie inside all three rows
+                // (i >= ia >= 1 and i + 32 <= ib < len).
+                let mut mask = unsafe { nms_block_avx2(prev, cur, next, i) };
+                while mask != 0 {
+                    let l = mask.trailing_zeros() as usize;
+                    mask &= mask - 1;
+                    out.push(Corner {
+                        x: (i + l + x_offset) as u32,
+                        y,
+                        score: cur[i + l],
+                    });
+                }
+                i += 32;
+            }
+            nms_row_portable(prev, cur, next, i, ib, x_offset, y, out);
+            return;
+        }
+    }
+    nms_row_portable(prev, cur, next, ia, ib, x_offset, y, out)
+}
+
+/// Bit l set when lane i + l survives suppression.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn nms_block_avx2(prev: &[u8], cur: &[u8], next: &[u8], i: usize) -> u32 {
+    use std::arch::x86_64::*;
+    // SAFETY (whole body): the caller keeps every 32-byte load at i - 1, i, i + 1 in bounds.
+    unsafe {
+        let ld = |r: &[u8], o: usize| _mm256_loadu_si256(r.as_ptr().add(o) as *const __m256i);
+        let s = ld(cur, i);
+        let zero = _mm256_setzero_si256();
+        if _mm256_testz_si256(s, s) != 0 {
+            return 0;
+        }
+        let before = _mm256_max_epu8(
+            _mm256_max_epu8(ld(cur, i - 1), ld(prev, i - 1)),
+            _mm256_max_epu8(ld(prev, i), ld(prev, i + 1)),
+        );
+        let after = _mm256_max_epu8(
+            _mm256_max_epu8(ld(cur, i + 1), ld(next, i - 1)),
+            _mm256_max_epu8(ld(next, i), ld(next, i + 1)),
+        );
+        // s > before: s -sat before != 0; s >= after: after -sat s == 0.
+        let not_gt = _mm256_cmpeq_epi8(_mm256_subs_epu8(s, before), zero);
+        let ge = _mm256_cmpeq_epi8(_mm256_subs_epu8(after, s), zero);
+        let keep = _mm256_andnot_si256(not_gt, ge);
+        _mm256_movemask_epi8(keep) as u32
+    }
+}
+
 dispatch!(
     #[allow(clippy::too_many_arguments)]
-    pub(crate) fn nms_row(prev: &[u8], cur: &[u8], next: &[u8], ia: usize, ib: usize, x_offset: usize, y: u32, out: &mut Vec<Corner>) => nms_row_generic
+    pub(crate) fn nms_row_portable(prev: &[u8], cur: &[u8], next: &[u8], ia: usize, ib: usize, x_offset: usize, y: u32, out: &mut Vec<Corner>) => nms_row_generic
 );
 
 #[cfg(test)]
@@ -378,6 +577,59 @@ mod tests {
                     }
                 }
             }
+        }
+    }
+
+    #[test]
+    fn detect_equals_naive_scores_and_suppression() {
+        let (w, h) = (200, 60);
+        let img = noise_image(w, h, 3);
+        let v = img.view();
+        for t in [10u8, 40] {
+            let score = |x: usize, y: usize| -> u8 {
+                if x < 3 || y < 3 || x + 3 >= w || y + 3 >= h {
+                    return 0;
+                }
+                let rows: [&[u8]; 7] = std::array::from_fn(|j| v.row(y + j - 3));
+                let s = corner_score(v.get(x, y), &gather_circle(&rows, x));
+                if s >= t { s } else { 0 }
+            };
+            let mut want = Vec::new();
+            for y in 4..h - 4 {
+                for x in 4..w - 4 {
+                    let s = score(x, y);
+                    let keep = s > 0
+                        && s > score(x - 1, y)
+                        && s >= score(x + 1, y)
+                        && s > score(x - 1, y - 1)
+                        && s > score(x, y - 1)
+                        && s > score(x + 1, y - 1)
+                        && s >= score(x - 1, y + 1)
+                        && s >= score(x, y + 1)
+                        && s >= score(x + 1, y + 1);
+                    if keep {
+                        want.push(Corner {
+                            x: x as u32,
+                            y: y as u32,
+                            score: s,
+                        });
+                    }
+                }
+            }
+            let mut got = Vec::new();
+            detect(
+                v,
+                Rect {
+                    x0: 4,
+                    y0: 4,
+                    x1: w - 4,
+                    y1: h - 4,
+                },
+                t,
+                &mut got,
+            );
+            assert!(want.len() > 20);
+            assert_eq!(got, want, "t = {t}");
         }
     }
 
