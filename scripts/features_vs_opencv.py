@@ -161,21 +161,29 @@ def time_opencv_extract(images, repeat):
     return per_image
 
 
-def bench_extraction(cli, sets, repeat):
-    print("\n== Extraction: 1000 features, 8 levels, scale 1.2 (median over images of per-image medians)")
+def bench_extraction(cli, sets, repeat, rounds):
+    print(f"\n== Extraction: 1000 features, 8 levels, scale 1.2 (median over images x {rounds} alternating"
+          " rounds of per-image medians; 'best' = ratio of the fastest rounds)")
     for s in sets:
         images = [cv2.imread(str(f), cv2.IMREAD_GRAYSCALE) for f in s["files"]]
         cv_times, ours, ours_par = [], [], []
-        # Two alternating rounds, so that a burst of load elsewhere hits both sides.
-        for _ in range(2):
+        cv_rounds, our_rounds = [], []
+        # Alternating rounds, so that a burst of load elsewhere hits both sides.
+        for _ in range(rounds):
             cv2.setNumThreads(1)
-            cv_times += time_opencv_extract(images, repeat)
-            ours += run_cli(cli, "extract", "--repeat", repeat, *OURS_FLAGS, *s["files"])["per_image_ms"]
+            c = time_opencv_extract(images, repeat)
+            o = run_cli(cli, "extract", "--repeat", repeat, *OURS_FLAGS, *s["files"])["per_image_ms"]
+            cv_times += c
+            ours += o
+            cv_rounds.append(median(c))
+            our_rounds.append(median(o))
             ours_par += run_cli(cli, "extract", "--parallel", "--repeat", repeat, *OURS_FLAGS,
                                 *s["files"])["per_image_ms"]
         cv_m, our_m, par_m = median(cv_times), median(ours), median(ours_par)
+        best = min(our_rounds) / min(cv_rounds)
         print(f"{s['name']:>30}: cv2 {cv_m:6.2f} ms | ours 1 thread {our_m:6.2f} ms = {our_m / cv_m:4.2f}x"
-              f" (target <= 0.70x) | ours all cores {par_m:6.2f} ms = {par_m / cv_m:4.2f}x")
+              f" (best {best:4.2f}x; target <= 0.70x) | ours 2 threads (levels in parallel) {par_m:6.2f} ms"
+              f" = {par_m / cv_m:4.2f}x")
 
 
 def bench_matching(cli, sets, repeat, tmp):
@@ -336,6 +344,7 @@ def main():
     ap.add_argument("--frames", type=int, default=20, help="images per set")
     ap.add_argument("--repeat", type=int, default=15, help="timed runs per image")
     ap.add_argument("--pairs", type=int, default=30, help="consecutive pairs for match quality")
+    ap.add_argument("--rounds", type=int, default=4, help="alternating timing rounds (cv2, ours)")
     ap.add_argument("--only", default="extract,knn,describe,quality,adaptive")
     ap.add_argument("--ours", default="", help="extra bench_cli extract flags, e.g. '--spread-cell 0'")
     args = ap.parse_args()
@@ -353,7 +362,7 @@ def main():
         timing_sets = [dict(s, files=s["files"][:args.frames]) for s in sets]
         timing_sets.append(synthetic_set(args.frames, tmp))
         if "extract" in only:
-            bench_extraction(cli, timing_sets, args.repeat)
+            bench_extraction(cli, timing_sets, args.repeat, args.rounds)
         if "knn" in only:
             bench_matching(cli, timing_sets, args.repeat, tmp)
         if "describe" in only:

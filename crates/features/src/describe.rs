@@ -151,14 +151,27 @@ pub fn ic_angle(image: GrayView<'_>, x: usize, y: usize) -> Option<f32> {
 struct PatternPoints {
     x: [f32; 512],
     y: [f32; 512],
+    /// First and second points of the 256 pairs, separately.
+    x0: [f32; 256],
+    y0: [f32; 256],
+    x1: [f32; 256],
+    y1: [f32; 256],
 }
 
 static PATTERN_POINTS: std::sync::LazyLock<PatternPoints> = std::sync::LazyLock::new(|| {
     let mut p = PatternPoints {
         x: [0.0; 512],
         y: [0.0; 512],
+        x0: [0.0; 256],
+        y0: [0.0; 256],
+        x1: [0.0; 256],
+        y1: [0.0; 256],
     };
     for (i, q) in ORB_PATTERN.iter().enumerate() {
+        p.x0[i] = q[0] as f32;
+        p.y0[i] = q[1] as f32;
+        p.x1[i] = q[2] as f32;
+        p.y1[i] = q[3] as f32;
         p.x[2 * i] = q[0] as f32;
         p.y[2 * i] = q[1] as f32;
         p.x[2 * i + 1] = q[2] as f32;
@@ -214,9 +227,85 @@ fn describe_generic(blurred: GrayView<'_>, x: usize, y: usize, angle_deg: f32) -
     out
 }
 
+/// Rotated BRIEF descriptor at (x, y) with margin `pattern_radius()`: AVX2 gathers on x86-64
+/// (the 512 scalar loads were the largest part of describing), portable elsewhere.
+pub(crate) fn describe(blurred: GrayView<'_>, x: usize, y: usize, angle_deg: f32) -> Descriptor {
+    #[cfg(target_arch = "x86_64")]
+    {
+        let r = pattern_radius();
+        let (w, h, stride) = (blurred.width(), blurred.height(), blurred.stride());
+        // Gathers read 4 bytes from each sample point, so keep 3 bytes of slack at the end.
+        let fits = x >= r
+            && y >= r
+            && x + r < w
+            && y + r < h
+            && (y + r) * stride + x + r + 4 <= blurred.data().len();
+        if fits && std::arch::is_x86_feature_detected!("avx2") {
+            // SAFETY: AVX2 detected; every sample point is within r of (x, y), inside the image,
+            // and 3 more bytes are readable after the farthest one (checked above).
+            return unsafe { describe_avx2(blurred, x, y, angle_deg) };
+        }
+    }
+    describe_portable(blurred, x, y, angle_deg)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn describe_avx2(blurred: GrayView<'_>, x: usize, y: usize, angle_deg: f32) -> Descriptor {
+    use std::arch::x86_64::*;
+    let angle = angle_deg * (std::f32::consts::PI / 180.0);
+    let (b, a) = angle.sin_cos();
+    let pts = &*PATTERN_POINTS;
+    let mut out = [0u8; 32];
+    // SAFETY (whole body): the caller guarantees all gathered addresses (centre + rotated
+    // offset, 4 bytes each) are inside `blurred.data()`.
+    unsafe {
+        let base = blurred.data().as_ptr().add(y * blurred.stride() + x) as *const i32;
+        let (va, vb) = (_mm256_set1_ps(a), _mm256_set1_ps(b));
+        let stride = _mm256_set1_epi32(blurred.stride() as i32);
+        let magic = _mm256_set1_ps(12_582_912.0);
+        let magic_bits = _mm256_set1_epi32(12_582_912.0f32.to_bits() as i32);
+        let low = _mm256_set1_epi32(0xFF);
+        let sample = |xs: __m256, ys: __m256| {
+            // rx = round_even(px * a - py * b), ry = round_even(px * b + py * a), as the scalar code.
+            let rx = _mm256_sub_epi32(
+                _mm256_castps_si256(_mm256_add_ps(
+                    _mm256_sub_ps(_mm256_mul_ps(xs, va), _mm256_mul_ps(ys, vb)),
+                    magic,
+                )),
+                magic_bits,
+            );
+            let ry = _mm256_sub_epi32(
+                _mm256_castps_si256(_mm256_add_ps(
+                    _mm256_add_ps(_mm256_mul_ps(xs, vb), _mm256_mul_ps(ys, va)),
+                    magic,
+                )),
+                magic_bits,
+            );
+            let off = _mm256_add_epi32(_mm256_mullo_epi32(ry, stride), rx);
+            _mm256_and_si256(_mm256_i32gather_epi32::<1>(base, off), low)
+        };
+        for (byte, o) in out.iter_mut().enumerate() {
+            // Pairs 8*byte .. 8*byte+8: first points and second points.
+            let i = 8 * byte;
+            let t0 = sample(
+                _mm256_loadu_ps(pts.x0.as_ptr().add(i)),
+                _mm256_loadu_ps(pts.y0.as_ptr().add(i)),
+            );
+            let t1 = sample(
+                _mm256_loadu_ps(pts.x1.as_ptr().add(i)),
+                _mm256_loadu_ps(pts.y1.as_ptr().add(i)),
+            );
+            let lt = _mm256_cmpgt_epi32(t1, t0);
+            *o = _mm256_movemask_ps(_mm256_castsi256_ps(lt)) as u8;
+        }
+    }
+    out
+}
+
 dispatch!(
-    /// Rotated BRIEF descriptor at (x, y) with margin `pattern_radius()`.
-    pub(crate) fn describe(blurred: GrayView<'_>, x: usize, y: usize, angle_deg: f32) -> Descriptor => describe_generic
+    /// Portable rotated BRIEF (any CPU).
+    pub(crate) fn describe_portable(blurred: GrayView<'_>, x: usize, y: usize, angle_deg: f32) -> Descriptor => describe_generic
 );
 
 /// Descriptor at (x, y) or `None` when the rotated pattern would leave the image.
@@ -242,6 +331,28 @@ mod tests {
     fn magic_rounding_is_half_to_even() {
         for v in [-2.5f32, -1.5, -0.5, 0.5, 1.5, 2.5, 3.49, -3.51, 17.2, -18.4] {
             assert_eq!(round_even(v), v.round_ties_even() as i32, "{v}");
+        }
+    }
+
+    #[test]
+    fn vectorised_descriptor_equals_portable() {
+        let n = 101usize;
+        let mut state = 7u64;
+        let data: Vec<u8> = (0..n * n)
+            .map(|_| {
+                state = state.wrapping_mul(6364136223846793005).wrapping_add(1);
+                (state >> 56) as u8
+            })
+            .collect();
+        let img = GrayImage::from_vec(data, n, n).unwrap();
+        for k in 0..360 {
+            let angle = k as f32 * 1.37 % 360.0;
+            let (x, y) = (25 + k % 50, 25 + (k * 7) % 50);
+            assert_eq!(
+                describe(img.view(), x, y, angle),
+                describe_portable(img.view(), x, y, angle),
+                "angle {angle}"
+            );
         }
     }
 
