@@ -26,7 +26,10 @@ use crate::descriptors::{
 };
 use crate::entropy::{Reader, UIntModel, Writer, unzigzag, zigzag};
 use crate::error::{DecodeError, DecodeErrorKind, EncodeError};
-use crate::keypoints::{KeypointCoder, KeypointLattice, KeypointPrediction, ORB_SLAM_LATTICE};
+use crate::keypoints::{
+    KeypointCoder, KeypointLattice, KeypointPrediction, MAX_LATTICE_LEVELS, ORB_SLAM_LATTICE,
+    valid_lattice_scale,
+};
 use crate::model::{
     CovisibilityEdge, Descriptor, Feature, Keyframe, MapPoint, ObservationIndex, Submap, xor,
 };
@@ -222,7 +225,15 @@ pub(crate) fn encode_canonical(
             step: l.scale_factor as f64,
         });
     }
-    let meta = encode_meta(s, index, steps, config.keypoint_lattice);
+    // The lattice's scale table, in the rounding that fits these keypoints best.
+    let lattice = config.keypoint_lattice.map(|l| {
+        l.best_table(
+            s.keyframes
+                .iter()
+                .flat_map(|k| k.features.iter().map(|f| f.keypoint)),
+        )
+    });
+    let meta = encode_meta(s, index, steps, lattice.as_deref());
     let keyframes = encode_keyframes(s, steps)?;
 
     let mut point_ids = Writer::new("point_ids", metered);
@@ -231,7 +242,7 @@ pub(crate) fn encode_canonical(
     let mut observations = Writer::new("observations", metered);
     let mut residuals = Writer::new("residuals", metered);
     let mut keypoints = Writer::new("keypoints", metered);
-    let mut models = PointModels::new(config.keypoint_lattice, steps);
+    let mut models = PointModels::new(lattice, steps);
     let mut costs = Vec::with_capacity(if metered { s.points.len() } else { 0 });
     let mut scratch = PointScratch::default();
     let mut prev = PointState::default();
@@ -471,7 +482,7 @@ struct PointModels {
 }
 
 impl PointModels {
-    fn new(lattice: Option<KeypointLattice>, steps: Option<QuantisationSteps>) -> Self {
+    fn new(lattice: Option<Vec<f32>>, steps: Option<QuantisationSteps>) -> Self {
         PointModels {
             id_gap: [UIntModel::default(), UIntModel::default()],
             position_f: Default::default(),
@@ -577,7 +588,7 @@ fn encode_meta(
     s: &Submap,
     index: &ObservationIndex,
     steps: Option<QuantisationSteps>,
-    lattice: Option<KeypointLattice>,
+    lattice: Option<&[f32]>,
 ) -> Vec<u8> {
     let c = Counts::of(s, index);
     let mut w = ByteWriter::default();
@@ -598,12 +609,14 @@ fn encode_meta(
             w.f64(q.keypoint_px);
         }
     }
+    // Lattice: number of levels (0 = none), then each level's f32 scale.
     match lattice {
         None => w.u8(0),
-        Some(l) => {
-            w.u8(1);
-            w.bytes(&l.scale_factor.to_bits().to_le_bytes());
-            w.u8(l.levels);
+        Some(scales) => {
+            w.u8(scales.len() as u8);
+            for s in scales {
+                w.bytes(&s.to_bits().to_le_bytes());
+            }
         }
     }
     w.buf
@@ -792,7 +805,7 @@ struct Meta {
     epoch: u64,
     counts: Counts,
     steps: Option<QuantisationSteps>,
-    lattice: Option<KeypointLattice>,
+    lattice: Option<Vec<f32>>,
 }
 
 fn parse_meta(c: &Container<'_>) -> Result<Meta, DecodeError> {
@@ -833,27 +846,28 @@ fn parse_meta(c: &Container<'_>) -> Result<Meta, DecodeError> {
             }));
         }
     };
-    let lattice = match r.u8()? {
-        0 => None,
-        1 => {
-            let l = KeypointLattice {
-                scale_factor: f32::from_bits(u32::from_le_bytes(r.array()?)),
-                levels: r.u8()?,
-            };
-            if !l.is_valid() {
+    let levels = r.u8()?;
+    if levels > MAX_LATTICE_LEVELS {
+        return Err(r.error(DecodeErrorKind::OutOfRange {
+            field: "keypoint lattice levels",
+            value: levels as u64,
+        }));
+    }
+    let lattice = if levels == 0 {
+        None
+    } else {
+        let mut scales = Vec::with_capacity(levels as usize);
+        for _ in 0..levels {
+            let scale = f32::from_bits(u32::from_le_bytes(r.array()?));
+            if !valid_lattice_scale(scale) {
                 return Err(r.error(DecodeErrorKind::OutOfRange {
-                    field: "keypoint lattice",
-                    value: l.levels as u64,
+                    field: "keypoint lattice scale",
+                    value: scale.to_bits() as u64,
                 }));
             }
-            Some(l)
+            scales.push(scale);
         }
-        other => {
-            return Err(r.error(DecodeErrorKind::OutOfRange {
-                field: "keypoint lattice flag",
-                value: other as u64,
-            }));
-        }
+        Some(scales)
     };
     r.finish()?;
     if steps.is_some() != (c.flags & FLAG_QUANTISED != 0) {
@@ -952,7 +966,7 @@ pub fn decode(bytes: &[u8]) -> Result<Submap, DecodeError> {
     let mut observations = section_reader(&c, SectionKind::Observations)?;
     let mut residuals = section_reader(&c, SectionKind::Residuals)?;
     let mut keypoints = section_reader(&c, SectionKind::Keypoints)?;
-    let mut models = PointModels::new(meta.lattice, meta.steps);
+    let mut models = PointModels::new(meta.lattice.clone(), meta.steps);
     let mut prev = PointState::default();
     let mut scratch = PointScratch::default();
     let mut points = Vec::with_capacity(n_points);

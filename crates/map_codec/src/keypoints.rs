@@ -1,10 +1,11 @@
 //! Keypoint coordinates.
 //!
-//! ORB extractors (ORB-SLAM and its descendants) detect FAST corners at integer positions of a
-//! pyramid level and report `position · scale[level]` as f32, `scale[level]` being the f32
-//! product `scale_factor^level` computed by repeated multiplication. When a keypoint lies
-//! exactly on such a lattice (checked bit for bit), it is coded as the level and the integer
-//! position, which is lossless and about 3× smaller than a general f32. Other keypoints are
+//! ORB extractors detect FAST corners at integer positions of a pyramid level and report
+//! `position · scale[level]` as f32. `scale[level]` is `scale_factor^level` rounded to f32 —
+//! by repeated f32 multiplication in ORB-SLAM, from an f64 power in this project's `features`
+//! crate; the encoder takes whichever table more keypoints lie on and stores it in the
+//! container. A keypoint exactly on the lattice (checked bit for bit) is coded as the level and
+//! the integer position, which is lossless and about 3× smaller than a general f32. Other keypoints are
 //! coded as lossless f32 or on the quantisation grid. Each keypoint is predicted from the
 //! previous observation of the same point (its first one from the previous point's first).
 
@@ -30,6 +31,17 @@ pub const ORB_SLAM_LATTICE: KeypointLattice = KeypointLattice {
 
 /// Most levels a lattice may declare.
 pub const MAX_LATTICE_LEVELS: u8 = 32;
+/// Keypoints examined to choose the lattice's scale table.
+pub const LATTICE_SAMPLE: usize = 512;
+
+/// A scale a container may declare for a lattice level.
+pub(crate) fn valid_lattice_scale(s: f32) -> bool {
+    s.is_finite() && s > 0.0 && s <= MAX_LATTICE_SCALE
+}
+
+/// Largest per-level scale accepted (4^32 would overflow nothing, but no pyramid goes there).
+const MAX_LATTICE_SCALE: f32 = 1e6;
+
 /// Largest integer lattice coordinate (exactly representable in f32).
 const LATTICE_LIMIT: i64 = 1 << 24;
 
@@ -43,6 +55,29 @@ impl KeypointLattice {
             v *= self.scale_factor;
         }
         s
+    }
+
+    /// Per-level scales as `(scale_factor as f64)^level` rounded to f32 (the `features` crate).
+    pub fn power_scales(&self) -> Vec<f32> {
+        (0..self.levels)
+            .map(|l| (self.scale_factor as f64).powi(l as i32) as f32)
+            .collect()
+    }
+
+    /// The scale table (repeated product or rounded power) that more of `keypoints` lie on;
+    /// looks at the first [`LATTICE_SAMPLE`] keypoints.
+    pub fn best_table(&self, keypoints: impl Iterator<Item = [f32; 2]>) -> Vec<f32> {
+        let tables = [self.scales(), self.power_scales()];
+        let mut hits = [0usize; 2];
+        for kp in keypoints.take(LATTICE_SAMPLE) {
+            for (t, table) in tables.iter().enumerate() {
+                if Self::locate(table, kp, 0).is_some() {
+                    hits[t] += 1;
+                }
+            }
+        }
+        let [product, power] = tables;
+        if hits[1] > hits[0] { power } else { product }
     }
 
     pub(crate) fn is_valid(&self) -> bool {
@@ -125,9 +160,10 @@ pub(crate) struct KeypointCoder {
 }
 
 impl KeypointCoder {
-    pub(crate) fn new(lattice: Option<KeypointLattice>, step: Option<f64>) -> Self {
+    /// `scales`: the lattice's per-level scales (empty or `None`: no lattice).
+    pub(crate) fn new(scales: Option<Vec<f32>>, step: Option<f64>) -> Self {
         KeypointCoder {
-            scales: lattice.map(|l| l.scales()).unwrap_or_default(),
+            scales: scales.unwrap_or_default(),
             step,
             same_mode: [[Bin::default(); MODE_CONTEXTS]; STREAMS],
             mode: std::array::from_fn(|_| SymbolTree::default()),
@@ -279,6 +315,15 @@ mod tests {
         assert_eq!(KeypointLattice::locate(&scales, [1.5, 2.25], 0), None);
         assert_eq!(KeypointLattice::locate(&scales, [-0.0, 1.0], 0), None);
         assert_eq!(KeypointLattice::locate(&scales, [f32::NAN, 1.0], 0), None);
+        // The two rounding rules differ at some level, and the data picks its own.
+        let power = ORB_SLAM_LATTICE.power_scales();
+        let level = (0..8)
+            .find(|&l| power[l] != scales[l])
+            .expect("tables differ");
+        let on_power = [[101.0f32 * power[level], 7.0 * power[level]]; 3];
+        assert_eq!(ORB_SLAM_LATTICE.best_table(on_power.into_iter()), power);
+        let on_product = [[101.0f32 * scales[level], 7.0 * scales[level]]; 3];
+        assert_eq!(ORB_SLAM_LATTICE.best_table(on_product.into_iter()), scales);
     }
 
     #[test]
@@ -298,14 +343,14 @@ mod tests {
             if step.is_none() {
                 kps.extend([[f32::NAN, 3.0], [1e30, -1e30]]);
             }
-            let mut c = KeypointCoder::new(Some(ORB_SLAM_LATTICE), step);
+            let mut c = KeypointCoder::new(Some(ORB_SLAM_LATTICE.scales()), step);
             let mut w = Writer::new("t", false);
             let mut pred = KeypointPrediction::default();
             for (i, &kp) in kps.iter().enumerate() {
                 pred = c.encode(&mut w, kp, pred, i % 3).unwrap();
             }
             let bytes = w.finish().unwrap();
-            let mut c = KeypointCoder::new(Some(ORB_SLAM_LATTICE), step);
+            let mut c = KeypointCoder::new(Some(ORB_SLAM_LATTICE.scales()), step);
             let mut r = Reader::new(&bytes, "t", 0).unwrap();
             let mut pred = KeypointPrediction::default();
             for (i, &kp) in kps.iter().enumerate() {
