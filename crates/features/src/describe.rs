@@ -93,7 +93,102 @@ pub(crate) fn ic_angle_unchecked(image: GrayView<'_>, x: usize, y: usize) -> f32
         static UMAX: [usize; PATCH_RADIUS + 1] = patch_umax();
     }
     let umax = UMAX.with(|u| *u);
+    #[cfg(target_arch = "x86_64")]
+    {
+        let r = PATCH_RADIUS;
+        // 32-byte row loads from x - r reach x + r + 1 (one byte past the patch).
+        let fits = x >= r && y >= r && x + r + 1 < image.width() && y + r < image.height();
+        if fits && std::arch::is_x86_feature_detected!("avx2") {
+            // SAFETY: AVX2 detected; rows y - r ..= y + r and columns x - r .. x + r + 2 are
+            // inside the image (checked above).
+            return unsafe { ic_angle_avx2(image, x, y, &umax) };
+        }
+    }
     ic_angle_with(image, x, y, &umax)
+}
+
+/// Intensity centroid with column sums kept in vector registers across rows (one horizontal
+/// reduction per keypoint instead of two per row; the portable form was 15 % of extraction).
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn ic_angle_avx2(
+    image: GrayView<'_>,
+    x: usize,
+    y: usize,
+    umax: &[usize; PATCH_RADIUS + 1],
+) -> f32 {
+    use std::arch::x86_64::*;
+    let r = PATCH_RADIUS;
+    /// Per patch row v: lanes inside the circle (0xFF), and the column weights u = lane - r.
+    struct Tables {
+        masks: [[i8; 32]; PATCH_RADIUS + 1],
+        lane_u: [i16; 32],
+    }
+    static TABLES: std::sync::LazyLock<Tables> = std::sync::LazyLock::new(|| {
+        let r = PATCH_RADIUS;
+        let umax = patch_umax();
+        Tables {
+            masks: std::array::from_fn(|v| {
+                std::array::from_fn(|i| {
+                    if i + umax[v] >= r && i <= r + umax[v] {
+                        -1
+                    } else {
+                        0
+                    }
+                })
+            }),
+            lane_u: std::array::from_fn(|i| if i <= 2 * r { i as i16 - r as i16 } else { 0 }),
+        }
+    });
+    let tables = &*TABLES;
+    let lane_u = &tables.lane_u;
+    debug_assert_eq!(umax, &patch_umax());
+    // SAFETY (whole body): the caller keeps every 32-byte load inside the image.
+    unsafe {
+        let load_row =
+            |yy: usize| _mm256_loadu_si256(image.row(yy).as_ptr().add(x - r) as *const __m256i);
+        let masks = &tables.masks;
+        let mask_row = |v: usize| _mm256_loadu_si256(masks[v].as_ptr() as *const __m256i);
+        let widen_lo = |v: __m256i| _mm256_cvtepu8_epi16(_mm256_castsi256_si128(v));
+        let widen_hi = |v: __m256i| _mm256_cvtepu8_epi16(_mm256_extracti128_si256::<1>(v));
+        // Column sums of (I(y+v) + I(y-v)) over the patch, and sum of v * (I(y+v) - I(y-v)).
+        let centre = _mm256_and_si256(load_row(y), mask_row(0));
+        let mut col_lo = widen_lo(centre);
+        let mut col_hi = widen_hi(centre);
+        let mut m01 = _mm256_setzero_si256();
+        for v in 1..=r {
+            let mask = mask_row(v);
+            let plus = _mm256_and_si256(load_row(y + v), mask);
+            let minus = _mm256_and_si256(load_row(y - v), mask);
+            let (p_lo, p_hi, n_lo, n_hi) = (
+                widen_lo(plus),
+                widen_hi(plus),
+                widen_lo(minus),
+                widen_hi(minus),
+            );
+            col_lo = _mm256_add_epi16(col_lo, _mm256_add_epi16(p_lo, n_lo));
+            col_hi = _mm256_add_epi16(col_hi, _mm256_add_epi16(p_hi, n_hi));
+            let vv = _mm256_set1_epi16(v as i16);
+            m01 = _mm256_add_epi32(m01, _mm256_madd_epi16(_mm256_sub_epi16(p_lo, n_lo), vv));
+            m01 = _mm256_add_epi32(m01, _mm256_madd_epi16(_mm256_sub_epi16(p_hi, n_hi), vv));
+        }
+        // Column sums stay below 31 * 510 = 15810, within i16.
+        let u_lo = _mm256_loadu_si256(lane_u.as_ptr() as *const __m256i);
+        let u_hi = _mm256_loadu_si256(lane_u.as_ptr().add(16) as *const __m256i);
+        let m10 = _mm256_add_epi32(
+            _mm256_madd_epi16(col_lo, u_lo),
+            _mm256_madd_epi16(col_hi, u_hi),
+        );
+        let hsum = |v: __m256i| {
+            let s = _mm_add_epi32(_mm256_castsi256_si128(v), _mm256_extracti128_si256::<1>(v));
+            let s = _mm_add_epi32(s, _mm_shuffle_epi32::<0b01_00_11_10>(s));
+            let s = _mm_add_epi32(s, _mm_shuffle_epi32::<0b10_11_00_01>(s));
+            _mm_cvtsi128_si32(s)
+        };
+        let (m10, m01) = (hsum(m10), hsum(m01));
+        let angle = (m01 as f32).atan2(m10 as f32).to_degrees();
+        if angle < 0.0 { angle + 360.0 } else { angle }
+    }
 }
 
 #[inline(always)]
@@ -331,6 +426,29 @@ mod tests {
     fn magic_rounding_is_half_to_even() {
         for v in [-2.5f32, -1.5, -0.5, 0.5, 1.5, 2.5, 3.49, -3.51, 17.2, -18.4] {
             assert_eq!(round_even(v), v.round_ties_even() as i32, "{v}");
+        }
+    }
+
+    #[test]
+    fn vectorised_orientation_equals_portable() {
+        let n = 90usize;
+        let mut state = 17u64;
+        let data: Vec<u8> = (0..n * n)
+            .map(|_| {
+                state = state.wrapping_mul(6364136223846793005).wrapping_add(1);
+                (state >> 56) as u8
+            })
+            .collect();
+        let img = GrayImage::from_vec(data, n, n).unwrap();
+        let umax = patch_umax();
+        for y in 16..n - 17 {
+            for x in (16..n - 17).step_by(7) {
+                assert_eq!(
+                    ic_angle_unchecked(img.view(), x, y),
+                    ic_angle_with(img.view(), x, y, &umax),
+                    "({x},{y})"
+                );
+            }
         }
     }
 
