@@ -16,7 +16,8 @@
 //!   ([`SyntheticSequence::lost_segment`]), and **N agents** with overlapping parts of one
 //!   loop. Paths are C² splines at constant speed with a small hand-held wobble.
 //! * Rendering: a deferred scanline rasteriser with z-buffer, exact perspective-correct
-//!   texture coordinates, trilinear mip-mapping (no texture flicker), ambient + directional
+//!   texture coordinates, trilinear mip-mapping and 4-sample anti-aliasing of polygon edges
+//!   (no flicker as the camera moves), ambient + directional
 //!   lighting, optional motion blur (sub-frames over 0.3 frame intervals), optional mild
 //!   radial-tangential distortion applied exactly (via `geometry`'s model), and Gaussian
 //!   noise seeded by `(seed, frame)`.

@@ -10,6 +10,10 @@
 //! undistorted position of each distorted pixel, so the distortion is applied exactly (only
 //! the polygon id is looked up at the nearest raster pixel).
 //!
+//! Pixels on polygon boundaries are then re-sampled at four sub-pixel positions (box-filter
+//! area sampling), so geometric edges move smoothly with the camera instead of stepping by
+//! whole pixels; texture detail is anti-aliased by the mip maps.
+//!
 //! Deferred shading was chosen because warehouse views have 2-4× overdraw (racks in front of
 //! walls): shading only the front-most surface keeps the per-pixel cost at one trilinear
 //! texture lookup.
@@ -99,6 +103,30 @@ struct Scratch {
     clip_in: Vec<Point3<f64>>,
     clip_out: Vec<Point3<f64>>,
     screen: Vec<(f64, f64)>,
+    /// Edge lines of the drawn polygons' screen outlines, by id, for edge anti-aliasing:
+    /// `a x + b y + c` is the signed distance (pixels, positive inside) of the point at
+    /// `(x, y)` from the principal point.
+    edge_lines: Vec<[f32; 3]>,
+    outlines: Vec<(u32, u32)>,
+    edges: Vec<bool>,
+}
+
+/// Sub-pixel sample offsets for edge pixels: a rotated 4-sample grid over the pixel's
+/// `[−½, ½)²` footprint (box-filter area sampling of geometric edges).
+const EDGE_SAMPLES: [(f32, f32); 4] = [
+    (-0.375, -0.125),
+    (0.125, -0.375),
+    (0.375, 0.125),
+    (-0.125, 0.375),
+];
+
+impl Scratch {
+    fn inside(&self, id: u32, x: f32, y: f32) -> bool {
+        let (start, end) = self.outlines[id as usize];
+        self.edge_lines[start as usize..end as usize]
+            .iter()
+            .all(|[a, b, c]| a * x + b * y + c >= 0.0)
+    }
 }
 
 thread_local! {
@@ -241,8 +269,10 @@ impl Renderer {
         out: &mut [f32],
     ) {
         SCRATCH.with(|scratch| {
-            let scratch = &mut *scratch.borrow_mut();
-            self.rasterise(scene, camera_from_world, scratch);
+            let scratch_mut = &mut *scratch.borrow_mut();
+            self.rasterise(scene, camera_from_world, scratch_mut);
+            let mut edges = std::mem::take(&mut scratch_mut.edges);
+            let scratch = &*scratch_mut;
             let up = camera_from_world.rotation * Vector3::z();
             let sky = scene.sky.map(|sky| {
                 (
@@ -334,7 +364,119 @@ impl Renderer {
                     }
                 }
             }
+            self.antialias_edges(scratch, &mut edges, weight, out, &shade, &background);
+            scratch_mut.edges = edges;
         });
+    }
+
+    /// Re-samples pixels on polygon boundaries (where the id changes between neighbours)
+    /// with `EDGE_SAMPLES`, each taking the nearest polygon among those of the 3×3
+    /// neighbourhood that covers it, and replaces their centre sample by the average: edges
+    /// move smoothly with sub-pixel motion instead of stepping a whole pixel (flicker).
+    fn antialias_edges(
+        &self,
+        scratch: &Scratch,
+        edges: &mut Vec<bool>,
+        weight: f32,
+        out: &mut [f32],
+        shade: &impl Fn(u32, f32, f32, f32) -> f32,
+        background: &impl Fn(f32, f32) -> f32,
+    ) {
+        let (w, h) = (self.output.width as usize, self.output.height as usize);
+        let r = &self.raster;
+        // Per output pixel: raster position relative to the principal point, id, scale.
+        let sample_at = |i: usize| -> (f32, f32, u32, f32) {
+            match &self.map {
+                None => (
+                    (i % w) as f32 - r.cx as f32,
+                    (i / w) as f32 - r.cy as f32,
+                    scratch.ids[i],
+                    1.0,
+                ),
+                Some(map) => {
+                    let e = &map[i];
+                    let id = if e.nearest == NO_POLYGON {
+                        NO_POLYGON
+                    } else {
+                        scratch.ids[e.nearest as usize]
+                    };
+                    (e.x, e.y, id, e.scale2.sqrt())
+                }
+            }
+        };
+        let mapped: Vec<u32>;
+        let ids: &[u32] = if self.map.is_some() {
+            mapped = (0..w * h).map(|i| sample_at(i).2).collect();
+            &mapped
+        } else {
+            &scratch.ids
+        };
+        edges.clear();
+        edges.resize(w * h, false);
+        for y in 0..h {
+            for x in 0..w {
+                let i = y * w + x;
+                if x + 1 < w && ids[i] != ids[i + 1] {
+                    edges[i] = true;
+                    edges[i + 1] = true;
+                }
+                if y + 1 < h && ids[i] != ids[i + w] {
+                    edges[i] = true;
+                    edges[i + w] = true;
+                }
+            }
+        }
+        let mut candidates: Vec<u32> = Vec::with_capacity(9);
+        for i in (0..w * h).filter(|&i| edges[i]) {
+            let (x, y, id, scale) = sample_at(i);
+            let (px, py) = (i % w, i / w);
+            candidates.clear();
+            for ny in py.saturating_sub(1)..(py + 2).min(h) {
+                for nx in px.saturating_sub(1)..(px + 2).min(w) {
+                    let c = ids[ny * w + nx];
+                    if c != NO_POLYGON && !candidates.contains(&c) {
+                        candidates.push(c);
+                    }
+                }
+            }
+            // Samples on the centre's own polygon keep the centre's value (the mip level
+            // already averages the texture over the pixel); only the others are shaded.
+            let mut others = 0.0;
+            let mut count = 0;
+            for (ox, oy) in EDGE_SAMPLES {
+                let (sx, sy) = (x + scale * ox, y + scale * oy);
+                // A sample no candidate covers sees something hidden at all nine pixel
+                // centres (a sliver between two front surfaces): the centre's surface
+                // stands in for it, as without anti-aliasing.
+                let mut best = (id, 0.0f32);
+                let mut covered = false;
+                for &c in &candidates {
+                    let k = &scratch.coefficients[c as usize];
+                    let iz = k.p[0] + k.p[1] * sx + k.p[2] * sy;
+                    if (!covered || iz > best.1) && scratch.inside(c, sx, sy) {
+                        best = (c, iz);
+                        covered = true;
+                    }
+                }
+                if best.0 != id {
+                    count += 1;
+                    others += if best.0 == NO_POLYGON {
+                        background(sx, sy)
+                    } else {
+                        shade(best.0, sx, sy, scale * scale)
+                    };
+                }
+            }
+            if count > 0 {
+                let centre = if id == NO_POLYGON {
+                    background(x, y)
+                } else {
+                    shade(id, x, y, scale * scale)
+                };
+                let samples = EDGE_SAMPLES.len() as f32;
+                out[i] += weight * (others - count as f32 * centre) / samples;
+            }
+        }
     }
 
     /// Camera-frame depth (z, metres) of every output pixel; infinity where nothing is.
@@ -387,6 +529,8 @@ impl Renderer {
         scratch.ids.clear();
         scratch.ids.resize(pixels, NO_POLYGON);
         scratch.coefficients.clear();
+        scratch.edge_lines.clear();
+        scratch.outlines.clear();
         let rotation = camera_from_world.rotation.to_rotation_matrix();
         let translation = camera_from_world.translation.vector;
         let camera_in_world = camera_from_world.inverse().translation.vector;
@@ -445,6 +589,29 @@ impl Renderer {
                     &mut scratch.ids,
                 ) {
                     scratch.coefficients.push(coefficients);
+                    let n = scratch.screen.len();
+                    let area: f64 = (0..n)
+                        .map(|i| {
+                            let (a, b) = (scratch.screen[i], scratch.screen[(i + 1) % n]);
+                            a.0 * b.1 - b.0 * a.1
+                        })
+                        .sum();
+                    let start = scratch.edge_lines.len() as u32;
+                    for i in 0..n {
+                        let (p, q) = (scratch.screen[i], scratch.screen[(i + 1) % n]);
+                        let (dx, dy) = (q.0 - p.0, q.1 - p.1);
+                        let length = dx.hypot(dy);
+                        if length == 0.0 {
+                            continue;
+                        }
+                        let sign = area.signum() / length;
+                        let (a, b) = (-dy * sign, dx * sign);
+                        let c = -(a * (p.0 - r.cx) + b * (p.1 - r.cy));
+                        scratch.edge_lines.push([a as f32, b as f32, c as f32]);
+                    }
+                    scratch
+                        .outlines
+                        .push((start, scratch.edge_lines.len() as u32));
                 }
             }
         }
@@ -820,6 +987,73 @@ pub(crate) fn quantise(
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::scene::{Object, Polygon};
+    use crate::texture::{Canvas, TextureSet, mip_pyramid};
+
+    /// A white wall at z = 5 m whose left edge projects to column `edge` of a 64×32 image.
+    fn wall_scene(edge: f64, camera: &PinholeCamera) -> Scene {
+        let x0 = (edge - camera.cx) / camera.fx * 5.0;
+        let vertices = vec![
+            Point3::new(x0, -10.0, 5.0),
+            Point3::new(10.0, -10.0, 5.0),
+            Point3::new(10.0, 10.0, 5.0),
+            Point3::new(x0, 10.0, 5.0),
+        ];
+        let mut textures = TextureSet::default();
+        textures.push(mip_pyramid(&Canvas::new(8, 8, 1.0, 1.0, 1.0)));
+        Scene {
+            vertices,
+            polygons: vec![Polygon {
+                vertices: 0..4,
+                normal: -Vector3::z(),
+                origin: Point3::new(x0, -10.0, 5.0),
+                u_axis: Vector3::x() * 0.1,
+                v_axis: Vector3::y() * 0.1,
+                u_offset: 0.0,
+                v_offset: 0.0,
+                shade: 1.0,
+                shade_axis: Vector3::zeros(),
+                texture: 0,
+            }],
+            objects: vec![Object {
+                polygons: 0..1,
+                center: Point3::new(5.0, 0.0, 5.0),
+                radius: 20.0,
+            }],
+            textures,
+            landmarks: Vec::new(),
+            sky: None,
+        }
+    }
+
+    #[test]
+    fn edges_are_area_sampled_and_move_with_sub_pixel_motion() {
+        let camera = PinholeCamera::ideal(64, 32, 50.0, 50.0, 31.5, 15.5).unwrap();
+        let renderer = Renderer::new(camera);
+        let mut levels = Vec::new();
+        for step in 0..10 {
+            // The edge sweeps across pixel 20's footprint [19.5, 20.5).
+            let edge = 19.55 + 0.1 * step as f64;
+            let scene = wall_scene(edge, &camera);
+            let mut out = vec![0.0f32; 64 * 32];
+            renderer.accumulate(&scene, &Isometry3::identity(), 1.0, &mut out);
+            let row = &out[16 * 64..17 * 64];
+            assert!(
+                row[18] == 0.0 && (row[22] - 255.0).abs() < 0.5,
+                "{:?}",
+                &row[17..23]
+            );
+            levels.push(row[20]);
+        }
+        // Coverage falls as the edge moves right, in four sample steps (no AA: one step).
+        assert!(levels.windows(2).all(|w| w[1] <= w[0] + 1e-3), "{levels:?}");
+        let mut distinct: Vec<i32> = levels
+            .iter()
+            .map(|v| (v / 255.0 * 4.0).round() as i32)
+            .collect();
+        distinct.dedup();
+        assert!(distinct.len() >= 4, "{levels:?}");
+    }
 
     #[test]
     fn fast_log2_is_close() {
