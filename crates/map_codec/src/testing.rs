@@ -10,8 +10,10 @@
 //!   are a few keyframes long;
 //! - an observation descriptor is the point's true descriptor with its *unstable* bits (a
 //!   per-point set of intensity comparisons near a tie) flipped at random and its other bits
-//!   flipped more often the more the viewpoint differs: observation-to-point distances land in
-//!   the 5–40 bits seen for ORB across nearby views;
+//!   flipped more often the more the viewpoint differs. The defaults are calibrated to real ORB
+//!   (the `features` crate) on `synth` renders associated with ground-truth poses (see the
+//!   benchmark): ≈ 25 bits from an observation to its point's descriptor and ≈ 30 between
+//!   observations, within the 5–40 bits usual for ORB across nearby views;
 //! - the representative descriptor is the medoid of the observations (ORB-SLAM's
 //!   `ComputeDistinctiveDescriptors`);
 //! - keypoints are ORB-SLAM-like: integer pixel positions at a pyramid level times the level's
@@ -82,9 +84,9 @@ impl Default for SyntheticConfig {
             features_per_keyframe: 1000,
             match_probability: 0.85,
             match_angle_rad: 0.45,
-            unstable_bits: (10, 40),
+            unstable_bits: (24, 64),
             unstable_flip_probability: 0.3,
-            stable_flip_base: 0.004,
+            stable_flip_base: 0.03,
             stable_flip_per_rad: 0.05,
             keypoint_noise_px: 0.7,
             pyramid_levels: 8,
