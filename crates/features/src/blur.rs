@@ -136,7 +136,9 @@ unsafe fn vertical_avx2(rows: [&[u16]; 7], k: &[u32; 4], out: &mut [u8]) -> usiz
         .min(out.len());
     let done = n / 16 * 16;
     let w = |v: u32| _mm256_set1_epi16((v << 8).min(u16::MAX as u32) as u16 as i16);
-    let (w3, w2, w1, w0) = (w(k[0]), w(k[1]), w(k[2]), w(k[3]));
+    // black_box: with known weights LLVM rewrote the 16-bit multiply-high as 32-bit multiplies
+    // (half the lanes per instruction; seen in perf annotate).
+    let (w3, w2, w1, w0) = std::hint::black_box((w(k[0]), w(k[1]), w(k[2]), w(k[3])));
     let half = _mm256_set1_epi16(1 << (WEIGHT_BITS - 1));
     let mut i = 0;
     while i < done {
