@@ -45,7 +45,8 @@ pub struct BaReport {
     pub observations: usize,
     /// LM steps tried over both passes.
     pub iterations: usize,
-    /// `½ Σ chi²` (no robust kernel) over all the window's observations before and after.
+    /// The robust cost `½ Σ ρ_Huber(χ²)` over all the window's observations (outliers included)
+    /// before and after.
     pub initial_cost: f64,
     pub final_cost: f64,
     /// Observations erased from the map as outliers (χ² or depth test at the final estimate).

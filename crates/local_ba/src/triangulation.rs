@@ -33,11 +33,22 @@ pub const DIRECT_INDEX_DEPTH: usize = 2;
 
 /// A vocabulary and the direct index (features by vocabulary node) of each keyframe, computed
 /// once per keyframe (ORB-SLAM's `KeyFrame::ComputeBoW`).
-#[derive(Debug, Clone)]
+#[derive(Clone)]
 pub struct BowIndex {
     vocabulary: Arc<Vocabulary>,
     levels_up: usize,
     vectors: HashMap<KeyframeId, FeatureVector>,
+}
+
+impl std::fmt::Debug for BowIndex {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        // The vocabulary has ~10^5 nodes: print its shape, not its contents.
+        f.debug_struct("BowIndex")
+            .field("vocabulary_words", &self.vocabulary.len())
+            .field("levels_up", &self.levels_up)
+            .field("keyframes", &self.vectors.len())
+            .finish()
+    }
 }
 
 impl BowIndex {

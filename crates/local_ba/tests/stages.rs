@@ -283,3 +283,18 @@ fn bad_settings_are_named() {
     }
     assert!(LocalMapper::with_checked_settings(LocalMappingSettings::default()).is_ok());
 }
+
+#[test]
+fn the_mapper_can_move_to_its_own_thread() {
+    fn assert_send<T: Send + 'static>() {}
+    assert_send::<LocalMapper>();
+    let vocabulary = features::bow::Vocabulary::load(concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/../../fixtures/vocabulary/edgeslam2-k10-l5.voc"
+    ))
+    .unwrap();
+    let mapper =
+        LocalMapper::with_vocabulary(LocalMappingSettings::default(), Arc::new(vocabulary));
+    // Logging the mapper prints the vocabulary's shape, not its 10^5 nodes.
+    assert!(format!("{mapper:?}").len() < 2000);
+}
