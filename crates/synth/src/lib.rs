@@ -240,7 +240,7 @@ impl SyntheticSequence {
         } else {
             let camera_from_world = self.poses[index].inverse();
             self.renderer
-                .accumulate(&self.scene, &camera_from_world, 1.0, &mut radiance);
+                .accumulate(&self.scene, &camera_from_world, 1.0, true, &mut radiance);
         }
         radiance
     }

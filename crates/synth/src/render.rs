@@ -261,11 +261,14 @@ impl Renderer {
     }
 
     /// Adds `weight ×` the radiance (grey levels) seen from `camera_from_world` to `out`.
+    /// `antialias`: re-sample polygon edges (not needed under motion blur, whose sub-frames
+    /// already spread every edge over several pixels).
     pub fn accumulate(
         &self,
         scene: &Scene,
         camera_from_world: &Isometry3<f64>,
         weight: f32,
+        antialias: bool,
         out: &mut [f32],
     ) {
         SCRATCH.with(|scratch| {
@@ -364,7 +367,9 @@ impl Renderer {
                     }
                 }
             }
-            self.antialias_edges(scratch, &mut edges, weight, out, &shade, &background);
+            if antialias {
+                self.antialias_edges(scratch, &mut edges, weight, out, &shade, &background);
+            }
             scratch_mut.edges = edges;
         });
     }
@@ -720,7 +725,13 @@ impl Renderer {
         let weight = 1.0 / subframes as f32;
         for k in 0..subframes {
             let time = start + (end - start) * (k as f64 + 0.5) / subframes as f64;
-            renderer.accumulate(scene, &world_from_camera(time).inverse(), weight, target);
+            renderer.accumulate(
+                scene,
+                &world_from_camera(time).inverse(),
+                weight,
+                subframes == 1,
+                target,
+            );
         }
         if let Some(coarse) = coarse {
             upsample_add(&coarse_buffer, &coarse.output, &self.output, out);
@@ -1036,7 +1047,7 @@ mod tests {
             let edge = 19.55 + 0.1 * step as f64;
             let scene = wall_scene(edge, &camera);
             let mut out = vec![0.0f32; 64 * 32];
-            renderer.accumulate(&scene, &Isometry3::identity(), 1.0, &mut out);
+            renderer.accumulate(&scene, &Isometry3::identity(), 1.0, true, &mut out);
             let row = &out[16 * 64..17 * 64];
             assert!(
                 row[18] == 0.0 && (row[22] - 255.0).abs() < 0.5,
