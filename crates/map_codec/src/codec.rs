@@ -45,7 +45,7 @@ const KNOWN_FLAGS: u16 = FLAG_QUANTISED | FLAG_TRIMMED;
 
 /// The decoder refuses containers whose declared counts would need more memory than this many
 /// bytes per input byte (plus [`DECODE_SLACK_BYTES`]); the encoder pads the rare submap that
-/// compresses better than that. Realistic submaps decode to ≈ 4–6× their encoded size (see the
+/// compresses better than that. Realistic submaps decode to ≈ 3–6× their encoded size (see the
 /// benchmark), so the limit leaves a wide margin while capping what garbage can make us allocate.
 pub const MAX_DECODED_BYTES_PER_INPUT_BYTE: u64 = 64;
 /// Fixed allowance on top of the proportional limit, so tiny submaps need no padding.

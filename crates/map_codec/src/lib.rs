@@ -5,26 +5,32 @@
 //!
 //! 1. Features that observe no map point are dropped ([`Submap::streamlined`]).
 //! 2. Per map point, a minimum spanning tree over its observation descriptors (Hamming
-//!    distances), rooted at the point's representative descriptor; each observation descriptor
-//!    is coded as the XOR residual to its tree parent, and the residual bits are entropy-coded
-//!    with an adaptive binary range coder (`constriction`).
-//! 3. Keypoints and positions are lossless f32 (poses f64) by default, coded against a
-//!    prediction; [`Precision::Quantised`] trades a stated error bound for size.
-//! 4. Optional map point trimming ([`trim`]): weight `W_p = (N_max − N_p)·L_p`, keep low weights,
+//!    distances, Prim), rooted at the point's representative descriptor; each observation
+//!    descriptor is coded as the XOR residual to its tree parent, in breadth-first order. The
+//!    residual bits are entropy-coded with an adaptive binary range coder: run lengths between
+//!    set bits, Rice-binarised, split by the point's flip history (bits that already flipped on
+//!    this point's tree flip again far more often).
+//! 3. Keypoints, positions and poses are lossless by default (f32 / f32 / f64). Keypoints that
+//!    lie on the ORB pyramid lattice (integer position × level scale) are coded as level and
+//!    integer, predicted along the point's track; [`Precision::Quantised`] trades a stated error
+//!    bound for size.
+//! 4. Map point trimming ([`trim`]): weight `W_p = (N_max − N_p)·L_p`, keep low weights,
 //!    restore until every keyframe keeps ≥ 40 points; the paper's greedy and an LP relaxation
-//!    (clarabel) are both run and the smaller result is kept.
+//!    (clarabel) are both run and the smaller encoding is kept.
 //!
 //! The container ([`codec`] module docs) is versioned and self-describing: header, section table
-//! with lengths, CRC-32. [`decode`] treats its input as untrusted: it never panics, every loop is
-//! bounded by validated counts, and allocations are bounded by the input length
-//! ([`MAX_DECODED_BYTES_PER_INPUT_BYTE`]).
+//! with lengths, CRC-32 checked before any section is parsed. [`decode`] treats its input as
+//! untrusted: it never panics, every loop is bounded by validated counts, entropy-coded
+//! sections must be consumed exactly, errors name the section and byte offset, and allocations
+//! are bounded by the input length ([`MAX_DECODED_BYTES_PER_INPUT_BYTE`]). A `cargo fuzz`
+//! target lives in `fuzz/`.
 //!
 //! Round trip: `decode(&encode(&s, &cfg)?)? == s.streamlined()?` in lossless mode (keyframes,
 //! points and covisibility edges sorted by id, each keyframe's features sorted by point id).
 //!
 //! Size and speed are measured against [`to_raw_bytes`] (a documented fixed-width
-//! serialisation) and zstd level 19 of the same bytes: `cargo bench -p map_codec --bench codec`.
-//! [`testing`] builds realistic synthetic submaps.
+//! serialisation) and zstd level 19 of the same bytes, on submaps of real ORB features from
+//! rendered `synth` frames and on [`testing`] submaps: `cargo bench -p map_codec --bench codec`.
 
 mod bytes;
 pub mod codec;
