@@ -110,10 +110,7 @@ impl Sim3 {
         let w = w_matrix(&phi, sigma);
         // W is invertible for every finite (φ, σ) with θ < 2π: its eigenvalues are the integrals
         // of e^{(σ ± iθ)τ} and of e^{στ}, none of which vanish there.
-        let rho = w
-            .lu()
-            .solve(&self.translation)
-            .unwrap_or(self.translation);
+        let rho = w.lu().solve(&self.translation).unwrap_or(self.translation);
         let mut xi = Vector7::zeros();
         xi.fixed_rows_mut::<3>(0).copy_from(&rho);
         xi.fixed_rows_mut::<3>(3).copy_from(&phi);

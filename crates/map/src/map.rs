@@ -534,7 +534,11 @@ impl Map {
             .keyframes
             .get_mut(&id)
             .ok_or(MapError::UnknownKeyframe(id))?;
-        kf.camera_from_world = camera_from_world;
+        // Optimisers compose many small rotations; renormalising here keeps the quaternion
+        // unit (1e-8 drift seen after a few hundred local-BA steps) for everyone downstream.
+        let mut pose = camera_from_world;
+        pose.rotation = nalgebra::UnitQuaternion::new_normalize(pose.rotation.into_inner());
+        kf.camera_from_world = pose;
         Ok(())
     }
 

@@ -12,7 +12,6 @@
 //! flag and χ² buffers); [`optimize_pose`] allocates only its two output vectors.
 
 use geometry::PinholeCamera;
-use geometry::se3::se3_exp;
 use nalgebra::{Isometry3, Matrix2x6, Matrix6, Point2, Point3, Vector6};
 use thiserror::Error;
 
@@ -386,7 +385,7 @@ pub(crate) fn levenberg_marquardt(
             if step.norm() < LM_STEP_TOLERANCE {
                 break;
             }
-            let candidate = se3_exp(&step) * pose;
+            let candidate = geometry::se3::left_perturb(&pose, &step);
             let (h, g, c) = normal_equations(camera, &candidate, observations, active, kernel);
             if c < cost {
                 // Converged once a step no longer buys a relative 1e-10 of the cost.

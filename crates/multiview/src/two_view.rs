@@ -286,39 +286,56 @@ pub fn initialize(
         return Err(InitError::NoModel);
     }
     let score_ratio = homography.score / total;
-    let (model, best) = if score_ratio > settings.homography_score_ratio {
-        (TwoViewModel::Homography, homography)
+    let preferred = if score_ratio > settings.homography_score_ratio {
+        TwoViewModel::Homography
     } else {
-        (TwoViewModel::Fundamental, fundamental)
+        TwoViewModel::Fundamental
     };
-    let inverse_k = inverse_intrinsics(camera);
-    let k = camera.k_matrix();
-    let candidates = match model {
-        TwoViewModel::Homography => motions_from_homography(&(inverse_k * best.matrix * k))
-            .map_err(|singular_values| InitError::DegenerateHomography { singular_values })?,
-        TwoViewModel::Fundamental => {
-            motions_from_essential(&(k.transpose() * best.matrix * k)).ok_or(InitError::NoModel)?
-        }
-    };
-    let checked: Vec<CheckedMotion> = candidates
+    // Both models are reconstructed and the motions compared on the same data (see
+    // `reprojection_score`): on a non-planar scene seen with a small baseline the homography
+    // can win the score ratio and still decompose into a wrong motion (translation direction
+    // 76–82° off on synthetic pairs 1–2 frames apart, while F's motion was right).
+    // Both motions are checked and refined on the union of the two inlier sets, so that they
+    // are compared on the same matches.
+    let union: Vec<bool> = homography
+        .inliers
         .iter()
-        .map(|(rotation, translation)| {
-            check_motion(camera, &data, &best.inliers, rotation, translation)
-        })
+        .zip(&fundamental.inliers)
+        .map(|(&h, &f)| h || f)
         .collect();
-    let n_inliers = best.inliers.iter().filter(|&&b| b).count();
-    let winner = select_motion(model, &checked, n_inliers, settings)?;
-    let (mut rotation, mut translation) = candidates[winner];
-    let mut chosen = &checked[winner];
-    let refined_check;
-    if settings.refine {
-        let (r, t) = refine_motion(camera, &data, chosen, &rotation, &translation);
-        refined_check = check_motion(camera, &data, &best.inliers, &r, &t);
-        // Keep the refinement unless it loses good points (it should not).
-        if refined_check.n_good >= chosen.n_good {
-            (rotation, translation, chosen) = (r, t, &refined_check);
+    let reconstruct = |model: TwoViewModel, found: &ModelHypothesis| {
+        reconstruct_motion(camera, &data, model, found, &union, settings)
+    };
+    let (h_result, f_result) = (
+        reconstruct(TwoViewModel::Homography, &homography),
+        reconstruct(TwoViewModel::Fundamental, &fundamental),
+    );
+    let (model, rotation, translation, chosen) = match (h_result, f_result) {
+        (Ok(h), Ok(f)) => {
+            let h_score = reprojection_score(camera, &data, &h.0, &h.1);
+            let f_score = reprojection_score(camera, &data, &f.0, &f.1);
+            if h_score < f_score {
+                (TwoViewModel::Homography, h.0, h.1, h.2)
+            } else {
+                (TwoViewModel::Fundamental, f.0, f.1, f.2)
+            }
         }
-    }
+        // The general model saying the baseline is too small outranks a homography motion: on a
+        // planar scene F is degenerate and fails otherwise (ambiguous, too few points), while on
+        // a non-planar scene seen from almost one place H's decomposition invents a translation
+        // (76° off on the first pair of the synthetic warehouse loop).
+        (Ok(_), Err(low @ InitError::LowParallax { .. })) => return Err(low),
+        (Ok(h), Err(_)) => (TwoViewModel::Homography, h.0, h.1, h.2),
+        (Err(_), Ok(f)) => (TwoViewModel::Fundamental, f.0, f.1, f.2),
+        (Err(h), Err(f)) => {
+            return Err(if preferred == TwoViewModel::Homography {
+                h
+            } else {
+                f
+            });
+        }
+    };
+    let chosen = &chosen;
     let points: Vec<Option<Point3<f64>>> = chosen
         .points
         .iter()
@@ -332,12 +349,94 @@ pub fn initialize(
             UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix_unchecked(rotation)),
         ),
         points,
-        inliers: best.inliers,
+        inliers: union,
         n_triangulated,
         parallax_deg: chosen.parallax_deg,
         model,
         score_ratio,
     })
+}
+
+/// Reconstructs the motion of one model: decomposition, ORB-SLAM's `CheckRT` on each
+/// candidate, selection, optional refinement.
+fn reconstruct_motion(
+    camera: &PinholeCamera,
+    data: &Prepared,
+    model: TwoViewModel,
+    found: &ModelHypothesis,
+    inliers: &[bool],
+    settings: &InitSettings,
+) -> Result<(Matrix3<f64>, Vector3<f64>, CheckedMotion), InitError> {
+    let inverse_k = inverse_intrinsics(camera);
+    let k = camera.k_matrix();
+    let candidates = match model {
+        TwoViewModel::Homography => motions_from_homography(&(inverse_k * found.matrix * k))
+            .map_err(|singular_values| InitError::DegenerateHomography { singular_values })?,
+        TwoViewModel::Fundamental => {
+            motions_from_essential(&(k.transpose() * found.matrix * k)).ok_or(InitError::NoModel)?
+        }
+    };
+    let checked: Vec<CheckedMotion> = candidates
+        .iter()
+        .map(|(rotation, translation)| check_motion(camera, data, inliers, rotation, translation))
+        .collect();
+    let n_inliers = inliers.iter().filter(|&&b| b).count();
+    let winner = select_motion(model, &checked, n_inliers, settings)?;
+    let (mut rotation, mut translation) = candidates[winner];
+    let mut chosen = checked.into_iter().nth(winner).ok_or(InitError::NoModel)?;
+    if settings.refine {
+        let (r, t) = refine_motion(camera, data, &chosen, &rotation, &translation);
+        let refined = check_motion(camera, data, inliers, &r, &t);
+        // Keep the refinement unless it loses good points (it should not).
+        if refined.n_good >= chosen.n_good {
+            (rotation, translation, chosen) = (r, t, refined);
+        }
+    }
+    Ok((rotation, translation, chosen))
+}
+
+/// A model-agnostic score of a motion on *all* matches (lower is better): every match is
+/// triangulated under the motion and costs its truncated reprojection χ² in both views
+/// (MSAC-style, threshold χ²(2 dof, 95 %) per view); a match that does not triangulate in
+/// front of both cameras costs the full threshold twice.
+fn reprojection_score(
+    camera: &PinholeCamera,
+    data: &Prepared,
+    rotation: &Matrix3<f64>,
+    translation: &Vector3<f64>,
+) -> f64 {
+    let camera_b_from_a = Isometry3::from_parts(
+        Translation3::from(*translation),
+        UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix_unchecked(*rotation)),
+    );
+    let identity = Isometry3::identity();
+    let chi2 = |p: &Vector3<f64>, pixel: &Vector2<f64>, inv_sigma2: f64| {
+        let inv_z = 1.0 / p.z;
+        let du = camera.fx * p.x * inv_z + camera.cx - pixel.x;
+        let dv = camera.fy * p.y * inv_z + camera.cy - pixel.y;
+        (du * du + dv * dv) * inv_sigma2
+    };
+    let mut score = 0.0;
+    for i in 0..data.pixel_a.len() {
+        let cost = triangulate_normalised(
+            &identity,
+            &data.normalised_a[i],
+            &camera_b_from_a,
+            &data.normalised_b[i],
+        )
+        .and_then(|point| {
+            let in_a = point.coords;
+            let in_b = rotation * in_a + translation;
+            (in_a.z > 0.0 && in_b.z > 0.0).then(|| {
+                chi2(&in_a, &data.pixel_a[i], data.inv_sigma2_a[i]).min(CHI2_2DOF_95)
+                    + chi2(&in_b, &data.pixel_b[i], data.inv_sigma2_b[i]).min(CHI2_2DOF_95)
+            })
+        })
+        .filter(|c| c.is_finite())
+        .unwrap_or(2.0 * CHI2_2DOF_95);
+        score += cost;
+    }
+    score
 }
 
 fn validate(matches: &[TwoViewMatch], settings: &InitSettings) -> Result<(), InitError> {
