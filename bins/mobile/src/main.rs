@@ -1,0 +1,276 @@
+//! `mobile`: the edgeslam2 mobile side.
+//!
+//! * `mobile` / `mobile run [SPEC]` — run SLAM on a sequence (default: the built-in synthetic
+//!   warehouse loop), print the report, write trajectories, report.json and plots to `--out`.
+//! * `mobile render SPEC --out DIR` — write a synthetic sequence in the TUM RGB-D layout.
+//! * `mobile ate GT EST` — ATE/RPE of a TUM trajectory against a TUM ground truth.
+
+use std::path::PathBuf;
+
+use anyhow::{Context, Result, bail};
+use clap::{Args, Parser, Subcommand};
+use indicatif::{ProgressBar, ProgressStyle};
+
+#[derive(Parser)]
+#[command(
+    name = "mobile",
+    about = "edgeslam2 mobile side: monocular SLAM on a sequence"
+)]
+struct Cli {
+    #[command(subcommand)]
+    command: Option<Command>,
+    #[command(flatten)]
+    run: RunArgs,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Run SLAM on a sequence and report (the default command).
+    Run(RunArgs),
+    /// Render a synthetic sequence to a TUM RGB-D folder.
+    Render {
+        /// e.g. synthetic:warehouse-loop, synthetic:yard-figure8?frames=300
+        spec: String,
+        #[arg(long)]
+        out: PathBuf,
+    },
+    /// ATE (and RPE) of an estimated TUM trajectory against a TUM ground truth.
+    Ate {
+        ground_truth: PathBuf,
+        estimate: PathBuf,
+        /// sim3 (monocular), se3 or none
+        #[arg(long, default_value = "sim3")]
+        align: String,
+        /// Write report.json and plots here.
+        #[arg(long)]
+        out: Option<PathBuf>,
+    },
+}
+
+#[derive(Args, Clone)]
+struct RunArgs {
+    /// Sequence: synthetic:<scene>-<trajectory>[?opts], tum:DIR, euroc:DIR, kitti:DIR, images:DIR
+    spec: Option<String>,
+    /// Calibration file (images: required unless the folder has one; tum: overrides the folder's).
+    #[arg(long)]
+    calib: Option<PathBuf>,
+    /// Ground-truth file (kitti poses file or TUM trajectory), instead of the dataset's own.
+    #[arg(long)]
+    gt: Option<PathBuf>,
+    /// Frame rate for image folders without timestamps.
+    #[arg(long)]
+    fps: Option<f64>,
+    /// Only frames START..END of the sequence.
+    #[arg(long, value_parser = parse_range)]
+    frames: Option<std::ops::Range<usize>>,
+    /// ORB features per frame.
+    #[arg(long)]
+    features: Option<usize>,
+    /// Local mapping: sequential (deterministic) or concurrent (its own thread).
+    #[arg(long, default_value = "sequential")]
+    mode: String,
+    /// Output folder.
+    #[arg(long, default_value = "out")]
+    out: PathBuf,
+    /// No progress bar.
+    #[arg(long)]
+    quiet: bool,
+}
+
+fn parse_range(text: &str) -> Result<std::ops::Range<usize>, String> {
+    let (a, b) = text
+        .split_once("..")
+        .ok_or_else(|| format!("`{text}`: expected START..END"))?;
+    let start = a
+        .parse()
+        .map_err(|_| format!("`{a}` is not a frame index"))?;
+    let end = b
+        .parse()
+        .map_err(|_| format!("`{b}` is not a frame index"))?;
+    if start >= end {
+        return Err(format!("`{text}`: START must be below END"));
+    }
+    Ok(start..end)
+}
+
+fn main() -> Result<()> {
+    let cli = Cli::parse();
+    match cli.command {
+        None => run(cli.run),
+        Some(Command::Run(args)) => run(args),
+        Some(Command::Render { spec, out }) => render(&spec, &out),
+        Some(Command::Ate {
+            ground_truth,
+            estimate,
+            align,
+            out,
+        }) => ate(&ground_truth, &estimate, &align, out.as_deref()),
+    }
+}
+
+fn run(args: RunArgs) -> Result<()> {
+    let spec = args.spec.as_deref().unwrap_or(slam::DEFAULT_SPEC);
+    let options = dataset::SpecOptions {
+        calibration: args.calib.clone(),
+        ground_truth: args.gt.clone(),
+        frame_rate_hz: args.fps,
+    };
+    let mut sequence =
+        slam::open_sequence(spec, &options).with_context(|| format!("opening {spec}"))?;
+    if let Some(range) = args.frames.clone() {
+        sequence = sequence
+            .truncated(range)
+            .context("selecting the frame range")?;
+    }
+    let mode: slam::MappingMode = args.mode.parse().map_err(anyhow::Error::msg)?;
+    let frame_rate = sequence.frame_rate_hz.unwrap_or(30.0);
+    let mut tracker = tracker::TrackerSettings::new(sequence.camera, frame_rate);
+    if let Some(n) = args.features {
+        tracker.orb.n_features = n;
+    }
+    let settings = slam::SlamSettings {
+        tracker,
+        mapping: local_ba::LocalMappingSettings::default(),
+        mode,
+    };
+    eprintln!(
+        "{}: {} frames {}x{}, {} features, local mapping {}",
+        sequence.name,
+        sequence.len(),
+        sequence.camera.width,
+        sequence.camera.height,
+        settings.tracker.orb.n_features,
+        args.mode
+    );
+    let bar = if args.quiet {
+        ProgressBar::hidden()
+    } else {
+        ProgressBar::new(sequence.len() as u64)
+    };
+    bar.set_style(
+        ProgressStyle::with_template("{bar:40} {pos}/{len} frames {msg} [{elapsed} < {eta}]")
+            .unwrap_or_else(|_| ProgressStyle::default_bar()),
+    );
+    let (run, errors) = slam::run::run_sequence(&sequence, settings, |result| {
+        bar.inc(1);
+        bar.set_message(format!(
+            "{} {} pts {:.1} ms",
+            result.state.as_str(),
+            result.tracked_points,
+            result.timings.total_ms
+        ));
+    })
+    .context("running SLAM")?;
+    bar.finish_and_clear();
+    for e in &errors {
+        eprintln!("frame {}: {}", e.index, e.error);
+    }
+    let evaluation = slam::run::evaluate(&run, &sequence, &errors, &args.mode);
+    slam::run::write_outputs(&args.out, &run, &evaluation)
+        .with_context(|| format!("writing outputs to {}", args.out.display()))?;
+    println!("{}", summary(&evaluation));
+    println!("outputs in {}", args.out.display());
+    Ok(())
+}
+
+fn summary(evaluation: &slam::run::Evaluation) -> String {
+    let r = &evaluation.report;
+    let extra = |key: &str| r.extra.get(key).cloned().unwrap_or(serde_json::Value::Null);
+    let mut lines = vec![
+        format!("sequence            {}", r.sequence),
+        format!(
+            "frames              {} (tracked {:.1} %, first tracked frame {})",
+            r.frames,
+            100.0 * r.tracked_fraction,
+            extra("first_tracked_frame")
+        ),
+    ];
+    match r.ate_rmse_m {
+        Some(ate) => lines.push(format!(
+            "ATE RMSE (Sim3)     {ate:.4} m refined, {} m online, {} % of the path",
+            fmt_opt(&extra("ate_online_rmse_m"), 4),
+            fmt_opt(&extra("ate_percent_of_path"), 3),
+        )),
+        None => lines.push("ATE RMSE (Sim3)     n/a (no ground truth or too few poses)".into()),
+    }
+    let l = &r.latency_ms;
+    lines.push(format!(
+        "tracking latency    mean {:.2} / p50 {:.2} / p95 {:.2} / p99 {:.2} / max {:.2} ms",
+        l.mean, l.p50, l.p95, l.p99, l.max
+    ));
+    lines.push(format!(
+        "map                 {} keyframes, {} map points",
+        r.keyframes, r.map_points
+    ));
+    lines.join("\n")
+}
+
+fn fmt_opt(value: &serde_json::Value, digits: usize) -> String {
+    value
+        .as_f64()
+        .map_or_else(|| "n/a".to_string(), |v| format!("{v:.digits$}"))
+}
+
+fn render(spec: &str, out: &std::path::Path) -> Result<()> {
+    let Some(rest) = spec.strip_prefix("synthetic:") else {
+        bail!("render takes a synthetic:… spec, got `{spec}`");
+    };
+    let spec: synth::SyntheticSpec = rest.parse().context("parsing the synthetic spec")?;
+    let sequence = synth::SyntheticSequence::new(&spec).context("building the sequence")?;
+    let start = std::time::Instant::now();
+    sequence
+        .write_tum(out)
+        .with_context(|| format!("writing {}", out.display()))?;
+    println!(
+        "{}: {} frames written to {} in {:.2} s (TUM RGB-D layout)",
+        sequence.name(),
+        sequence.len(),
+        out.display(),
+        start.elapsed().as_secs_f64()
+    );
+    Ok(())
+}
+
+fn ate(
+    ground_truth: &std::path::Path,
+    estimate: &std::path::Path,
+    align: &str,
+    out: Option<&std::path::Path>,
+) -> Result<()> {
+    let alignment = match align {
+        "sim3" => eval::Alignment::Sim3,
+        "se3" => eval::Alignment::Se3,
+        "none" => eval::Alignment::None,
+        other => bail!("unknown alignment `{other}` (sim3, se3, none)"),
+    };
+    let gt = eval::Trajectory::read_tum(ground_truth)?;
+    let est = eval::Trajectory::read_tum(estimate)?;
+    let result = eval::ate(&est, &gt, alignment)?;
+    println!(
+        "ATE ({align}) over {} poses: rmse {:.6} m, mean {:.6}, median {:.6}, max {:.6}",
+        result.matched, result.rmse, result.mean, result.median, result.max
+    );
+    if let Ok(rpe) = eval::rpe(&est, &gt, 1, alignment) {
+        println!(
+            "RPE (1 frame): translation rmse {:.6} m, rotation rmse {:.6} deg",
+            rpe.translation.rmse, rpe.rotation_deg.rmse
+        );
+    }
+    if let Some(dir) = out {
+        std::fs::create_dir_all(dir)?;
+        let aligned = est.transformed(&result.alignment);
+        eval::plot::trajectory_top_view(dir.join("trajectory.png"), &aligned, &gt, "ATE")?;
+        eval::plot::error_over_time(
+            dir.join("ate_over_time.png"),
+            &result.stamps,
+            &result.errors,
+            "ATE over time",
+        )?;
+        let mut report = eval::Report::new(estimate.display().to_string(), alignment);
+        report.frames = est.len() as u64;
+        report.ate_rmse_m = Some(result.rmse);
+        report.write_json(dir.join("report.json"))?;
+        println!("report and plots in {}", dir.display());
+    }
+    Ok(())
+}

@@ -1,0 +1,343 @@
+//! The edgeslam2 pipeline in one process: [`Slam::track`] runs tracking on a frame and hands
+//! its messages to local mapping, which publishes map snapshots back.
+//!
+//! Two ways to run local mapping:
+//! * [`MappingMode::Sequential`]: each message is processed before the next frame is tracked.
+//!   Deterministic (same input, same output), the mode of the tests and accuracy figures.
+//! * [`MappingMode::Concurrent`]: local mapping runs on its own thread, as on the device; the
+//!   tracker picks up the newest snapshot at frame boundaries and never waits for it.
+//!
+//! The multi-process deployment (roles pinned to cores over iceoryx2) wraps the same crates.
+//!
+//! [`Slam::finish`] returns the run: per-frame results, the online poses (what a flight
+//! controller got), the refined trajectory (each frame re-placed on its reference keyframe's
+//! final pose, as ORB-SLAM saves trajectories), the keyframe trajectory and the final map.
+
+pub mod run;
+mod sequences;
+
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
+use std::sync::mpsc;
+use std::thread::JoinHandle;
+
+use arc_swap::ArcSwapOption;
+use features::GrayView;
+use local_ba::{LocalMapper, LocalMappingError, LocalMappingSettings};
+use map::{Map, MapSnapshot, MappingInput};
+use nalgebra::Isometry3;
+pub use sequences::{DEFAULT_SPEC, SYNTHETIC, open_sequence};
+use tracker::{RelativePose, TrackResult, Tracker, TrackerError, TrackerSettings};
+
+/// How local mapping runs beside tracking.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum MappingMode {
+    Sequential,
+    Concurrent,
+}
+
+impl std::str::FromStr for MappingMode {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        match s {
+            "sequential" => Ok(Self::Sequential),
+            "concurrent" => Ok(Self::Concurrent),
+            other => Err(format!(
+                "unknown mapping mode `{other}` (sequential, concurrent)"
+            )),
+        }
+    }
+}
+
+#[derive(Clone, Debug)]
+pub struct SlamSettings {
+    pub tracker: TrackerSettings,
+    pub mapping: LocalMappingSettings,
+    pub mode: MappingMode,
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum SlamError {
+    #[error("tracking: {0}")]
+    Tracker(#[from] TrackerError),
+    #[error("local mapping: {0}")]
+    Mapping(#[from] LocalMappingError),
+    #[error("the local mapping thread stopped: {0}")]
+    MappingThread(String),
+}
+
+/// One tracked frame as the run records it.
+#[derive(Clone, Debug)]
+pub struct FrameRecord {
+    pub result: TrackResult,
+}
+
+/// Everything a run produced.
+#[derive(Debug)]
+pub struct SlamRun {
+    pub frames: Vec<FrameRecord>,
+    /// (frame index, timestamp, world_from_camera) as output at frame time.
+    pub online: Vec<(usize, f64, Isometry3<f64>)>,
+    /// The same frames re-placed on their reference keyframes' final poses.
+    pub refined: Vec<(usize, f64, Isometry3<f64>)>,
+    /// (timestamp, world_from_camera) of the final map's keyframes.
+    pub keyframes: Vec<(f64, Isometry3<f64>)>,
+    pub map: Map,
+    /// Maps given up after tracking was lost for good (oldest first).
+    pub retired_maps: Vec<Map>,
+    /// Milliseconds per local-mapping step (sequential mode: measured; concurrent: too).
+    pub mapping_ms: Vec<f64>,
+    /// What each local-mapping step did.
+    pub mapping_steps: Vec<local_ba::StepReport>,
+}
+
+enum Mapping {
+    Sequential(Box<LocalMapper>),
+    Concurrent {
+        sender: Option<mpsc::Sender<MappingInput>>,
+        latest: Arc<ArcSwapOption<MapSnapshot>>,
+        pending: Arc<AtomicUsize>,
+        abort: Arc<AtomicBool>,
+        worker: Option<JoinHandle<Result<MapperOutcome, LocalMappingError>>>,
+    },
+}
+
+struct MapperOutcome {
+    map: Map,
+    retired: Vec<Map>,
+    step_ms: Vec<f64>,
+    steps: Vec<local_ba::StepReport>,
+}
+
+/// Tracking plus local mapping.
+pub struct Slam {
+    tracker: Tracker,
+    mapping: Mapping,
+    frames: Vec<FrameRecord>,
+    relative: Vec<RelativePose>,
+    retired: Vec<Map>,
+    mapping_ms: Vec<f64>,
+    mapping_steps: Vec<local_ba::StepReport>,
+}
+
+impl std::fmt::Debug for Slam {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Slam")
+            .field("tracker", &self.tracker)
+            .field("frames", &self.frames.len())
+            .finish_non_exhaustive()
+    }
+}
+
+impl Slam {
+    pub fn new(settings: SlamSettings) -> Result<Self, SlamError> {
+        let tracker = Tracker::new(settings.tracker)?;
+        let mapper = LocalMapper::with_checked_settings(settings.mapping)?;
+        let mapping = match settings.mode {
+            MappingMode::Sequential => Mapping::Sequential(Box::new(mapper)),
+            MappingMode::Concurrent => spawn_mapper(mapper),
+        };
+        Ok(Self {
+            tracker,
+            mapping,
+            frames: Vec::new(),
+            relative: Vec::new(),
+            retired: Vec::new(),
+            mapping_ms: Vec::new(),
+            mapping_steps: Vec::new(),
+        })
+    }
+
+    pub fn tracker(&self) -> &Tracker {
+        &self.tracker
+    }
+
+    /// Tracks one frame and feeds local mapping.
+    pub fn track(
+        &mut self,
+        frame_index: usize,
+        timestamp: f64,
+        image: GrayView<'_>,
+    ) -> Result<TrackResult, SlamError> {
+        let idle = match &self.mapping {
+            Mapping::Sequential(_) => true,
+            Mapping::Concurrent {
+                latest, pending, ..
+            } => {
+                if let Some(snapshot) = latest.swap(None) {
+                    self.tracker.set_snapshot(MapSnapshot::clone(&snapshot));
+                }
+                pending.load(Ordering::Acquire) == 0
+            }
+        };
+        let (result, messages) = self.tracker.track(frame_index, timestamp, image, idle)?;
+        for message in messages {
+            self.send(message)?;
+        }
+        if result.keyframe_deferred
+            && let Mapping::Concurrent { abort, .. } = &self.mapping
+        {
+            abort.store(true, Ordering::Relaxed);
+        }
+        if let Some(initial) = result.initial_frame {
+            self.relative.push(initial);
+        }
+        if let Some(relative) = result.relative {
+            self.relative.push(relative);
+        }
+        self.frames.push(FrameRecord {
+            result: result.clone(),
+        });
+        Ok(result)
+    }
+
+    fn send(&mut self, message: MappingInput) -> Result<(), SlamError> {
+        match &mut self.mapping {
+            Mapping::Sequential(mapper) => {
+                let start = std::time::Instant::now();
+                let snapshot = mapper.process(message)?;
+                self.mapping_ms.push(start.elapsed().as_secs_f64() * 1e3);
+                self.mapping_steps.push(mapper.last_step().clone());
+                if let Some(retired) = mapper.take_retired_map() {
+                    self.retired.push(retired);
+                }
+                if let Some(snapshot) = snapshot {
+                    self.tracker.set_snapshot(snapshot);
+                }
+                Ok(())
+            }
+            Mapping::Concurrent {
+                sender,
+                pending,
+                abort,
+                ..
+            } => {
+                if matches!(message, MappingInput::Keyframe { .. })
+                    && pending.load(Ordering::Acquire) > 0
+                {
+                    abort.store(true, Ordering::Relaxed);
+                }
+                pending.fetch_add(1, Ordering::AcqRel);
+                let sender = sender
+                    .as_ref()
+                    .ok_or_else(|| SlamError::MappingThread("already finished".into()))?;
+                sender
+                    .send(message)
+                    .map_err(|_| SlamError::MappingThread("channel closed".into()))
+            }
+        }
+    }
+
+    /// Stops local mapping (after it has processed everything sent) and returns the run.
+    pub fn finish(mut self) -> Result<SlamRun, SlamError> {
+        let (map, mut retired, mut mapping_ms, mut steps) = match self.mapping {
+            Mapping::Sequential(mapper) => {
+                (mapper.map().clone(), Vec::new(), Vec::new(), Vec::new())
+            }
+            Mapping::Concurrent {
+                ref mut sender,
+                ref mut worker,
+                ..
+            } => {
+                drop(sender.take());
+                let outcome = worker
+                    .take()
+                    .ok_or_else(|| SlamError::MappingThread("already finished".into()))?
+                    .join()
+                    .map_err(|_| SlamError::MappingThread("local mapping panicked".into()))??;
+                (outcome.map, outcome.retired, outcome.step_ms, outcome.steps)
+            }
+        };
+        self.retired.append(&mut retired);
+        self.mapping_ms.append(&mut mapping_ms);
+        self.mapping_steps.append(&mut steps);
+        let online = self
+            .frames
+            .iter()
+            .filter_map(|f| {
+                f.result
+                    .world_from_camera
+                    .map(|pose| (f.result.frame_index, f.result.timestamp, pose))
+            })
+            .collect();
+        let place = |relative: &RelativePose| -> Option<Isometry3<f64>> {
+            let keyframe_pose = map.keyframe_pose(relative.keyframe).or_else(|| {
+                self.retired
+                    .iter()
+                    .rev()
+                    .find_map(|m| m.keyframe_pose(relative.keyframe))
+            })?;
+            Some((relative.camera_from_keyframe * keyframe_pose).inverse())
+        };
+        let mut refined: Vec<(usize, f64, Isometry3<f64>)> = self
+            .relative
+            .iter()
+            .filter_map(|r| place(r).map(|pose| (r.frame_index, r.timestamp, pose)))
+            .collect();
+        refined.sort_by_key(|r| r.0);
+        refined.dedup_by_key(|r| r.0);
+        let keyframes = map
+            .keyframes()
+            .map(|kf| (kf.timestamp, kf.world_from_camera()))
+            .collect();
+        Ok(SlamRun {
+            frames: self.frames,
+            online,
+            refined,
+            keyframes,
+            map,
+            retired_maps: self.retired,
+            mapping_ms: self.mapping_ms,
+            mapping_steps: self.mapping_steps,
+        })
+    }
+}
+
+fn spawn_mapper(mut mapper: LocalMapper) -> Mapping {
+    let settings = mapper.settings().clone();
+    let (sender, receiver) = mpsc::channel::<MappingInput>();
+    let latest = Arc::new(ArcSwapOption::<MapSnapshot>::empty());
+    let pending = Arc::new(AtomicUsize::new(0));
+    let abort = mapper.abort_flag();
+    let worker = {
+        let latest = Arc::clone(&latest);
+        let pending = Arc::clone(&pending);
+        std::thread::Builder::new()
+            .name("local_mapping".into())
+            .spawn(move || {
+                let mut retired = Vec::new();
+                let mut step_ms = Vec::new();
+                let mut steps = Vec::new();
+                for message in receiver {
+                    let start = std::time::Instant::now();
+                    let published = mapper.process(message);
+                    step_ms.push(start.elapsed().as_secs_f64() * 1e3);
+                    steps.push(mapper.last_step().clone());
+                    pending.fetch_sub(1, Ordering::AcqRel);
+                    if let Some(map) = mapper.take_retired_map() {
+                        retired.push(map);
+                    }
+                    if let Some(snapshot) = published? {
+                        latest.store(Some(Arc::new(snapshot)));
+                    }
+                }
+                Ok(MapperOutcome {
+                    map: mapper.map().clone(),
+                    retired,
+                    step_ms,
+                    steps,
+                })
+            })
+    };
+    match worker {
+        Ok(worker) => Mapping::Concurrent {
+            sender: Some(sender),
+            latest,
+            pending,
+            abort,
+            worker: Some(worker),
+        },
+        // Without a thread, map sequentially rather than not at all.
+        Err(_) => Mapping::Sequential(Box::new(LocalMapper::new(settings))),
+    }
+}

@@ -1,0 +1,181 @@
+//! Relocalisation (ORB-SLAM's `Tracking::Relocalization`): candidate keyframes that look like
+//! the frame, descriptor matches to their map points, PnP in RANSAC, pose optimisation, and a
+//! guided search for more matches until the pose is well supported.
+
+use features::matching::knn2;
+use geometry::PinholeCamera;
+use map::{KeyframeId, Map};
+use multiview::{PoseOptimizationSettings, sigma2_of_octave};
+
+use crate::frame::Frame;
+use crate::search::{
+    ImageBounds, TH_HIGH, TH_LOW, search_keyframe_by_descriptor, search_keyframe_by_projection,
+};
+
+/// Candidate keyframes tried per relocalisation attempt.
+const MAX_CANDIDATES: usize = 10;
+/// Descriptor ratio for candidate matching (ORB-SLAM: 0.75) and matches a candidate needs (15).
+const CANDIDATE_RATIO: f32 = 0.75;
+const MIN_CANDIDATE_MATCHES: usize = 15;
+/// Inliers for an accepted relocalisation (ORB-SLAM: 50), and the window sizes and descriptor
+/// distances of the two guided searches that try to reach it (10 px / TH_HIGH, then 3 px / 64).
+const MIN_RELOCALISATION_INLIERS: usize = 50;
+const MIN_PNP_INLIERS: usize = 10;
+const GUIDED_RADIUS_WIDE: f64 = 10.0;
+const GUIDED_RADIUS_NARROW: f64 = 3.0;
+const GUIDED_DISTANCE_NARROW: u32 = 64;
+const MIN_INLIERS_FOR_NARROW_SEARCH: usize = 30;
+
+/// Keyframes that share most descriptors with the frame, best first: the ones worth a PnP.
+pub fn candidates(frame: &Frame, map: &Map) -> Vec<KeyframeId> {
+    let descriptors = &frame.features.features.descriptors;
+    let mut scored: Vec<(usize, KeyframeId)> = map
+        .keyframes()
+        .map(|kf| {
+            let mapped: Vec<features::Descriptor> = kf
+                .points()
+                .iter()
+                .enumerate()
+                .filter(|(_, p)| p.is_some())
+                .map(|(i, _)| kf.features.features.descriptors[i])
+                .collect();
+            let good = knn2(&mapped, descriptors)
+                .iter()
+                .filter(|n| {
+                    n.best != u32::MAX
+                        && n.best_distance <= TH_LOW
+                        && (n.second == u32::MAX
+                            || (n.best_distance as f32)
+                                < CANDIDATE_RATIO * n.second_distance as f32)
+                })
+                .count();
+            (good, kf.id)
+        })
+        .filter(|&(good, _)| good >= MIN_CANDIDATE_MATCHES)
+        .collect();
+    scored.sort_by(|a, b| b.0.cmp(&a.0).then(b.1.cmp(&a.1)));
+    scored
+        .into_iter()
+        .take(MAX_CANDIDATES)
+        .map(|(_, id)| id)
+        .collect()
+}
+
+/// Tries to relocalise `frame` in `map`; on success the frame holds its pose and inlier matches
+/// and the keyframe it was relocalised against is returned.
+pub fn relocalise(
+    frame: &mut Frame,
+    map: &Map,
+    camera: &PinholeCamera,
+    bounds: &ImageBounds,
+    pose_settings: &PoseOptimizationSettings,
+) -> Option<KeyframeId> {
+    if frame.is_empty() || map.n_keyframes() == 0 {
+        return None;
+    }
+    for candidate in candidates(frame, map) {
+        let keyframe = map.keyframe(candidate)?;
+        frame.clear_matches();
+        let n = search_keyframe_by_descriptor(frame, keyframe, map, CANDIDATE_RATIO, TH_LOW);
+        if n < MIN_CANDIDATE_MATCHES {
+            continue;
+        }
+        let scale_factor = frame.scale_factor();
+        let mut correspondences = Vec::new();
+        let mut indices = Vec::new();
+        for (i, point) in frame.points.iter().enumerate() {
+            if let Some(p) = point.and_then(|p| map.point(p)) {
+                correspondences.push(multiview::PnpCorrespondence::new(
+                    p.position,
+                    frame.undistorted(i),
+                    sigma2_of_octave(scale_factor, frame.octave(i)),
+                ));
+                indices.push(i);
+            }
+        }
+        let settings = multiview::PnpSettings {
+            seed: frame.index as u64,
+            ..multiview::PnpSettings::default()
+        };
+        let Ok(pnp) = multiview::solve_pnp_ransac(camera, &correspondences, &settings) else {
+            continue;
+        };
+        for (k, &i) in indices.iter().enumerate() {
+            if !pnp.inliers[k] {
+                frame.points[i] = None;
+            }
+        }
+        frame.camera_from_world = pnp.camera_from_world;
+        let mut good = optimise(frame, map, camera, pose_settings);
+        if good < MIN_PNP_INLIERS {
+            continue;
+        }
+        frame.drop_outliers();
+        if good < MIN_RELOCALISATION_INLIERS {
+            let added = search_keyframe_by_projection(
+                frame,
+                keyframe,
+                map,
+                camera,
+                bounds,
+                GUIDED_RADIUS_WIDE,
+                TH_HIGH,
+            );
+            if good + added >= MIN_RELOCALISATION_INLIERS {
+                good = optimise(frame, map, camera, pose_settings);
+                if good > MIN_INLIERS_FOR_NARROW_SEARCH && good < MIN_RELOCALISATION_INLIERS {
+                    frame.drop_outliers();
+                    let added = search_keyframe_by_projection(
+                        frame,
+                        keyframe,
+                        map,
+                        camera,
+                        bounds,
+                        GUIDED_RADIUS_NARROW,
+                        GUIDED_DISTANCE_NARROW,
+                    );
+                    if good + added >= MIN_RELOCALISATION_INLIERS {
+                        good = optimise(frame, map, camera, pose_settings);
+                    }
+                }
+                frame.drop_outliers();
+            }
+        }
+        if good >= MIN_RELOCALISATION_INLIERS {
+            return Some(candidate);
+        }
+    }
+    frame.clear_matches();
+    None
+}
+
+fn optimise(
+    frame: &mut Frame,
+    map: &Map,
+    camera: &PinholeCamera,
+    settings: &PoseOptimizationSettings,
+) -> usize {
+    let scale_factor = frame.scale_factor();
+    let mut observations = Vec::new();
+    let mut indices = Vec::new();
+    for (i, point) in frame.points.iter().enumerate() {
+        if let Some(p) = point.and_then(|p| map.point(p)) {
+            observations.push(multiview::PoseObservation::new(
+                p.position,
+                frame.undistorted(i),
+                1.0 / sigma2_of_octave(scale_factor, frame.octave(i)),
+            ));
+            indices.push(i);
+        }
+    }
+    match multiview::optimize_pose(camera, &frame.camera_from_world, &observations, settings) {
+        Ok(result) => {
+            frame.camera_from_world = result.camera_from_world;
+            for (k, &i) in indices.iter().enumerate() {
+                frame.outliers[i] = !result.inliers[k];
+            }
+            result.n_inliers
+        }
+        Err(_) => 0,
+    }
+}

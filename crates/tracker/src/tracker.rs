@@ -1,0 +1,857 @@
+//! The tracking state machine (ORB-SLAM's `Tracking`), reading the map only through snapshots.
+
+use std::collections::{BTreeMap, BTreeSet};
+use std::sync::Arc;
+use std::time::Instant;
+
+use features::{FeatureError, GrayView, OrbConfig, OrbExtractor};
+use geometry::PinholeCamera;
+use map::{
+    Keyframe, KeyframeFeatures, KeyframeId, MapPointId, MapSnapshot, MappingInput, PointStatistics,
+};
+use multiview::{InitSettings, PoseObservation, PoseOptimizationSettings, sigma2_of_octave};
+use nalgebra::Isometry3;
+
+use crate::frame::Frame;
+use crate::initializer::{InitOutcome, Initializer};
+use crate::relocalization;
+use crate::search::{
+    ImageBounds, LocalPointQuery, TH_LOW, in_frustum, search_keyframe_by_descriptor,
+    search_last_frame, search_local_points,
+};
+
+/// Until the map is initialised, frames are extracted with this many times the configured
+/// feature count: the initialisation search only matches level-0 features (ORB-SLAM's
+/// `mpIniORBextractor` uses 2 × nFeatures for monocular).
+const INIT_FEATURE_FACTOR: usize = 2;
+/// Search radius (px at level 0) for the motion-model projection search (ORB-SLAM: 15 for
+/// monocular), doubled once when too few matches are found.
+const MOTION_MODEL_RADIUS: f64 = 15.0;
+/// Matches needed before / inliers after pose optimisation when tracking from the last frame
+/// (ORB-SLAM: 20 and 10).
+const MOTION_MODEL_MIN_MATCHES: usize = 20;
+const MIN_POSE_INLIERS: usize = 10;
+/// Reference-keyframe tracking: descriptor ratio and matches needed (ORB-SLAM: 0.7 and 15).
+const REFERENCE_RATIO: f32 = 0.7;
+const REFERENCE_MIN_MATCHES: usize = 15;
+/// Local-map search: ratio (0.8), radius factor (1, or 3 just after relocalisation).
+const LOCAL_MAP_RATIO: f32 = 0.8;
+const LOCAL_MAP_RADIUS: f64 = 1.0;
+const LOCAL_MAP_RADIUS_AFTER_RELOCALISATION: f64 = 3.0;
+/// Inliers required after tracking the local map (ORB-SLAM: 30, or 50 within a second of a
+/// relocalisation).
+const LOCAL_MAP_MIN_INLIERS: usize = 30;
+const LOCAL_MAP_MIN_INLIERS_AFTER_RELOCALISATION: usize = 50;
+/// At most this many keyframes form the local map (ORB-SLAM: 80), each adding its 10 best
+/// covisible neighbours.
+const MAX_LOCAL_KEYFRAMES: usize = 80;
+const LOCAL_NEIGHBOURS: usize = 10;
+/// Keyframe decision (ORB-SLAM, monocular): a new keyframe when the frame tracks fewer than 90 %
+/// of the reference keyframe's well-observed points and more than 15 in all.
+const KEYFRAME_REFERENCE_RATIO: f64 = 0.9;
+const KEYFRAME_MIN_INLIERS: usize = 15;
+/// Tracking lost with a map of more keyframes than this goes to RECENTLY_LOST (relocalise);
+/// a smaller map is thrown away and initialisation starts over (ORB-SLAM3: 10).
+const MIN_KEYFRAMES_TO_KEEP_MAP: usize = 10;
+/// How long RECENTLY_LOST tries to relocalise before the map is given up (ORB-SLAM3: 5 s).
+const RECENTLY_LOST_SECONDS: f64 = 5.0;
+
+/// ORB-SLAM's tracking states.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum TrackingState {
+    NotInitialised,
+    Ok,
+    RecentlyLost,
+    Lost,
+}
+
+impl TrackingState {
+    pub fn as_str(&self) -> &'static str {
+        match self {
+            Self::NotInitialised => "NOT_INITIALISED",
+            Self::Ok => "OK",
+            Self::RecentlyLost => "RECENTLY_LOST",
+            Self::Lost => "LOST",
+        }
+    }
+}
+
+/// Tracker configuration.
+#[derive(Clone, Debug)]
+pub struct TrackerSettings {
+    pub camera: PinholeCamera,
+    pub orb: OrbConfig,
+    /// Frames per second of the input; a keyframe is forced at least this often.
+    pub frame_rate_hz: f64,
+    pub init: InitSettings,
+    pub pose_optimization: PoseOptimizationSettings,
+}
+
+impl TrackerSettings {
+    pub fn new(camera: PinholeCamera, frame_rate_hz: f64) -> Self {
+        Self {
+            camera,
+            orb: OrbConfig::default(),
+            frame_rate_hz,
+            init: InitSettings::default(),
+            pose_optimization: PoseOptimizationSettings::default(),
+        }
+    }
+}
+
+/// Milliseconds per stage of one frame (the paper's Fig. 11 breakdown).
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct StageTimings {
+    pub extraction_ms: f64,
+    pub matching_ms: f64,
+    pub pose_estimation_ms: f64,
+    pub pose_optimisation_ms: f64,
+    /// Image in → pose out.
+    pub total_ms: f64,
+}
+
+/// Counts from the stages of one frame, for logs and tuning.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct TrackDiagnostics {
+    pub motion_model_matches: usize,
+    pub motion_model_inliers: usize,
+    pub reference_matches: usize,
+    pub reference_inliers: usize,
+    pub local_map_points: usize,
+    pub local_map_in_view: usize,
+    pub local_map_matches: usize,
+    pub local_map_inliers: usize,
+    pub local_keyframes: usize,
+}
+
+/// A frame's pose expressed relative to a keyframe, so it can be re-placed after the keyframe
+/// is optimised (ORB-SLAM stores trajectories this way).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct RelativePose {
+    pub frame_index: usize,
+    pub timestamp: f64,
+    pub keyframe: KeyframeId,
+    pub camera_from_keyframe: Isometry3<f64>,
+}
+
+/// What tracking says about one frame.
+#[derive(Clone, Debug)]
+pub struct TrackResult {
+    pub frame_index: usize,
+    pub timestamp: f64,
+    pub state: TrackingState,
+    /// The pose when tracked.
+    pub world_from_camera: Option<Isometry3<f64>>,
+    /// Map points matched and kept by pose optimisation.
+    pub tracked_points: usize,
+    pub features: usize,
+    /// The keyframe created from this frame.
+    pub keyframe: Option<KeyframeId>,
+    /// This frame's pose relative to its reference keyframe (tracked frames only), and — on the
+    /// frame that initialises — the first frame of the pair, now placed too.
+    pub relative: Option<RelativePose>,
+    pub initial_frame: Option<RelativePose>,
+    /// Tracking wanted a keyframe but local mapping was busy (the pipeline may ask local BA to
+    /// stop early, as ORB-SLAM's `InterruptBA`).
+    pub keyframe_deferred: bool,
+    pub timings: StageTimings,
+    pub diagnostics: TrackDiagnostics,
+    /// Epoch of the map snapshot the frame was tracked against.
+    pub map_epoch: u64,
+    /// A human-readable note when something notable happened (initialisation refused, …).
+    pub note: Option<String>,
+}
+
+/// Errors of the tracker: bad settings or an unusable image. Losing track is a state, not an
+/// error.
+#[derive(Debug, thiserror::Error)]
+pub enum TrackerError {
+    #[error("features: {0}")]
+    Features(#[from] FeatureError),
+    #[error(
+        "image is {width}x{height} but the calibration says {expected_width}x{expected_height}"
+    )]
+    ImageSize {
+        width: usize,
+        height: usize,
+        expected_width: u32,
+        expected_height: u32,
+    },
+    #[error("bad tracker setting `{field}`: {why}")]
+    BadSetting { field: &'static str, why: String },
+}
+
+/// The last tracked frame, kept for the motion model.
+#[derive(Clone, Debug)]
+struct LastFrame {
+    frame: Frame,
+    reference: KeyframeId,
+    camera_from_reference: Isometry3<f64>,
+}
+
+/// Monocular tracking. Call [`Tracker::track`] for every frame and [`Tracker::set_snapshot`]
+/// whenever local mapping publishes a new map snapshot (between frames).
+pub struct Tracker {
+    settings: TrackerSettings,
+    extractor: OrbExtractor,
+    init_extractor: OrbExtractor,
+    bounds: ImageBounds,
+    state: TrackingState,
+    initializer: Initializer,
+    snapshot: MapSnapshot,
+    last: Option<LastFrame>,
+    /// `camera_from_last`: the motion between the last two tracked frames.
+    velocity: Option<Isometry3<f64>>,
+    /// The reference keyframe as tracking last knew it (the snapshot may not have it yet).
+    reference: Option<Keyframe>,
+    last_keyframe_frame: usize,
+    last_relocalisation_frame: Option<usize>,
+    next_keyframe_id: u64,
+    statistics: BTreeMap<MapPointId, (u32, u32)>,
+    /// Frame index at which tracking was lost (frame counts, not stamps: some datasets stamp
+    /// frames with their index).
+    lost_since: Option<usize>,
+    local_keyframes: Vec<KeyframeId>,
+    local_points: Vec<MapPointId>,
+    diagnostics: TrackDiagnostics,
+}
+
+impl std::fmt::Debug for Tracker {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Tracker")
+            .field("state", &self.state)
+            .field("map_epoch", &self.snapshot.epoch())
+            .finish_non_exhaustive()
+    }
+}
+
+impl Tracker {
+    pub fn new(settings: TrackerSettings) -> Result<Self, TrackerError> {
+        if !(settings.frame_rate_hz.is_finite() && settings.frame_rate_hz > 0.0) {
+            return Err(TrackerError::BadSetting {
+                field: "frame_rate_hz",
+                why: format!("{} is not a positive frame rate", settings.frame_rate_hz),
+            });
+        }
+        let extractor = OrbExtractor::new(settings.orb.clone())?;
+        let init_extractor = OrbExtractor::new(OrbConfig {
+            n_features: settings.orb.n_features * INIT_FEATURE_FACTOR,
+            ..settings.orb.clone()
+        })?;
+        let bounds = ImageBounds::of(&settings.camera);
+        Ok(Self {
+            initializer: Initializer::new(settings.init),
+            settings,
+            extractor,
+            init_extractor,
+            bounds,
+            state: TrackingState::NotInitialised,
+            snapshot: MapSnapshot::empty(),
+            last: None,
+            velocity: None,
+            reference: None,
+            last_keyframe_frame: 0,
+            last_relocalisation_frame: None,
+            next_keyframe_id: 0,
+            statistics: BTreeMap::new(),
+            lost_since: None,
+            local_keyframes: Vec::new(),
+            local_points: Vec::new(),
+            diagnostics: TrackDiagnostics::default(),
+        })
+    }
+
+    pub fn state(&self) -> TrackingState {
+        self.state
+    }
+
+    pub fn settings(&self) -> &TrackerSettings {
+        &self.settings
+    }
+
+    pub fn snapshot(&self) -> &MapSnapshot {
+        &self.snapshot
+    }
+
+    /// Switches to a newer snapshot of the map being tracked. Snapshots of another map (one
+    /// given up after a reset, still in flight) and older epochs are ignored; before
+    /// initialisation there is no map to update.
+    pub fn set_snapshot(&mut self, snapshot: MapSnapshot) {
+        let same_map =
+            self.snapshot.origin().is_some() && snapshot.origin() == self.snapshot.origin();
+        if same_map && snapshot.epoch() >= self.snapshot.epoch() {
+            self.snapshot = snapshot;
+        }
+    }
+
+    fn max_frames(&self) -> usize {
+        self.settings.frame_rate_hz.round().max(1.0) as usize
+    }
+
+    /// Tracks one grey image. `mapping_idle` says whether local mapping has finished with the
+    /// previous keyframe (a monocular keyframe is only inserted then, as in ORB-SLAM).
+    /// Returns the result and the messages for local mapping.
+    pub fn track(
+        &mut self,
+        frame_index: usize,
+        timestamp: f64,
+        image: GrayView<'_>,
+        mapping_idle: bool,
+    ) -> Result<(TrackResult, Vec<MappingInput>), TrackerError> {
+        let start = Instant::now();
+        let camera = self.settings.camera;
+        if image.width() != camera.width as usize || image.height() != camera.height as usize {
+            return Err(TrackerError::ImageSize {
+                width: image.width(),
+                height: image.height(),
+                expected_width: camera.width,
+                expected_height: camera.height,
+            });
+        }
+        let mut timings = StageTimings::default();
+        self.diagnostics = TrackDiagnostics::default();
+        let extractor = if self.state == TrackingState::NotInitialised {
+            &mut self.init_extractor
+        } else {
+            &mut self.extractor
+        };
+        let features = extractor.extract(image, Some(&camera))?;
+        let features = Arc::new(KeyframeFeatures::new(camera, features));
+        timings.extraction_ms = ms_since(start);
+        let mut frame = Frame::new(frame_index, timestamp, features);
+        let mut messages = Vec::new();
+        let mut result = TrackResult {
+            frame_index,
+            timestamp,
+            state: self.state,
+            world_from_camera: None,
+            tracked_points: 0,
+            features: frame.len(),
+            keyframe: None,
+            relative: None,
+            initial_frame: None,
+            keyframe_deferred: false,
+            timings,
+            diagnostics: TrackDiagnostics::default(),
+            map_epoch: self.snapshot.epoch(),
+            note: None,
+        };
+
+        let tracked = match self.state {
+            TrackingState::NotInitialised => {
+                self.initialise(&mut frame, &mut result, &mut messages);
+                false
+            }
+            TrackingState::Ok => {
+                let ok = self.track_ok(&mut frame, &mut result.timings);
+                if !ok {
+                    if self.snapshot.n_keyframes() > MIN_KEYFRAMES_TO_KEEP_MAP {
+                        self.state = TrackingState::RecentlyLost;
+                        self.lost_since = Some(frame_index);
+                    } else {
+                        self.reset_map(&mut messages, "tracking lost soon after initialisation");
+                        result.note = Some("lost with a small map: initialising again".into());
+                    }
+                }
+                ok
+            }
+            TrackingState::RecentlyLost | TrackingState::Lost => {
+                let ok = self.relocalise(&mut frame, &mut result.timings);
+                let ok = ok && self.track_local_map(&mut frame, &mut result.timings);
+                if ok {
+                    self.state = TrackingState::Ok;
+                    self.lost_since = None;
+                    result.note = Some("relocalised".into());
+                } else if self.state == TrackingState::RecentlyLost
+                    && frame_index.saturating_sub(self.lost_since.unwrap_or(frame_index)) as f64
+                        > RECENTLY_LOST_SECONDS * self.settings.frame_rate_hz
+                {
+                    self.state = TrackingState::Lost;
+                    self.reset_map(&mut messages, "relocalisation failed for too long");
+                    result.note = Some("lost: starting a new map".into());
+                }
+                ok
+            }
+        };
+
+        if tracked {
+            self.after_tracking(&mut frame, mapping_idle, &mut result, &mut messages);
+        } else {
+            self.velocity = None;
+        }
+        result.state = self.state;
+        result.diagnostics = self.diagnostics;
+        result.map_epoch = self.snapshot.epoch();
+        result.timings.total_ms = ms_since(start);
+        Ok((result, messages))
+    }
+
+    fn reset_map(&mut self, messages: &mut Vec<MappingInput>, _why: &str) {
+        messages.push(MappingInput::Reset);
+        self.state = TrackingState::NotInitialised;
+        self.initializer.reset();
+        self.snapshot = MapSnapshot::empty();
+        self.last = None;
+        self.velocity = None;
+        self.reference = None;
+        self.statistics.clear();
+        self.lost_since = None;
+        self.local_keyframes.clear();
+        self.local_points.clear();
+    }
+
+    fn initialise(
+        &mut self,
+        frame: &mut Frame,
+        result: &mut TrackResult,
+        messages: &mut Vec<MappingInput>,
+    ) {
+        let start = Instant::now();
+        let first_before = self.initializer.has_first_frame();
+        let attempt = self.initializer.try_frame(frame, self.next_keyframe_id);
+        result.timings.pose_estimation_ms += ms_since(start);
+        let initial = match attempt {
+            Ok(initial) => initial,
+            Err(InitOutcome::Started) => return,
+            Err(InitOutcome::Restarted { reason } | InitOutcome::Refused { reason }) => {
+                if first_before {
+                    result.note = Some(format!("initialisation: {reason}"));
+                }
+                return;
+            }
+        };
+        let mut map = initial.map;
+        self.next_keyframe_id += 2;
+        let snapshot = map.snapshot();
+        let first_kf = snapshot.keyframe(initial.first).cloned();
+        self.reference = snapshot.keyframe(initial.second).cloned();
+        self.snapshot = snapshot;
+        messages.push(MappingInput::Initial(Box::new(map)));
+        frame.points = initial.second_points;
+        frame.outliers = vec![false; frame.points.len()];
+        frame.camera_from_world = initial.second_camera_from_world;
+        self.state = TrackingState::Ok;
+        self.velocity = None;
+        self.last_keyframe_frame = frame.index;
+        result.keyframe = Some(initial.second);
+        result.world_from_camera = Some(frame.camera_from_world.inverse());
+        result.tracked_points = frame.inlier_count();
+        result.relative = Some(RelativePose {
+            frame_index: frame.index,
+            timestamp: frame.timestamp,
+            keyframe: initial.second,
+            camera_from_keyframe: Isometry3::identity(),
+        });
+        if let Some(kf) = first_kf {
+            result.initial_frame = Some(RelativePose {
+                frame_index: kf.frame_index,
+                timestamp: kf.timestamp,
+                keyframe: kf.id,
+                camera_from_keyframe: Isometry3::identity(),
+            });
+        }
+        result.note = Some(format!(
+            "initialised with {} map points",
+            self.snapshot.n_points()
+        ));
+        self.last = Some(LastFrame {
+            frame: frame.clone(),
+            reference: initial.second,
+            camera_from_reference: Isometry3::identity(),
+        });
+    }
+
+    /// The reference keyframe: the snapshot's version when it has it (it carries the points
+    /// local mapping added), else tracking's own copy.
+    fn reference_keyframe(&self) -> Option<Keyframe> {
+        let reference = self.reference.as_ref()?;
+        Some(
+            self.snapshot
+                .keyframe(reference.id)
+                .cloned()
+                .unwrap_or_else(|| reference.clone()),
+        )
+    }
+
+    fn track_ok(&mut self, frame: &mut Frame, timings: &mut StageTimings) -> bool {
+        // Re-place the last frame on its (possibly re-optimised) reference keyframe.
+        if let Some(last) = self.last.as_mut()
+            && let Some(reference_pose) = self.snapshot.keyframe_pose(last.reference)
+        {
+            last.frame.camera_from_world = last.camera_from_reference * reference_pose;
+        }
+        let recently_relocalised = self
+            .last_relocalisation_frame
+            .is_some_and(|r| frame.index < r + 2);
+        let mut ok = false;
+        if self.velocity.is_some() && !recently_relocalised {
+            ok = self.track_with_motion_model(frame, timings);
+        }
+        if !ok {
+            ok = self.track_reference_keyframe(frame, timings);
+        }
+        ok && self.track_local_map(frame, timings)
+    }
+
+    fn optimise_frame_pose(&self, frame: &mut Frame, timings: &mut StageTimings) -> usize {
+        let start = Instant::now();
+        let scale_factor = frame.scale_factor();
+        let mut observations = Vec::new();
+        let mut indices = Vec::new();
+        for (i, point) in frame.points.iter().enumerate() {
+            let Some(point) = point.and_then(|p| self.snapshot.point(p)) else {
+                continue;
+            };
+            let inv_sigma2 = 1.0 / sigma2_of_octave(scale_factor, frame.octave(i));
+            observations.push(PoseObservation::new(
+                point.position,
+                frame.undistorted(i),
+                inv_sigma2,
+            ));
+            indices.push(i);
+        }
+        let n = match multiview::optimize_pose(
+            &self.settings.camera,
+            &frame.camera_from_world,
+            &observations,
+            &self.settings.pose_optimization,
+        ) {
+            Ok(optimised) => {
+                frame.camera_from_world = optimised.camera_from_world;
+                for (k, &i) in indices.iter().enumerate() {
+                    frame.outliers[i] = !optimised.inliers[k];
+                }
+                optimised.n_inliers
+            }
+            Err(_) => 0,
+        };
+        // Matches to points the snapshot does not know (culled since) are dropped.
+        for (i, point) in frame.points.iter_mut().enumerate() {
+            if point.is_some_and(|p| self.snapshot.point(p).is_none()) {
+                *point = None;
+                frame.outliers[i] = false;
+            }
+        }
+        timings.pose_optimisation_ms += ms_since(start);
+        n
+    }
+
+    fn track_with_motion_model(&mut self, frame: &mut Frame, timings: &mut StageTimings) -> bool {
+        let (Some(last), Some(velocity)) = (self.last.as_ref(), self.velocity) else {
+            return false;
+        };
+        let start = Instant::now();
+        frame.clear_matches();
+        frame.camera_from_world = velocity * last.frame.camera_from_world;
+        let camera = self.settings.camera;
+        let mut n = search_last_frame(
+            frame,
+            &last.frame,
+            &self.snapshot,
+            &camera,
+            &self.bounds,
+            MOTION_MODEL_RADIUS,
+        );
+        if n < MOTION_MODEL_MIN_MATCHES {
+            frame.clear_matches();
+            n = search_last_frame(
+                frame,
+                &last.frame,
+                &self.snapshot,
+                &camera,
+                &self.bounds,
+                2.0 * MOTION_MODEL_RADIUS,
+            );
+        }
+        timings.matching_ms += ms_since(start);
+        self.diagnostics.motion_model_matches = n;
+        if n < MOTION_MODEL_MIN_MATCHES {
+            return false;
+        }
+        let inliers = self.optimise_frame_pose(frame, timings);
+        self.diagnostics.motion_model_inliers = inliers;
+        frame.drop_outliers();
+        inliers >= MIN_POSE_INLIERS
+    }
+
+    fn track_reference_keyframe(&mut self, frame: &mut Frame, timings: &mut StageTimings) -> bool {
+        let (Some(reference), Some(last)) = (self.reference_keyframe(), self.last.as_ref()) else {
+            return false;
+        };
+        let start = Instant::now();
+        frame.clear_matches();
+        let n = search_keyframe_by_descriptor(
+            frame,
+            &reference,
+            &self.snapshot,
+            REFERENCE_RATIO,
+            TH_LOW,
+        );
+        timings.matching_ms += ms_since(start);
+        self.diagnostics.reference_matches = n;
+        if n < REFERENCE_MIN_MATCHES {
+            return false;
+        }
+        frame.camera_from_world = last.frame.camera_from_world;
+        let inliers = self.optimise_frame_pose(frame, timings);
+        self.diagnostics.reference_inliers = inliers;
+        frame.drop_outliers();
+        inliers >= MIN_POSE_INLIERS
+    }
+
+    /// ORB-SLAM's `UpdateLocalKeyFrames` + `UpdateLocalPoints`.
+    fn update_local_map(&mut self, frame: &Frame) {
+        let snapshot = &self.snapshot;
+        let mut counts: BTreeMap<KeyframeId, usize> = BTreeMap::new();
+        for point in frame.points.iter().flatten() {
+            if let Some(p) = snapshot.point(*point) {
+                for kf in p.observations().keys() {
+                    *counts.entry(*kf).or_default() += 1;
+                }
+            }
+        }
+        let mut ordered: Vec<(KeyframeId, usize)> = counts.into_iter().collect();
+        ordered.sort_by(|a, b| b.1.cmp(&a.1).then(a.0.cmp(&b.0)));
+        let mut local: Vec<KeyframeId> = ordered.iter().map(|&(k, _)| k).collect();
+        let mut included: BTreeSet<KeyframeId> = local.iter().copied().collect();
+        let first_order = local.clone();
+        for kf_id in first_order {
+            if local.len() >= MAX_LOCAL_KEYFRAMES {
+                break;
+            }
+            let Some(kf) = snapshot.keyframe(kf_id) else {
+                continue;
+            };
+            for neighbour in snapshot.covisible_keyframes(kf_id, LOCAL_NEIGHBOURS) {
+                if included.insert(neighbour) {
+                    local.push(neighbour);
+                    break;
+                }
+            }
+            for &child in kf.children() {
+                if included.insert(child) {
+                    local.push(child);
+                    break;
+                }
+            }
+            if let Some(parent) = kf.parent()
+                && included.insert(parent)
+            {
+                local.push(parent);
+            }
+        }
+        // The keyframe sharing most points becomes the reference.
+        if let Some(&(best, _)) = ordered.first()
+            && let Some(kf) = snapshot.keyframe(best)
+        {
+            self.reference = Some(kf.clone());
+        }
+        let mut points = Vec::new();
+        let mut seen = BTreeSet::new();
+        for kf_id in &local {
+            if let Some(kf) = snapshot.keyframe(*kf_id) {
+                for point in kf.points().iter().flatten() {
+                    if seen.insert(*point) {
+                        points.push(*point);
+                    }
+                }
+            }
+        }
+        self.local_keyframes = local;
+        self.local_points = points;
+    }
+
+    fn track_local_map(&mut self, frame: &mut Frame, timings: &mut StageTimings) -> bool {
+        let start = Instant::now();
+        self.update_local_map(frame);
+        let camera = self.settings.camera;
+        let center = multiview::camera_center(&frame.camera_from_world);
+        let scale_factor = frame.scale_factor();
+        let n_levels = frame.features.features.n_levels;
+        let already: BTreeSet<MapPointId> = frame.points.iter().flatten().copied().collect();
+        for point in &already {
+            self.statistics.entry(*point).or_default().0 += 1;
+        }
+        let mut queries = Vec::new();
+        for &id in &self.local_points {
+            if already.contains(&id) {
+                continue;
+            }
+            let Some(point) = self.snapshot.point(id) else {
+                continue;
+            };
+            if let Some(view) = in_frustum(
+                point,
+                &camera,
+                &self.bounds,
+                &frame.camera_from_world,
+                &center,
+                scale_factor,
+                n_levels,
+            ) {
+                self.statistics.entry(id).or_default().0 += 1;
+                queries.push(LocalPointQuery { id, view });
+            }
+        }
+        let recently_relocalised = self
+            .last_relocalisation_frame
+            .is_some_and(|r| frame.index < r + 2);
+        let radius = if recently_relocalised {
+            LOCAL_MAP_RADIUS_AFTER_RELOCALISATION
+        } else {
+            LOCAL_MAP_RADIUS
+        };
+        self.diagnostics.local_keyframes = self.local_keyframes.len();
+        self.diagnostics.local_map_points = self.local_points.len();
+        self.diagnostics.local_map_in_view = queries.len();
+        self.diagnostics.local_map_matches =
+            search_local_points(frame, &queries, &self.snapshot, radius, LOCAL_MAP_RATIO);
+        timings.matching_ms += ms_since(start);
+        self.optimise_frame_pose(frame, timings);
+        let mut inliers = 0;
+        for (i, point) in frame.points.iter().enumerate() {
+            if let Some(point) = point
+                && !frame.outliers[i]
+            {
+                self.statistics.entry(*point).or_default().1 += 1;
+                inliers += 1;
+            }
+        }
+        self.diagnostics.local_map_inliers = inliers;
+        let required = if self
+            .last_relocalisation_frame
+            .is_some_and(|r| frame.index < r + self.max_frames())
+        {
+            LOCAL_MAP_MIN_INLIERS_AFTER_RELOCALISATION
+        } else {
+            LOCAL_MAP_MIN_INLIERS
+        };
+        inliers >= required
+    }
+
+    fn relocalise(&mut self, frame: &mut Frame, timings: &mut StageTimings) -> bool {
+        let start = Instant::now();
+        let found = relocalization::relocalise(
+            frame,
+            &self.snapshot,
+            &self.settings.camera,
+            &self.bounds,
+            &self.settings.pose_optimization,
+        );
+        timings.pose_estimation_ms += ms_since(start);
+        match found {
+            Some(reference) => {
+                self.last_relocalisation_frame = Some(frame.index);
+                self.reference = self.snapshot.keyframe(reference).cloned();
+                true
+            }
+            None => false,
+        }
+    }
+
+    /// ORB-SLAM's `NeedNewKeyFrame` for a monocular camera.
+    fn needs_keyframe(&self, frame: &Frame, inliers: usize, mapping_idle: bool) -> (bool, bool) {
+        let n_keyframes = self.snapshot.n_keyframes();
+        let max_frames = self.max_frames();
+        if self
+            .last_relocalisation_frame
+            .is_some_and(|r| frame.index < r + max_frames)
+            && n_keyframes > max_frames
+        {
+            return (false, false);
+        }
+        let min_observations = if n_keyframes <= 2 { 2 } else { 3 };
+        let reference_matches = self.reference_keyframe().map_or(0, |kf| {
+            kf.points()
+                .iter()
+                .flatten()
+                .filter(|p| {
+                    self.snapshot
+                        .point(**p)
+                        .is_some_and(|p| p.n_observations() >= min_observations)
+                })
+                .count()
+        });
+        let waited_long = frame.index >= self.last_keyframe_frame + max_frames;
+        let few_tracked = (inliers as f64) < reference_matches as f64 * KEYFRAME_REFERENCE_RATIO
+            && inliers > KEYFRAME_MIN_INLIERS;
+        let wanted = (waited_long || mapping_idle) && few_tracked;
+        if wanted && !mapping_idle {
+            return (false, true);
+        }
+        (wanted, false)
+    }
+
+    fn after_tracking(
+        &mut self,
+        frame: &mut Frame,
+        mapping_idle: bool,
+        result: &mut TrackResult,
+        messages: &mut Vec<MappingInput>,
+    ) {
+        if let Some(last) = &self.last {
+            self.velocity = Some(frame.camera_from_world * last.frame.camera_from_world.inverse());
+        }
+        let inliers = frame.inlier_count();
+        result.world_from_camera = Some(frame.camera_from_world.inverse());
+        result.tracked_points = inliers;
+        if result.keyframe.is_none() {
+            let (wanted, deferred) = self.needs_keyframe(frame, inliers, mapping_idle);
+            result.keyframe_deferred = deferred;
+            if wanted {
+                let id = KeyframeId(self.next_keyframe_id);
+                self.next_keyframe_id += 1;
+                let mut keyframe = Keyframe::new(
+                    id,
+                    frame.index,
+                    frame.timestamp,
+                    frame.camera_from_world,
+                    Arc::clone(&frame.features),
+                );
+                // Outlier matches go along: local BA decides about them (ORB-SLAM does the same).
+                keyframe.set_associations(frame.points.clone());
+                self.reference = Some(keyframe.clone());
+                self.last_keyframe_frame = frame.index;
+                let statistics = std::mem::take(&mut self.statistics)
+                    .into_iter()
+                    .map(|(point, (visible, found))| PointStatistics {
+                        point,
+                        visible,
+                        found,
+                    })
+                    .collect();
+                messages.push(MappingInput::Keyframe {
+                    keyframe: Box::new(keyframe),
+                    statistics,
+                });
+                result.keyframe = Some(id);
+            }
+        }
+        frame.drop_outliers();
+        let (reference, reference_pose) = match &self.reference {
+            Some(kf) => (
+                kf.id,
+                self.snapshot
+                    .keyframe_pose(kf.id)
+                    .unwrap_or(kf.camera_from_world),
+            ),
+            None => (KeyframeId(0), Isometry3::identity()),
+        };
+        let camera_from_reference = frame.camera_from_world * reference_pose.inverse();
+        result.relative = Some(RelativePose {
+            frame_index: frame.index,
+            timestamp: frame.timestamp,
+            keyframe: reference,
+            camera_from_keyframe: camera_from_reference,
+        });
+        self.last = Some(LastFrame {
+            frame: frame.clone(),
+            reference,
+            camera_from_reference,
+        });
+    }
+}
+
+fn ms_since(start: Instant) -> f64 {
+    start.elapsed().as_secs_f64() * 1e3
+}
