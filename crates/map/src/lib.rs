@@ -10,6 +10,9 @@
 //!   and publishes snapshots; tracking reads the newest one and never waits for a lock
 //!   (the paper's double map buffering, §III-D). Keyframe features are `Arc`-shared, so a
 //!   snapshot copies only poses, associations and points.
+//! * [`MapParts`]: the map as plain values without keyframe features ([`Map::to_parts`],
+//!   [`Map::from_parts`] re-attaches features by keyframe id), for moving maps between
+//!   processes.
 //!
 //! Ids are assigned by their creators: keyframe ids by tracking (it decides keyframes), map point
 //! ids by the map (local mapping and initialisation create points).
@@ -18,6 +21,7 @@ mod ids;
 mod keyframe;
 mod map;
 mod messages;
+mod parts;
 mod point;
 mod snapshot;
 
@@ -25,6 +29,7 @@ pub use ids::{KeyframeId, MapPointId};
 pub use keyframe::{Keyframe, KeyframeFeatures};
 pub use map::{CulledKeyframe, MIN_COVISIBILITY_WEIGHT, Map, MapError};
 pub use messages::{MappingInput, PointStatistics};
+pub use parts::{KeyframeParts, MapParts, PointParts};
 pub use point::MapPoint;
 pub use snapshot::MapSnapshot;
 

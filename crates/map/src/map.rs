@@ -162,6 +162,66 @@ impl Map {
         None
     }
 
+    /// The counters and histories [`crate::MapParts`] carries besides keyframes and points.
+    #[allow(clippy::type_complexity)]
+    pub(crate) fn bookkeeping(
+        &self,
+    ) -> (
+        u64,
+        Option<KeyframeId>,
+        &BTreeMap<MapPointId, (MapPointId, u64)>,
+        &BTreeMap<KeyframeId, CulledKeyframe>,
+        u64,
+    ) {
+        (
+            self.next_point_id,
+            self.origin,
+            &self.replaced,
+            &self.culled,
+            self.epoch,
+        )
+    }
+
+    /// A map from already linked keyframes and points ([`Map::from_parts`] checks the
+    /// invariants afterwards); rejects duplicate point ids, ids at or above `next_point_id`
+    /// and an origin that is not a keyframe.
+    pub(crate) fn assemble(
+        keyframes: BTreeMap<KeyframeId, Keyframe>,
+        points: Vec<MapPoint>,
+        next_point_id: u64,
+        origin: Option<KeyframeId>,
+        replaced: BTreeMap<MapPointId, (MapPointId, u64)>,
+        culled: BTreeMap<KeyframeId, CulledKeyframe>,
+        epoch: u64,
+    ) -> Result<Self, MapError> {
+        if let Some(origin) = origin
+            && !keyframes.contains_key(&origin)
+        {
+            return Err(MapError::UnknownKeyframe(origin));
+        }
+        let mut by_id = DetHashMap::default();
+        for p in points {
+            let id = p.id;
+            if id.0 >= next_point_id {
+                return Err(MapError::Invariant(format!(
+                    "{id} is not below the next point id {next_point_id}"
+                )));
+            }
+            if by_id.insert(id, p).is_some() {
+                return Err(MapError::Invariant(format!("{id} appears twice")));
+            }
+        }
+        Ok(Self {
+            keyframes,
+            points: by_id,
+            next_point_id,
+            origin,
+            replaced,
+            culled,
+            epoch,
+        })
+    }
+
     // ---- building ----
 
     /// Inserts a keyframe. Its feature → point associations (from tracking) become two-way

@@ -14,6 +14,11 @@ impl MapSnapshot {
         Self(Arc::new(map))
     }
 
+    /// Wraps a map received from elsewhere (another process) as it is, epoch unchanged.
+    pub fn from_map(map: Map) -> Self {
+        Self(Arc::new(map))
+    }
+
     /// The empty map of a system that has not initialised yet.
     pub fn empty() -> Self {
         Self(Arc::new(Map::new()))
