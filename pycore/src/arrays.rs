@@ -50,8 +50,8 @@ pub fn poses_array<'py>(
 pub fn isometry_from_matrix(m: ArrayView2<'_, f64>, what: &str) -> PyResult<Isometry3<f64>> {
     if m.shape() != [4, 4] {
         return Err(PyValueError::new_err(format!(
-            "{what}: expected a 4x4 matrix, got shape {:?}",
-            m.shape()
+            "{what}: expected a 4x4 matrix, got shape {}",
+            shape_text(m.shape())
         )));
     }
     if m.iter().any(|v| !v.is_finite()) {
@@ -137,6 +137,17 @@ pub fn tum_rows<'py>(
     PyArray2::from_owned_array(py, out)
 }
 
+/// A shape as Python prints it: `(480, 640)`, `(3,)`.
+pub fn shape_text(shape: &[usize]) -> String {
+    match shape {
+        [n] => format!("({n},)"),
+        _ => {
+            let dims: Vec<String> = shape.iter().map(usize::to_string).collect();
+            format!("({})", dims.join(", "))
+        }
+    }
+}
+
 /// Describes an array's dtype and shape for error messages.
 fn describe(array: &Bound<'_, PyUntypedArray>) -> String {
     let dtype = array
@@ -144,7 +155,7 @@ fn describe(array: &Bound<'_, PyUntypedArray>) -> String {
         .str()
         .map(|s| s.to_string())
         .unwrap_or_else(|_| "?".into());
-    format!("{dtype} array of shape {:?}", array.shape())
+    format!("{dtype} array of shape {}", shape_text(array.shape()))
 }
 
 /// A grey image handed to `f` as packed rows `(data, width, height)`: the numpy buffer itself

@@ -42,7 +42,8 @@ fn layout_of(shape: &[usize], name: &str) -> PyResult<Layout> {
         [_, 4, 4] => Ok(Layout::Matrices),
         _ => Err(PyValueError::new_err(format!(
             "{name}: expected (N, 8) TUM rows [t tx ty tz qx qy qz qw] or (N, 4, 4) pose \
-             matrices, got shape {shape:?}"
+             matrices, got shape {}",
+            arrays::shape_text(shape)
         ))),
     }
 }
@@ -76,6 +77,48 @@ fn matrix_poses(
         .collect()
 }
 
+/// The two trajectories `ate` compares, and for pose matrices the input row of each pose
+/// (all-NaN matrices are left out).
+fn trajectories(
+    est: &PyReadonlyArrayDyn<'_, f64>,
+    gt: &PyReadonlyArrayDyn<'_, f64>,
+) -> PyResult<(Trajectory, Trajectory, Option<Vec<usize>>)> {
+    let (est_view, gt_view) = (est.as_array(), gt.as_array());
+    match (layout_of(est.shape(), "est")?, layout_of(gt.shape(), "gt")?) {
+        (Layout::TumRows, Layout::TumRows) => Ok((
+            tum_trajectory(est_view, "est")?,
+            tum_trajectory(gt_view, "gt")?,
+            None,
+        )),
+        (Layout::Matrices, Layout::Matrices) => {
+            if est.shape()[0] != gt.shape()[0] {
+                return Err(PyValueError::new_err(format!(
+                    "est has {} pose matrices but gt has {}: matrices are matched by index, so \
+                     the counts must be equal (pass TUM rows to associate by timestamp)",
+                    est.shape()[0],
+                    gt.shape()[0]
+                )));
+            }
+            let est_poses = matrix_poses(est_view, "est")?;
+            let gt_poses = matrix_poses(gt_view, "gt")?;
+            // Index stamps: 1 apart, so evo's 0.01 association window pairs equal indices only.
+            let (mut e, mut g, mut rows) =
+                (Trajectory::default(), Trajectory::default(), Vec::new());
+            for (i, pair) in est_poses.iter().zip(&gt_poses).enumerate() {
+                if let (Some(est_pose), Some(gt_pose)) = pair {
+                    e.push(i as f64, *est_pose);
+                    g.push(i as f64, *gt_pose);
+                    rows.push(i);
+                }
+            }
+            Ok((e, g, Some(rows)))
+        }
+        _ => Err(PyValueError::new_err(
+            "est and gt must have the same layout: both (N, 8) TUM rows or both (N, 4, 4) matrices",
+        )),
+    }
+}
+
 /// Absolute trajectory error (translation part) of `est` against `gt`, after `align`
 /// ("sim3": similarity, as `evo_ape -as`; "se3": rigid, `-a`; "none").
 ///
@@ -95,41 +138,7 @@ fn ate<'py>(
     align: &str,
 ) -> PyResult<Bound<'py, PyDict>> {
     let alignment = alignment_of(align)?;
-    let (est_view, gt_view) = (est.as_array(), gt.as_array());
-    let (est_trajectory, gt_trajectory) =
-        match (layout_of(est.shape(), "est")?, layout_of(gt.shape(), "gt")?) {
-            (Layout::TumRows, Layout::TumRows) => (
-                tum_trajectory(est_view, "est")?,
-                tum_trajectory(gt_view, "gt")?,
-            ),
-            (Layout::Matrices, Layout::Matrices) => {
-                if est.shape()[0] != gt.shape()[0] {
-                    return Err(PyValueError::new_err(format!(
-                        "est has {} pose matrices but gt has {}: matrices are matched by index, so \
-                     the counts must be equal (pass TUM rows to associate by timestamp)",
-                        est.shape()[0],
-                        gt.shape()[0]
-                    )));
-                }
-                let (est_poses, gt_poses) =
-                    (matrix_poses(est_view, "est")?, matrix_poses(gt_view, "gt")?);
-                // Index stamps: 1 apart, so evo's 0.01 association window pairs equal indices only.
-                let (mut e, mut g) = (Trajectory::default(), Trajectory::default());
-                for (i, pair) in est_poses.iter().zip(&gt_poses).enumerate() {
-                    if let (Some(est_pose), Some(gt_pose)) = pair {
-                        e.push(i as f64, *est_pose);
-                        g.push(i as f64, *gt_pose);
-                    }
-                }
-                (e, g)
-            }
-            _ => {
-                return Err(PyValueError::new_err(
-                    "est and gt must have the same layout: both (N, 8) TUM rows or both (N, 4, 4) \
-                 matrices",
-                ));
-            }
-        };
+    let (est_trajectory, gt_trajectory, input_rows) = trajectories(&est, &gt)?;
     let result = py
         .detach(|| eval::ate(&est_trajectory, &gt_trajectory, alignment))
         .map_err(errors::eval)?;
@@ -148,10 +157,11 @@ fn ate<'py>(
         PyArray2::from_owned_array(py, Array2::from_shape_fn((4, 4), |(r, c)| m[(r, c)])),
     )?;
     d.set_item("errors", PyArray1::from_vec(py, result.errors))?;
+    let input_row = |i: usize| input_rows.as_ref().map_or(i, |rows| rows[i]);
     let mut pairs = Array2::<i64>::zeros((result.pairs.len(), 2));
-    for (mut row, (e, g)) in pairs.rows_mut().into_iter().zip(&result.pairs) {
-        row[0] = *e as i64;
-        row[1] = *g as i64;
+    for (mut row, &(e, g)) in pairs.rows_mut().into_iter().zip(&result.pairs) {
+        row[0] = input_row(e) as i64;
+        row[1] = input_row(g) as i64;
     }
     d.set_item("pairs", PyArray2::from_owned_array(py, pairs))?;
     Ok(d)
@@ -169,7 +179,8 @@ fn tum_rows<'py>(
     let shape = poses.shape();
     if !matches!(shape, [_, 4, 4]) {
         return Err(PyValueError::new_err(format!(
-            "poses: expected (N, 4, 4) matrices, got shape {shape:?}"
+            "poses: expected (N, 4, 4) matrices, got shape {}",
+            arrays::shape_text(shape)
         )));
     }
     let stamps = timestamps.as_array();
