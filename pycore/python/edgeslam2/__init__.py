@@ -16,11 +16,14 @@ Errors raised by Rust carry its message: ``ValueError`` for bad input, ``FileNot
 ``OSError`` for files, ``IndexError`` for frame indices.
 """
 
+from __future__ import annotations
+
 import importlib.util as _importlib_util
 import os as _os
 import sys as _sys
 
 import numpy as _np
+import numpy.typing as _npt
 
 from . import _native
 from ._native import Sequence, SyntheticSequence, TrackResult, Tracker, __version__
@@ -42,7 +45,12 @@ __all__ = [
 _SYNTHETIC_PREFIX = "synthetic:"
 
 
-def load_sequence(spec, calibration=None, ground_truth=None, fps=None):
+def load_sequence(
+    spec: str,
+    calibration: str | _os.PathLike | None = None,
+    ground_truth: str | _os.PathLike | None = None,
+    fps: float | None = None,
+) -> Sequence:
     """Open a sequence by spec and return a :class:`Sequence`.
 
     ``spec`` is ``KIND:PATH``:
@@ -62,7 +70,7 @@ def load_sequence(spec, calibration=None, ground_truth=None, fps=None):
     return _native.load_sequence(spec, calibration, ground_truth, fps)
 
 
-def _synthetic_spec(spec, options):
+def _synthetic_spec(spec: str, options: dict) -> str:
     spec = str(spec)
     if spec.startswith(_SYNTHETIC_PREFIX):
         spec = spec[len(_SYNTHETIC_PREFIX):]
@@ -76,7 +84,7 @@ def _synthetic_spec(spec, options):
     return spec + ("&" if "?" in spec else "?") + "&".join(pairs)
 
 
-def synthetic(spec="warehouse-loop", **options):
+def synthetic(spec: str = "warehouse-loop", **options: int | float | bool) -> SyntheticSequence:
     """Generate a synthetic sequence and return it as a :class:`SyntheticSequence`.
 
     ``spec`` is ``<scene>-<trajectory>[?key=value&...]``: scenes ``warehouse`` and ``yard``;
@@ -91,7 +99,7 @@ def synthetic(spec="warehouse-loop", **options):
     return _native.load_sequence(_SYNTHETIC_PREFIX + _synthetic_spec(spec, options))
 
 
-def write_synthetic_tum(spec, directory, **options):
+def write_synthetic_tum(spec: str, directory: str | _os.PathLike, **options: int | float | bool) -> None:
     """Render a synthetic sequence (``spec`` and ``options`` as :func:`synthetic`) into
     ``directory`` in the TUM RGB-D layout: ``rgb/NNNNNN.png``, ``rgb.txt``,
     ``groundtruth.txt``, ``camera.yaml`` and ``synthetic.txt`` (the spec). Read it back with
@@ -100,7 +108,7 @@ def write_synthetic_tum(spec, directory, **options):
     _native.write_synthetic_tum(_synthetic_spec(spec, options), _os.fspath(directory))
 
 
-def ate(est, gt, align="sim3"):
+def ate(est: _npt.ArrayLike, gt: _npt.ArrayLike, align: str = "sim3") -> dict:
     """Absolute trajectory error (translation part) of ``est`` against ``gt``.
 
     Both are float arrays of one of two layouts:
@@ -125,7 +133,7 @@ def ate(est, gt, align="sim3"):
     return _native.ate(est, gt, align)
 
 
-def tum_rows(timestamps, poses):
+def tum_rows(timestamps: _npt.ArrayLike, poses: _npt.ArrayLike) -> _np.ndarray:
     """Turn ``(N,)`` timestamps and ``(N, 4, 4)`` ``world_from_camera`` matrices into
     ``(M, 8)`` TUM rows ``[t tx ty tz qx qy qz qw]``, leaving out all-NaN matrices (frames
     without a pose). ``tum_rows(seq.timestamps, seq.ground_truth)`` is a sequence's ground

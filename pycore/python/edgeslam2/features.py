@@ -12,20 +12,24 @@ The shapes drop into code written for OpenCV's ``cv2.ORB_create().detectAndCompu
 The GIL is released while Rust works.
 """
 
+from __future__ import annotations
+
+import numpy as np
+
 from ._native import features as _native_features
 
 __all__ = ["extract", "match"]
 
 
 def extract(
-    gray,
-    n_features=1000,
-    scale_factor=1.2,
-    n_levels=8,
-    fast_threshold=20,
-    min_fast_threshold=7,
-    adaptive=True,
-):
+    gray: np.ndarray,
+    n_features: int = 1000,
+    scale_factor: float = 1.2,
+    n_levels: int = 8,
+    fast_threshold: int = 20,
+    min_fast_threshold: int = 7,
+    adaptive: bool = True,
+) -> tuple[np.ndarray, np.ndarray]:
     """Detect ORB keypoints and compute their descriptors (ORB-SLAM's extractor).
 
     ``gray`` is a uint8 (H, W) image, read in place when its rows are contiguous (any other
@@ -51,7 +55,9 @@ def extract(
     )
 
 
-def match(d1, d2, ratio=0.8, cross_check=False, max_distance=256):
+def match(
+    d1: np.ndarray, d2: np.ndarray, ratio: float = 0.8, cross_check: bool = False, max_distance: int = 256
+) -> np.ndarray:
     """Brute-force Hamming matching of uint8 (N, 32) descriptors ``d1`` (query) against
     ``d2`` (train).
 
