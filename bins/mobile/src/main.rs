@@ -66,6 +66,9 @@ struct RunArgs {
     /// ORB features per frame.
     #[arg(long)]
     features: Option<usize>,
+    /// Smallest parallax (degrees) of the two-view initialisation.
+    #[arg(long)]
+    init_parallax: Option<f64>,
     /// Local mapping: sequential (deterministic) or concurrent (its own thread).
     #[arg(long, default_value = "sequential")]
     mode: String,
@@ -127,6 +130,9 @@ fn run(args: RunArgs) -> Result<()> {
     let mut tracker = tracker::TrackerSettings::new(sequence.camera, frame_rate);
     if let Some(n) = args.features {
         tracker.orb.n_features = n;
+    }
+    if let Some(p) = args.init_parallax {
+        tracker.init.min_parallax_deg = p;
     }
     let settings = slam::SlamSettings {
         tracker,

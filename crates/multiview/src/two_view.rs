@@ -223,6 +223,13 @@ pub enum InitError {
         parallax_deg: f64,
         required_deg: f64,
     },
+    /// Neither model gave an acceptable motion; `preferred` is the one the score ratio chose.
+    #[error("homography: {homography}; fundamental: {fundamental}")]
+    BothRefused {
+        preferred: TwoViewModel,
+        homography: Box<InitError>,
+        fundamental: Box<InitError>,
+    },
     /// Several motions explain the matches about equally well.
     #[error("{model:?}: ambiguous motion, best {best} points with depth, runner-up {second}")]
     Ambiguous {
@@ -328,10 +335,10 @@ pub fn initialize(
         (Ok(h), Err(_)) => (TwoViewModel::Homography, h.0, h.1, h.2),
         (Err(_), Ok(f)) => (TwoViewModel::Fundamental, f.0, f.1, f.2),
         (Err(h), Err(f)) => {
-            return Err(if preferred == TwoViewModel::Homography {
-                h
-            } else {
-                f
+            return Err(InitError::BothRefused {
+                preferred,
+                homography: Box::new(h),
+                fundamental: Box::new(f),
             });
         }
     };
@@ -349,7 +356,8 @@ pub fn initialize(
             UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix_unchecked(rotation)),
         ),
         points,
-        inliers: union,
+        // The matches consistent with the chosen motion (CheckRT), low-parallax ones included.
+        inliers: chosen.points.iter().map(Option::is_some).collect(),
         n_triangulated,
         parallax_deg: chosen.parallax_deg,
         model,
@@ -385,7 +393,10 @@ fn reconstruct_motion(
     let (mut rotation, mut translation) = candidates[winner];
     let mut chosen = checked.into_iter().nth(winner).ok_or(InitError::NoModel)?;
     if settings.refine {
-        let (r, t) = refine_motion(camera, data, &chosen, &rotation, &translation);
+        // Refined on the model's own inliers: the union (used above to expose ambiguous
+        // decompositions) holds the other model's outliers.
+        let own = check_motion(camera, data, &found.inliers, &rotation, &translation);
+        let (r, t) = refine_motion(camera, data, &own, &rotation, &translation);
         let refined = check_motion(camera, data, inliers, &r, &t);
         // Keep the refinement unless it loses good points (it should not).
         if refined.n_good >= chosen.n_good {
@@ -395,48 +406,67 @@ fn reconstruct_motion(
     Ok((rotation, translation, chosen))
 }
 
-/// A model-agnostic score of a motion on *all* matches (lower is better): every match is
-/// triangulated under the motion and costs its truncated reprojection χ² in both views
-/// (MSAC-style, threshold χ²(2 dof, 95 %) per view); a match that does not triangulate in
-/// front of both cameras costs the full threshold twice.
+/// A model-agnostic score of a motion on *all* matches (lower is better): each match costs its
+/// squared Sampson (first-order geometric) distance to the motion's epipolar geometry in σ
+/// units, truncated at χ²(1 dof, 95 %) (MSAC). Cheirality is `check_motion`'s business: a
+/// reprojection score that charges points triangulated behind the cameras punishes the right
+/// motion of a tiny-baseline pair (its low-parallax points land on either side) — measured 462
+/// for the right motion against 62 for a homography motion 76° off.
 fn reprojection_score(
     camera: &PinholeCamera,
     data: &Prepared,
     rotation: &Matrix3<f64>,
     translation: &Vector3<f64>,
 ) -> f64 {
-    let camera_b_from_a = Isometry3::from_parts(
-        Translation3::from(*translation),
-        UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix_unchecked(*rotation)),
-    );
-    let identity = Isometry3::identity();
-    let chi2 = |p: &Vector3<f64>, pixel: &Vector2<f64>, inv_sigma2: f64| {
-        let inv_z = 1.0 / p.z;
-        let du = camera.fx * p.x * inv_z + camera.cx - pixel.x;
-        let dv = camera.fy * p.y * inv_z + camera.cy - pixel.y;
-        (du * du + dv * dv) * inv_sigma2
-    };
+    let k_inv = inverse_intrinsics(camera);
+    let essential = geometry::hat(translation) * rotation;
+    let fundamental = k_inv.transpose() * essential * k_inv;
     let mut score = 0.0;
     for i in 0..data.pixel_a.len() {
-        let cost = triangulate_normalised(
-            &identity,
-            &data.normalised_a[i],
-            &camera_b_from_a,
-            &data.normalised_b[i],
-        )
-        .and_then(|point| {
-            let in_a = point.coords;
-            let in_b = rotation * in_a + translation;
-            (in_a.z > 0.0 && in_b.z > 0.0).then(|| {
-                chi2(&in_a, &data.pixel_a[i], data.inv_sigma2_a[i]).min(CHI2_2DOF_95)
-                    + chi2(&in_b, &data.pixel_b[i], data.inv_sigma2_b[i]).min(CHI2_2DOF_95)
-            })
-        })
-        .filter(|c| c.is_finite())
-        .unwrap_or(2.0 * CHI2_2DOF_95);
-        score += cost;
+        let a = Vector3::new(data.pixel_a[i].x, data.pixel_a[i].y, 1.0);
+        let b = Vector3::new(data.pixel_b[i].x, data.pixel_b[i].y, 1.0);
+        let fa = fundamental * a;
+        let ftb = fundamental.transpose() * b;
+        let numerator = b.dot(&fa);
+        let denominator = fa.x * fa.x + fa.y * fa.y + ftb.x * ftb.x + ftb.y * ftb.y;
+        let sigma2 = 0.5 * (data.sigma2_a[i] + data.sigma2_b[i]);
+        let cost = if denominator > 0.0 {
+            (numerator * numerator / denominator / sigma2).min(CHI2_1DOF_95)
+        } else {
+            CHI2_1DOF_95
+        };
+        score += if cost.is_finite() { cost } else { CHI2_1DOF_95 };
     }
     score
+}
+
+impl InitError {
+    /// The error of the model the score ratio preferred when both were refused, else `self`.
+    pub fn primary(&self) -> &InitError {
+        match self {
+            InitError::BothRefused {
+                preferred: TwoViewModel::Homography,
+                homography,
+                ..
+            } => homography,
+            InitError::BothRefused { fundamental, .. } => fundamental,
+            other => other,
+        }
+    }
+
+    /// True when the refusal (of either model, when both were refused) is for low parallax:
+    /// more baseline will help.
+    pub fn is_low_parallax(&self) -> bool {
+        match self {
+            InitError::LowParallax { .. } => true,
+            InitError::BothRefused {
+                homography,
+                fundamental,
+                ..
+            } => homography.is_low_parallax() || fundamental.is_low_parallax(),
+            _ => false,
+        }
+    }
 }
 
 fn validate(matches: &[TwoViewMatch], settings: &InitSettings) -> Result<(), InitError> {

@@ -265,6 +265,7 @@ fn pure_rotation_is_refused() {
             "pure rotation: {:?}",
             result.as_ref().map(|r| r.parallax_deg)
         );
+        let result = result.as_ref().map_err(InitError::primary);
         assert!(
             matches!(
                 result,
@@ -294,7 +295,7 @@ fn tiny_baseline_is_refused_for_low_parallax() {
             },
         );
         assert!(
-            matches!(result, Err(InitError::LowParallax { .. })),
+            result.as_ref().err().is_some_and(InitError::is_low_parallax),
             "{result:?}"
         );
     }

@@ -98,6 +98,9 @@ pub fn evaluate(
     let total = per_stage(|r| r.timings.total_ms);
     let mut report = Report::new(sequence.name.clone(), Alignment::Sim3);
     report.frames = sequence.len() as u64;
+    // A frame counts as tracked when tracking output a pose for it, from the frame that
+    // completed initialisation on (ORB-SLAM's saved trajectories count the same frames; the
+    // first frame of the initial pair is placed in the refined trajectory but not counted).
     report.tracked_fraction = if sequence.is_empty() {
         0.0
     } else {
@@ -113,10 +116,7 @@ pub fn evaluate(
     report.keyframes = run.map.n_keyframes() as u64;
     report.map_points = run.map.n_points() as u64;
     let path_length = ground_truth.as_ref().map(|gt| gt.path_length());
-    let first_tracked = results
-        .iter()
-        .find(|r| r.world_from_camera.is_some())
-        .map(|r| r.frame_index);
+    let first_tracked = run.online.first().map(|r| r.0);
     let initialised_at = results
         .iter()
         .find(|r| r.state == TrackingState::Ok)

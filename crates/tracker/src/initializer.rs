@@ -188,7 +188,6 @@ fn build_initial_map(
     map.update_connections(id_a).map_err(|e| e.to_string())?;
     map.update_connections(id_b).map_err(|e| e.to_string())?;
     global_bundle_adjustment(&mut map, id_a, INIT_BA_ITERATIONS)?;
-
     // Fix the scale: median depth of the first keyframe's points = 1.
     let mut depths: Vec<f64> = map.points().map(|p| p.position.z).collect();
     if depths.is_empty() {

@@ -20,6 +20,12 @@ use crate::search::{
     search_last_frame, search_local_points,
 };
 
+/// Smallest parallax (the 50th-largest over the triangulated points, as ORB-SLAM measures it)
+/// of an accepted initial pair. ORB-SLAM uses 1°; with the H/F motions compared on the same
+/// inliers by Sampson error (multiview), 0.5° initialises earlier without bad maps: KITTI 07
+/// first tracked frame 5 → 3 (ATE 0.258 → 0.278 m), ICL-NUIM kt3 35 → 25 (0.011 → 0.015 m),
+/// synthetic warehouse loop 2 → 1 (0.206 → 0.194 % of the path), KITTI 06 unchanged.
+pub const INIT_MIN_PARALLAX_DEG: f64 = 0.5;
 /// Until the map is initialised, frames are extracted with this many times the configured
 /// feature count: the initialisation search only matches level-0 features (ORB-SLAM's
 /// `mpIniORBextractor` uses 2 × nFeatures for monocular).
@@ -93,7 +99,10 @@ impl TrackerSettings {
             camera,
             orb: OrbConfig::default(),
             frame_rate_hz,
-            init: InitSettings::default(),
+            init: InitSettings {
+                min_parallax_deg: INIT_MIN_PARALLAX_DEG,
+                ..InitSettings::default()
+            },
             pose_optimization: PoseOptimizationSettings::default(),
         }
     }

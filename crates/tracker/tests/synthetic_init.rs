@@ -32,6 +32,9 @@ fn initialisation_recovers_the_true_relative_motion() {
     let mut failures = Vec::new();
     for gap in [1usize, 2, 3, 4, 6, 8, 10, 15] {
         let mut initializer = Initializer::default();
+        if let Ok(p) = std::env::var("INIT_PARALLAX") {
+            initializer.settings.min_parallax_deg = p.parse().unwrap();
+        }
         let first = frame(&sequence, &mut extractor, 0);
         let _ = initializer.try_frame(&first, 0);
         let second = frame(&sequence, &mut extractor, gap);
@@ -45,6 +48,7 @@ fn initialisation_recovers_the_true_relative_motion() {
                     .angle()
                     .to_degrees();
                 let t_gt = gt_b_from_a.translation.vector.normalize();
+                eprintln!("   GT t {:?}", t_gt.as_slice());
                 let t_est = est.translation.vector.normalize();
                 let direction_error = t_gt.dot(&t_est).clamp(-1.0, 1.0).acos().to_degrees();
                 let (rot_std, dir_std) =
