@@ -1,0 +1,119 @@
+//! The role loops: thin wrappers that move data between the crates (dataset, tracker,
+//! local_ba) and the services. Each runs as its own process ([`crate::child_main`]) or, with
+//! iceoryx2's `local` services, as a thread of a test.
+
+pub mod camera;
+pub mod control;
+pub mod local_mapping;
+pub mod mavlink;
+pub mod tracking;
+
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::{Duration, Instant};
+
+use iceoryx2::prelude::Service;
+
+use crate::IpcError;
+use crate::messages::{Heartbeat, Role, now_ns};
+use crate::options::RunOptions;
+use crate::services::{Transport, ValueSender};
+
+/// How often a role says it is alive.
+pub const HEARTBEAT_INTERVAL: Duration = Duration::from_millis(100);
+
+/// What a role is started with.
+#[derive(Debug, Clone)]
+pub struct RoleContext {
+    pub options: RunOptions,
+    /// Set to stop the role (threads in tests; processes get SIGTERM instead).
+    pub stop: Arc<AtomicBool>,
+    /// Cores for the role's helper threads (the tracker's map link runs off the tracker core).
+    pub helper_cores: Option<Vec<usize>>,
+    /// This process replaces one that died (local mapping then asks for a resume at once).
+    pub restarted: bool,
+}
+
+impl RoleContext {
+    pub fn new(options: RunOptions) -> Self {
+        Self {
+            options,
+            stop: Arc::new(AtomicBool::new(false)),
+            helper_cores: None,
+            restarted: false,
+        }
+    }
+
+    pub fn stopping<S: Service>(&self, transport: &Transport<S>) -> bool {
+        self.stop.load(Ordering::Relaxed) || transport.termination_requested()
+    }
+}
+
+/// Runs `role` until it is done or stopped.
+pub fn run_role<S: Service>(role: Role, ctx: &RoleContext) -> Result<(), IpcError> {
+    match role {
+        Role::Camera => camera::run::<S>(ctx),
+        Role::Tracker => tracking::run::<S>(ctx).map(|_| ()),
+        Role::LocalBa => local_mapping::run::<S>(ctx),
+        Role::Control => control::run::<S>(ctx).map(|_| ()),
+    }
+}
+
+/// Sends heartbeats at [`HEARTBEAT_INTERVAL`].
+pub(crate) struct Pulse<S: Service> {
+    sender: ValueSender<S, Heartbeat>,
+    role: Role,
+    last: Option<Instant>,
+}
+
+impl<S: Service> Pulse<S> {
+    pub fn new(transport: &Transport<S>, role: Role) -> Result<Self, IpcError> {
+        Ok(Self {
+            sender: transport.heartbeat_sender()?,
+            role,
+            last: None,
+        })
+    }
+
+    pub fn beat(&mut self, progress: u64) {
+        self.beat_with(progress, false, 0);
+    }
+
+    pub fn beat_with(&mut self, progress: u64, needs_resume: bool, resume_request: u64) {
+        if self.last.is_some_and(|t| t.elapsed() < HEARTBEAT_INTERVAL) {
+            return;
+        }
+        self.last = Some(Instant::now());
+        let _ = self.sender.send(Heartbeat {
+            role: self.role.code(),
+            needs_resume: u8::from(needs_resume),
+            pid: std::process::id(),
+            sent_ns: now_ns(),
+            progress,
+            resume_request,
+            ..Heartbeat::default()
+        });
+    }
+}
+
+/// Sleeps in short steps until `deadline`, beating and watching for a stop; false if stopped.
+pub(crate) fn sleep_until<S: Service>(
+    deadline: Instant,
+    ctx: &RoleContext,
+    transport: &Transport<S>,
+    pulse: &mut Pulse<S>,
+    progress: u64,
+) -> bool {
+    const STEP: Duration = Duration::from_millis(20);
+    loop {
+        if ctx.stopping(transport) {
+            return false;
+        }
+        pulse.beat(progress);
+        let now = Instant::now();
+        if now >= deadline {
+            return true;
+        }
+        std::thread::sleep((deadline - now).min(STEP));
+    }
+}

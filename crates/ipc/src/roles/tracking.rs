@@ -1,0 +1,646 @@
+//! `tracker`: tracking as a process. The tracking thread takes frames, tracks them, publishes
+//! poses and hands its messages for local mapping to the *map link* thread, which runs off
+//! the tracker's core and does everything that costs time without being tracking:
+//!
+//! * encodes and sends the messages to local mapping (keyframes carry their features);
+//! * receives snapshots (latest only), re-attaches the keyframe features it keeps by id —
+//!   a snapshot on the wire holds poses, covisibility, tree and points, not megabytes of
+//!   descriptors — and rebuilds the map; the tracking thread swaps it in at the next frame
+//!   boundary without waiting (the double buffer: [`ArcSwapOption`]);
+//! * answers a restarted local mapping's resume request with the newest snapshot's map (and
+//!   its features) plus every message sent after it;
+//! * drops old snapshots (freeing a map takes time too).
+//!
+//! At the end of the sequence tracking asks local mapping for the final map, assembles the
+//! run as the single-process pipeline does and writes the same outputs.
+
+use std::collections::{BTreeMap, HashSet, VecDeque};
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::mpsc;
+use std::thread::JoinHandle;
+use std::time::{Duration, Instant};
+
+use arc_swap::ArcSwapOption;
+use features::GrayView;
+use iceoryx2::prelude::Service;
+use local_ba::StepReport;
+use map::{KeyframeFeatures, KeyframeId, Map, MapSnapshot, MappingInput};
+use nalgebra::Isometry3;
+use serde_json::json;
+use slam::{FrameRecord, SlamRun};
+use tracker::{RelativePose, Tracker, TrackerError};
+
+use super::{Pulse, RoleContext};
+use crate::IpcError;
+use crate::isolation;
+use crate::maplock::MapLock;
+use crate::messages::{
+    FrameKind, MapperBody, PoseMessage, Role, Sequenced, SnapshotMessage, encode_next,
+    encode_resume, now_ns, state_code,
+};
+use crate::options::{MapAccess, MappingSync};
+use crate::services::{Instance, Transport};
+use crate::wire::Writer;
+
+/// How long tracking sleeps waiting for a frame before checking for a stop.
+const FRAME_WAIT: Duration = Duration::from_millis(20);
+/// The map link polls its inputs this often (its latency only delays map updates).
+const LINK_POLL: Duration = Duration::from_millis(2);
+/// At the end, how long tracking waits for local mapping's final map (a restarted local
+/// mapping has to catch up first).
+const FINAL_WAIT: Duration = Duration::from_secs(120);
+/// After SIGINT/SIGTERM the run is cut short: wait only briefly.
+const FINAL_WAIT_INTERRUPTED: Duration = Duration::from_secs(3);
+/// Sequential mapping: how long tracking waits for a snapshot before going on without it.
+const SEQUENTIAL_WAIT: Duration = Duration::from_secs(60);
+
+/// What the run's record says about how it went over processes.
+#[derive(Debug, Clone, Default)]
+pub struct LinkStats {
+    pub snapshots_received: u64,
+    pub snapshot_bytes_max: u64,
+    pub snapshot_decode_ms: Vec<f64>,
+    pub messages_sent: u64,
+    pub message_bytes: u64,
+    pub resumes_sent: u64,
+    pub decode_errors: u64,
+    pub foreign_snapshots: u64,
+    /// Snapshot publication (local mapping) → swapped in (tracking).
+    pub snapshot_age_ms: Vec<f64>,
+}
+
+struct Final {
+    map: Option<Map>,
+    retired: Vec<Map>,
+    steps: Vec<(f64, StepReport)>,
+}
+
+struct Shared {
+    latest: ArcSwapOption<(MapSnapshot, u64)>,
+    acked: AtomicU64,
+    final_maps: std::sync::Mutex<Option<Final>>,
+    stats: std::sync::Mutex<LinkStats>,
+    error: std::sync::Mutex<Option<String>>,
+}
+
+enum Command {
+    Send(Sequenced),
+    Dispose(MapSnapshot),
+}
+
+/// The map link thread and its channels.
+struct Link {
+    shared: Arc<Shared>,
+    commands: mpsc::Sender<Command>,
+    stop: Arc<AtomicBool>,
+    thread: Option<JoinHandle<()>>,
+}
+
+impl Link {
+    fn spawn<S: Service>(
+        instance: Instance,
+        session: u64,
+        cores: Option<Vec<usize>>,
+    ) -> Result<Self, IpcError> {
+        let shared = Arc::new(Shared {
+            latest: ArcSwapOption::empty(),
+            acked: AtomicU64::new(0),
+            final_maps: std::sync::Mutex::new(None),
+            stats: std::sync::Mutex::new(LinkStats::default()),
+            error: std::sync::Mutex::new(None),
+        });
+        let (commands, inbox) = mpsc::channel();
+        let stop = Arc::new(AtomicBool::new(false));
+        // The link must be connected before tracking sends anything: wait for its ports.
+        let (ready_tx, ready_rx) = mpsc::channel();
+        let thread = {
+            let shared = Arc::clone(&shared);
+            let stop = Arc::clone(&stop);
+            std::thread::Builder::new()
+                .name("map_link".into())
+                .spawn(move || {
+                    // Off the tracker core, normal scheduling (the tracking thread may be FIFO).
+                    let applied = isolation::apply_to_current_thread(cores.as_deref(), None);
+                    if !applied.errors.is_empty() {
+                        eprintln!("tracker: map link placement: {:?}", applied.errors);
+                    }
+                    let result =
+                        link_loop::<S>(&instance, session, &shared, &inbox, &stop, &ready_tx);
+                    if let Err(e) = result {
+                        let _ = ready_tx.send(Err(e.to_string()));
+                        if let Ok(mut slot) = shared.error.lock() {
+                            *slot = Some(e.to_string());
+                        }
+                    }
+                })
+                .map_err(|source| IpcError::Os {
+                    what: "starting the map link thread".into(),
+                    source,
+                })?
+        };
+        match ready_rx.recv() {
+            Ok(Ok(())) => {}
+            Ok(Err(why)) => {
+                return Err(IpcError::Role {
+                    role: "tracker",
+                    why,
+                });
+            }
+            Err(_) => {
+                return Err(IpcError::Role {
+                    role: "tracker",
+                    why: "the map link thread died while starting".into(),
+                });
+            }
+        }
+        Ok(Self {
+            shared,
+            commands,
+            stop,
+            thread: Some(thread),
+        })
+    }
+
+    fn send(&self, message: Sequenced) -> Result<(), IpcError> {
+        self.commands
+            .send(Command::Send(message))
+            .map_err(|_| self.failure())
+    }
+
+    fn dispose(&self, snapshot: MapSnapshot) {
+        let _ = self.commands.send(Command::Dispose(snapshot));
+    }
+
+    fn failure(&self) -> IpcError {
+        let why = self
+            .shared
+            .error
+            .lock()
+            .ok()
+            .and_then(|e| e.clone())
+            .unwrap_or_else(|| "the map link thread stopped".into());
+        IpcError::Role {
+            role: "tracker",
+            why,
+        }
+    }
+
+    fn acked(&self) -> u64 {
+        self.shared.acked.load(Ordering::Acquire)
+    }
+
+    fn take_latest(&self) -> Option<(MapSnapshot, u64)> {
+        self.shared
+            .latest
+            .swap(None)
+            .map(|s| (MapSnapshot::clone(&s.0), s.1))
+    }
+
+    fn take_final(&self) -> Option<Final> {
+        self.shared
+            .final_maps
+            .lock()
+            .ok()
+            .and_then(|mut f| f.take())
+    }
+
+    fn finish(mut self) -> LinkStats {
+        self.stop.store(true, Ordering::Relaxed);
+        if let Some(t) = self.thread.take() {
+            let _ = t.join();
+        }
+        self.shared
+            .stats
+            .lock()
+            .map(|s| s.clone())
+            .unwrap_or_default()
+    }
+}
+
+impl Drop for Link {
+    fn drop(&mut self) {
+        self.stop.store(true, Ordering::Relaxed);
+        if let Some(t) = self.thread.take() {
+            let _ = t.join();
+        }
+    }
+}
+
+fn link_loop<S: Service>(
+    instance: &Instance,
+    session: u64,
+    shared: &Shared,
+    inbox: &mpsc::Receiver<Command>,
+    stop: &AtomicBool,
+    ready: &mpsc::Sender<Result<(), String>>,
+) -> Result<(), IpcError> {
+    let transport = Transport::<S>::new(instance, "tracker_link")?;
+    let outbox = transport.keyframe_sender()?;
+    let snapshots = transport.snapshot_receiver()?;
+    let heartbeats = transport.heartbeat_receiver()?;
+    let _ = ready.send(Ok(()));
+    let mut features: BTreeMap<KeyframeId, Arc<KeyframeFeatures>> = BTreeMap::new();
+    let mut pending: VecDeque<Sequenced> = VecDeque::new();
+    let mut base: Option<(u64, MapSnapshot)> = None;
+    let mut served: HashSet<(u32, u64)> = HashSet::new();
+    let mut sent_any = false;
+    let mut buf = Vec::new();
+    let stats = |f: &mut dyn FnMut(&mut LinkStats)| {
+        if let Ok(mut s) = shared.stats.lock() {
+            f(&mut s);
+        }
+    };
+    while !stop.load(Ordering::Relaxed) {
+        snapshots.wait(LINK_POLL);
+        while let Ok(command) = inbox.try_recv() {
+            match command {
+                Command::Send(message) => {
+                    remember_features(&message, &mut features);
+                    let mut w = Writer::reuse(std::mem::take(&mut buf));
+                    encode_next(&mut w, session, &message);
+                    outbox.send((), &w.buf)?;
+                    let n = w.buf.len() as u64;
+                    stats(&mut |s| {
+                        s.messages_sent += 1;
+                        s.message_bytes += n;
+                    });
+                    buf = w.buf;
+                    pending.push_back(message);
+                    sent_any = true;
+                }
+                Command::Dispose(snapshot) => drop(snapshot),
+            }
+        }
+        if let Some(sample) = snapshots.receive_latest()? {
+            let start = Instant::now();
+            let bytes = sample.payload().len() as u64;
+            let decoded = SnapshotMessage::decode(sample.payload());
+            drop(sample);
+            match decoded {
+                Err(e) => {
+                    eprintln!("tracker: undecodable snapshot: {e}");
+                    stats(&mut |s| s.decode_errors += 1);
+                }
+                Ok(message) if message.session != session => {
+                    stats(&mut |s| s.foreign_snapshots += 1);
+                }
+                Ok(message) => {
+                    let lookup = |id: KeyframeId| features.get(&id).cloned();
+                    let rebuild = |parts: map::MapParts| -> Option<Map> {
+                        if parts.keyframes.is_empty() {
+                            return None;
+                        }
+                        match Map::from_parts(parts, lookup) {
+                            Ok(map) => Some(map),
+                            Err(e) => {
+                                eprintln!("tracker: snapshot does not fit the keyframes: {e}");
+                                None
+                            }
+                        }
+                    };
+                    let ack = message.ack;
+                    let age_ms = now_ns().saturating_sub(message.published_ns) as f64 * 1e-6;
+                    let map = rebuild(message.map);
+                    if message.is_final {
+                        let retired = message.retired.into_iter().filter_map(rebuild).collect();
+                        if let Ok(mut slot) = shared.final_maps.lock() {
+                            *slot = Some(Final {
+                                map,
+                                retired,
+                                steps: message.steps,
+                            });
+                        }
+                    } else {
+                        base = map.map(|m| (ack, MapSnapshot::from_map(m)));
+                        if let Some((_, snapshot)) = &base {
+                            // The snapshot before the acknowledgement: a tracker waiting for
+                            // `acked` must find the map that goes with it.
+                            shared
+                                .latest
+                                .store(Some(Arc::new((snapshot.clone(), now_ns()))));
+                        }
+                    }
+                    pending.retain(|m| m.seq > ack);
+                    shared.acked.fetch_max(ack, Ordering::AcqRel);
+                    let ms = start.elapsed().as_secs_f64() * 1e3;
+                    stats(&mut |s| {
+                        s.snapshots_received += 1;
+                        s.snapshot_bytes_max = s.snapshot_bytes_max.max(bytes);
+                        s.snapshot_decode_ms.push(ms);
+                        s.snapshot_age_ms.push(age_ms);
+                    });
+                }
+            }
+        }
+        while let Some(beat) = heartbeats.receive()? {
+            let wants = beat.role == Role::LocalBa.code() && beat.needs_resume != 0;
+            if !wants || !sent_any || served.contains(&(beat.pid, beat.resume_request)) {
+                continue;
+            }
+            served.insert((beat.pid, beat.resume_request));
+            let mut w = Writer::reuse(std::mem::take(&mut buf));
+            encode_resume(
+                &mut w,
+                session,
+                base.as_ref().map(|(ack, s)| (*ack, &**s)),
+                pending.iter(),
+            );
+            outbox.send((), &w.buf)?;
+            eprintln!(
+                "tracker: resumed local_ba (pid {}) from snapshot epoch {} + {} messages, {} bytes",
+                beat.pid,
+                base.as_ref().map_or(0, |(_, s)| s.epoch()),
+                pending.len(),
+                w.buf.len()
+            );
+            buf = w.buf;
+            stats(&mut |s| s.resumes_sent += 1);
+        }
+    }
+    Ok(())
+}
+
+fn remember_features(
+    message: &Sequenced,
+    features: &mut BTreeMap<KeyframeId, Arc<KeyframeFeatures>>,
+) {
+    match &message.body {
+        MapperBody::Mapping(MappingInput::Initial(map)) => {
+            for kf in map.keyframes() {
+                features.insert(kf.id, Arc::clone(&kf.features));
+            }
+        }
+        MapperBody::Mapping(MappingInput::Keyframe { keyframe, .. }) => {
+            features.insert(keyframe.id, Arc::clone(&keyframe.features));
+        }
+        _ => {}
+    }
+}
+
+/// Per-frame timings of the multi-process run (milliseconds).
+#[derive(Debug, Clone, Default)]
+pub struct FrameLatencies {
+    /// Camera published the frame → tracker published its pose.
+    pub end_to_end: Vec<f64>,
+    /// Tracker took the frame → pose published.
+    pub in_tracker: Vec<f64>,
+    /// Waiting for the map lock (locked baseline).
+    pub lock_wait: Vec<f64>,
+}
+
+/// What the tracker role produced (also returned to in-process callers).
+#[derive(Debug)]
+pub struct TrackerOutcome {
+    pub frames: usize,
+    pub latencies: FrameLatencies,
+    pub link: LinkStats,
+    pub final_from_local_ba: bool,
+    pub interrupted: bool,
+}
+
+pub fn run<S: Service>(ctx: &RoleContext) -> Result<TrackerOutcome, IpcError> {
+    let o = &ctx.options;
+    let sequence = o.open_sequence()?;
+    let settings = o.tracker_settings(&sequence);
+    let mut tracker = Tracker::new(settings)?;
+    let transport = Transport::<S>::new(&o.instance, "tracker")?;
+    let poses = transport.pose_sender()?;
+    let abort = transport.abort_sender()?;
+    let mut pulse = Pulse::new(&transport, Role::Tracker)?;
+    let session = now_ns() ^ (u64::from(std::process::id()) << 40);
+    let link = Link::spawn::<S>(o.instance.clone(), session, ctx.helper_cores.clone())?;
+    // Subscribe last: the camera starts once it sees this subscriber.
+    let frames = transport.frame_receiver()?;
+    let lock = match o.map_access {
+        MapAccess::Locked => Some(MapLock::open(&o.lock_path())?),
+        MapAccess::DoubleBuffer => None,
+    };
+    let mut records: Vec<FrameRecord> = Vec::new();
+    let mut relative: Vec<RelativePose> = Vec::new();
+    let mut latencies = FrameLatencies::default();
+    let mut sent = 0u64;
+    let mut abort_sent_for = 0u64;
+    let interrupted = 'run: loop {
+        if ctx.stopping(&transport) {
+            break true;
+        }
+        pulse.beat(records.len() as u64);
+        frames.wait(FRAME_WAIT);
+        while let Some(sample) = frames.receive()? {
+            let received_ns = now_ns();
+            let header = *sample.user_header();
+            if header.kind == FrameKind::EndOfStream as u32 {
+                break 'run false;
+            }
+            let view = GrayView::new(
+                sample.payload(),
+                header.width as usize,
+                header.height as usize,
+            )
+            .map_err(TrackerError::from)?;
+            let lock_start = Instant::now();
+            let guard = lock.as_ref().map(|l| l.lock()).transpose()?;
+            let lock_wait_ms = lock_start.elapsed().as_secs_f64() * 1e3;
+            if let Some((snapshot, _)) = link.take_latest() {
+                let old = tracker.snapshot().clone();
+                tracker.set_snapshot(snapshot);
+                link.dispose(old);
+            }
+            let idle = link.acked() >= sent;
+            let (result, messages) =
+                tracker.track(header.index as usize, header.timestamp, view, idle)?;
+            drop(guard);
+            drop(sample);
+            let mut pose = PoseMessage {
+                frame_index: header.index,
+                timestamp: header.timestamp,
+                state: state_code(result.state),
+                tracked_points: result.tracked_points as u32,
+                frame_published_ns: header.published_ns,
+                received_ns,
+                track_ms: result.timings.total_ms,
+                lock_wait_ms,
+                ..PoseMessage::default()
+            };
+            if let Some(p) = &result.world_from_camera {
+                pose.set_pose(p);
+            }
+            pose.published_ns = now_ns();
+            poses.send(pose)?;
+            latencies
+                .end_to_end
+                .push(pose.published_ns.saturating_sub(header.published_ns) as f64 * 1e-6);
+            latencies
+                .in_tracker
+                .push(pose.published_ns.saturating_sub(received_ns) as f64 * 1e-6);
+            latencies.lock_wait.push(lock_wait_ms);
+            let had_messages = !messages.is_empty();
+            for message in messages {
+                sent += 1;
+                link.send(Sequenced {
+                    seq: sent,
+                    body: MapperBody::Mapping(message),
+                })?;
+            }
+            if result.keyframe_deferred && abort_sent_for != sent {
+                abort.notify()?;
+                abort_sent_for = sent;
+            }
+            if let Some(initial) = result.initial_frame {
+                relative.push(initial);
+            }
+            if let Some(r) = result.relative {
+                relative.push(r);
+            }
+            records.push(FrameRecord { result });
+            pulse.beat(records.len() as u64);
+            if o.mapping == MappingSync::Sequential && had_messages {
+                let since = Instant::now();
+                while link.acked() < sent && since.elapsed() < SEQUENTIAL_WAIT {
+                    if ctx.stopping(&transport) {
+                        break 'run true;
+                    }
+                    pulse.beat(records.len() as u64);
+                    std::thread::sleep(Duration::from_micros(200));
+                }
+                if let Some((snapshot, _)) = link.take_latest() {
+                    let old = tracker.snapshot().clone();
+                    tracker.set_snapshot(snapshot);
+                    link.dispose(old);
+                }
+            }
+        }
+    };
+
+    sent += 1;
+    link.send(Sequenced {
+        seq: sent,
+        body: MapperBody::Finish,
+    })?;
+    let wait = if interrupted {
+        FINAL_WAIT_INTERRUPTED
+    } else {
+        FINAL_WAIT
+    };
+    let since = Instant::now();
+    let mut final_maps = None;
+    while since.elapsed() < wait {
+        if let Some(f) = link.take_final() {
+            final_maps = Some(f);
+            break;
+        }
+        if !interrupted && ctx.stopping(&transport) {
+            break;
+        }
+        pulse.beat(records.len() as u64);
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    let final_from_local_ba = final_maps.as_ref().is_some_and(|f| f.map.is_some());
+    if !final_from_local_ba {
+        eprintln!("tracker: no final map from local_ba; using the last snapshot");
+    }
+    let (map, retired, steps) = match final_maps {
+        Some(Final {
+            map: Some(map),
+            retired,
+            steps,
+        }) => (map, retired, steps),
+        Some(Final { retired, steps, .. }) => (Map::clone(tracker.snapshot()), retired, steps),
+        None => (Map::clone(tracker.snapshot()), Vec::new(), Vec::new()),
+    };
+    let stats = link.finish();
+    let frames_tracked = records.len();
+    let run = assemble_run(records, &relative, map, retired, steps);
+    let mode = format!("multiprocess-{}-{}", o.mapping.name(), o.map_access.name());
+    let mut evaluation = slam::run::evaluate(&run, &sequence, &[], &mode);
+    let stage = |v: &[f64]| {
+        let s = eval::LatencyStats::from_samples(v);
+        json!({"mean": s.mean, "p50": s.p50, "p95": s.p95, "p99": s.p99, "max": s.max})
+    };
+    evaluation.report.extra.insert(
+        "multiprocess".into(),
+        json!({
+            "pacing": o.pacing.name(),
+            "mapping": o.mapping.name(),
+            "map_access": o.map_access.name(),
+            "latency_end_to_end_ms": stage(&latencies.end_to_end),
+            "latency_in_tracker_ms": stage(&latencies.in_tracker),
+            "lock_wait_ms": stage(&latencies.lock_wait),
+            "snapshot_age_ms": stage(&stats.snapshot_age_ms),
+            "snapshot_decode_ms": stage(&stats.snapshot_decode_ms),
+            "snapshots_received": stats.snapshots_received,
+            "snapshot_bytes_max": stats.snapshot_bytes_max,
+            "messages_to_local_ba": stats.messages_sent,
+            "message_bytes_to_local_ba": stats.message_bytes,
+            "resumes_sent": stats.resumes_sent,
+            "decode_errors": stats.decode_errors,
+            "final_map_from_local_ba": final_from_local_ba,
+            "interrupted": interrupted,
+        }),
+    );
+    slam::run::write_outputs(&o.out, &run, &evaluation)?;
+    let end = PoseMessage {
+        end: 1,
+        frame_index: sequence.len() as u64,
+        published_ns: now_ns(),
+        ..PoseMessage::default()
+    };
+    poses.send(end)?;
+    Ok(TrackerOutcome {
+        frames: frames_tracked,
+        latencies,
+        link: stats,
+        final_from_local_ba,
+        interrupted,
+    })
+}
+
+/// The run as [`slam::Slam::finish`] assembles it: online poses, frames re-placed on their
+/// reference keyframes' final poses (falling back to retired maps), keyframe trajectory.
+pub fn assemble_run(
+    frames: Vec<FrameRecord>,
+    relative: &[RelativePose],
+    map: Map,
+    retired: Vec<Map>,
+    steps: Vec<(f64, StepReport)>,
+) -> SlamRun {
+    let online = frames
+        .iter()
+        .filter_map(|f| {
+            f.result
+                .world_from_camera
+                .map(|pose| (f.result.frame_index, f.result.timestamp, pose))
+        })
+        .collect();
+    let place = |r: &RelativePose| -> Option<Isometry3<f64>> {
+        let keyframe_pose = map.keyframe_pose(r.keyframe).or_else(|| {
+            retired
+                .iter()
+                .rev()
+                .find_map(|m| m.keyframe_pose(r.keyframe))
+        })?;
+        Some((r.camera_from_keyframe * keyframe_pose).inverse())
+    };
+    let mut refined: Vec<(usize, f64, Isometry3<f64>)> = relative
+        .iter()
+        .filter_map(|r| place(r).map(|pose| (r.frame_index, r.timestamp, pose)))
+        .collect();
+    refined.sort_by_key(|r| r.0);
+    refined.dedup_by_key(|r| r.0);
+    let keyframes = map
+        .keyframes()
+        .map(|kf| (kf.timestamp, kf.world_from_camera()))
+        .collect();
+    let (mapping_ms, mapping_steps) = steps.into_iter().unzip();
+    SlamRun {
+        frames,
+        online,
+        refined,
+        keyframes,
+        map,
+        retired_maps: retired,
+        mapping_ms,
+        mapping_steps,
+    }
+}

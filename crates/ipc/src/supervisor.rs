@@ -1,0 +1,506 @@
+//! The supervisor: `mobile run --processes` starts the roles as child processes placed on
+//! cores ([`crate::isolation`]), watches their heartbeats and exits, restarts a role that
+//! crashed (tracking goes on: local mapping resumes from the tracker's newest snapshot), and
+//! shuts everything down cleanly on SIGINT/SIGTERM. Start-up first removes what a killed
+//! run left in shared memory; a clean exit leaves nothing.
+
+use std::collections::BTreeMap;
+use std::path::PathBuf;
+use std::process::{Child, Command};
+use std::time::{Duration, Instant};
+
+use iceoryx2::prelude::ipc;
+use serde_json::{Value, json};
+
+use crate::IpcError;
+use crate::isolation::{self, IsolationPlan, format_cores};
+use crate::messages::{Role, now_ns};
+use crate::options::RunOptions;
+use crate::services::{Instance, Transport};
+
+/// A role that sends no heartbeat for this long is killed and restarted (a local-mapping step
+/// takes well under a second; writing the outputs at the end a few).
+const HEARTBEAT_TIMEOUT: Duration = Duration::from_secs(15);
+/// A role gets this long for its first heartbeat (opening a sequence, creating ports).
+const START_TIMEOUT: Duration = Duration::from_secs(60);
+/// Restarts per role before the run is given up.
+const MAX_RESTARTS: u32 = 5;
+/// After the tracker is done, or on SIGINT/SIGTERM, roles get this long to exit on SIGTERM.
+const STOP_TIMEOUT: Duration = Duration::from_secs(5);
+/// On SIGINT/SIGTERM the tracker still writes what it has.
+const TRACKER_STOP_TIMEOUT: Duration = Duration::from_secs(30);
+/// Supervision loop period.
+const TICK: Duration = Duration::from_millis(5);
+/// After a fault, pose gaps are watched for this long past the restarted role's first
+/// heartbeat (the resume and catching up happen then).
+const RECOVERY_WINDOW: Duration = Duration::from_secs(3);
+/// The order roles start in: consumers before producers, so nothing is published unheard.
+const START_ORDER: [Role; 4] = [Role::LocalBa, Role::Control, Role::Tracker, Role::Camera];
+
+/// How to start a child: `program args… role <name> <options…>`.
+#[derive(Debug, Clone)]
+pub struct ChildCommand {
+    pub program: PathBuf,
+    pub args: Vec<String>,
+}
+
+impl ChildCommand {
+    /// This executable, which must dispatch `role <name> …` to [`crate::child_main`].
+    pub fn current_exe(args: Vec<String>) -> Result<Self, IpcError> {
+        Ok(Self {
+            program: std::env::current_exe().map_err(|source| IpcError::Os {
+                what: "finding the current executable".into(),
+                source,
+            })?,
+            args,
+        })
+    }
+}
+
+/// How the run went.
+#[derive(Debug, Clone)]
+pub struct RunSummary {
+    pub report: PathBuf,
+    pub isolation: Value,
+    pub supervision: Value,
+    /// Stale nodes of a killed run removed at start.
+    pub stale_nodes_removed: usize,
+    /// Files of this instance still in shared memory after the exit (should be none).
+    pub leftover_files: Vec<PathBuf>,
+    pub max_pose_gap_ms: f64,
+    pub max_recovery_gap_ms: Option<f64>,
+    pub restarts: BTreeMap<&'static str, u32>,
+    pub interrupted: bool,
+}
+
+struct Running {
+    child: Child,
+    started: Instant,
+    last_beat: Option<Instant>,
+    restarts: u32,
+}
+
+struct Fault {
+    role: Role,
+    at: Instant,
+    /// First heartbeat of the replacement.
+    recovered: Option<Instant>,
+}
+
+/// Runs the mobile side as processes until the sequence is done (or SIGINT/SIGTERM).
+pub fn supervise(options: &RunOptions, child: &ChildCommand) -> Result<RunSummary, IpcError> {
+    let instance = &options.instance;
+    let stale_nodes_removed = instance.remove_stale()?;
+    let leftovers_before = instance.leftover_files();
+    if stale_nodes_removed > 0 || !leftovers_before.is_empty() {
+        eprintln!(
+            "supervisor: removed {stale_nodes_removed} dead node(s) of a killed run; {} stale file(s) remain",
+            leftovers_before.len()
+        );
+    }
+    std::fs::create_dir_all(&options.out).map_err(|source| IpcError::Io {
+        path: options.out.clone(),
+        source,
+    })?;
+    let _ = std::fs::remove_file(options.out.join("control_poses.csv"));
+    let plan = IsolationPlan::for_this_machine(options.isolation)?;
+    eprintln!(
+        "supervisor: {} on cores {}: tracker on {} ({}), other roles on {}{}",
+        plan.mode.name(),
+        format_cores(&plan.available),
+        format_cores(&plan.tracker_cores),
+        plan.tracker_fifo
+            .map_or("SCHED_OTHER".to_string(), |p| format!("SCHED_FIFO {p}")),
+        format_cores(&plan.other_cores),
+        plan.note
+            .as_ref()
+            .map_or(String::new(), |n| format!(" ({n})"))
+    );
+    let transport = Transport::<ipc::Service>::new(instance, "supervisor")?;
+    let heartbeats = transport.heartbeat_receiver()?;
+    let poses = transport.pose_receiver()?;
+
+    let mut running: BTreeMap<Role, Running> = BTreeMap::new();
+    let mut last_posed: Option<u64> = None;
+    let mut last_pose_ns: Option<u64> = None;
+    let mut max_gap_ms = 0.0f64;
+    let mut recovery_gap_ms: Option<f64> = None;
+    let mut poses_seen = 0u64;
+    let mut fault: Option<Fault> = None;
+    let mut killed = false;
+    let mut interrupted = false;
+    let mut failure: Option<IpcError> = None;
+
+    let spawn = |role: Role, restarted: bool, start_frame: usize| -> Result<Child, IpcError> {
+        let mut o = options.clone();
+        o.start_frame = start_frame;
+        let mut args = child.args.clone();
+        args.push("role".into());
+        args.push(role.name().into());
+        args.extend(o.to_args());
+        args.push("--cores".into());
+        args.push(format_cores(plan.cores_for(role)));
+        args.push("--fifo".into());
+        args.push(plan.fifo_for(role).map_or("none".into(), |p| p.to_string()));
+        if role == Role::Tracker {
+            args.push("--helper-cores".into());
+            args.push(format_cores(&plan.other_cores));
+        }
+        if restarted {
+            args.push("--restarted".into());
+            args.push("1".into());
+        }
+        Command::new(&child.program)
+            .args(&args)
+            .env("IOX2_LOG_LEVEL", "Error")
+            .spawn()
+            .map_err(|source| IpcError::Os {
+                what: format!("starting the {} role", role.name()),
+                source,
+            })
+    };
+
+    // Start the roles one by one, each once the previous one is up.
+    for role in START_ORDER {
+        let child = spawn(role, false, 0)?;
+        let pid = child.id();
+        running.insert(
+            role,
+            Running {
+                child,
+                started: Instant::now(),
+                last_beat: None,
+                restarts: 0,
+            },
+        );
+        let since = Instant::now();
+        loop {
+            while let Some(beat) = heartbeats.receive()? {
+                if let Some(r) = Role::from_code(beat.role).and_then(|r| running.get_mut(&r))
+                    && r.child.id() == beat.pid
+                {
+                    r.last_beat = Some(Instant::now());
+                }
+            }
+            if running[&role].last_beat.is_some() {
+                break;
+            }
+            let exited = running
+                .get_mut(&role)
+                .and_then(|r| r.child.try_wait().ok().flatten());
+            if let Some(status) = exited {
+                failure = Some(IpcError::Role {
+                    role: role.name(),
+                    why: format!("exited while starting: {status}"),
+                });
+                break;
+            }
+            if since.elapsed() > START_TIMEOUT || transport.termination_requested() {
+                failure = Some(IpcError::Role {
+                    role: role.name(),
+                    why: format!("no heartbeat from pid {pid} within {START_TIMEOUT:?}"),
+                });
+                break;
+            }
+            std::thread::sleep(TICK);
+        }
+        if failure.is_some() {
+            break;
+        }
+    }
+    if failure.is_none() {
+        for (role, r) in &running {
+            let a = isolation::read_back(r.child.id() as i32);
+            eprintln!(
+                "supervisor: {:<8} pid {:>7} cores {:<5} {} {}",
+                role.name(),
+                r.child.id(),
+                format_cores(&a.cores),
+                a.policy,
+                a.priority
+            );
+        }
+    }
+    let mut isolation_at_end = Value::Null;
+
+    // Supervise.
+    while failure.is_none() {
+        if transport.termination_requested() {
+            interrupted = true;
+            break;
+        }
+        while let Some(p) = poses.receive()? {
+            if p.end != 0 {
+                continue;
+            }
+            if let Some(prev) = last_pose_ns {
+                let gap = p.published_ns.saturating_sub(prev) as f64 * 1e-6;
+                max_gap_ms = max_gap_ms.max(gap);
+                if let Some(f) = &fault {
+                    let in_window = f.recovered.is_none_or(|t| t.elapsed() < RECOVERY_WINDOW);
+                    if in_window {
+                        recovery_gap_ms = Some(recovery_gap_ms.unwrap_or(0.0).max(gap));
+                    }
+                }
+            }
+            last_pose_ns = Some(p.published_ns);
+            last_posed = Some(p.frame_index);
+            poses_seen += 1;
+        }
+        while let Some(beat) = heartbeats.receive()? {
+            if let Some(role) = Role::from_code(beat.role)
+                && let Some(r) = running.get_mut(&role)
+                && r.child.id() == beat.pid
+            {
+                if r.last_beat.is_none()
+                    && let Some(f) = fault.as_mut()
+                    && f.role == role
+                    && f.recovered.is_none()
+                {
+                    f.recovered = Some(Instant::now());
+                }
+                r.last_beat = Some(Instant::now());
+            }
+        }
+        if let Some((role, frame)) = options.kill
+            && !killed
+            && last_posed.is_some_and(|f| f >= frame as u64)
+            && let Some(r) = running.get(&role)
+        {
+            eprintln!(
+                "supervisor: fault injection: SIGKILL {} (pid {}) at frame {frame}",
+                role.name(),
+                r.child.id()
+            );
+            signal(r.child.id(), libc::SIGKILL);
+            killed = true;
+            fault = Some(Fault {
+                role,
+                at: Instant::now(),
+                recovered: None,
+            });
+        }
+        let mut tracker_done = false;
+        let mut to_restart = Vec::new();
+        for (&role, r) in running.iter_mut() {
+            match r.child.try_wait() {
+                Ok(Some(status)) if role == Role::Tracker && status.success() => {
+                    tracker_done = true;
+                }
+                Ok(Some(status)) => {
+                    eprintln!("supervisor: {} exited ({status}); restarting", role.name());
+                    to_restart.push(role);
+                }
+                Ok(None) => {
+                    let silent = r
+                        .last_beat
+                        .map_or(r.started.elapsed() > START_TIMEOUT, |t| {
+                            t.elapsed() > HEARTBEAT_TIMEOUT
+                        });
+                    if silent {
+                        eprintln!(
+                            "supervisor: {} (pid {}) stopped sending heartbeats; killing it",
+                            role.name(),
+                            r.child.id()
+                        );
+                        let _ = r.child.kill();
+                    }
+                }
+                Err(e) => {
+                    failure = Some(IpcError::Os {
+                        what: format!("waiting for {}", role.name()),
+                        source: e,
+                    });
+                }
+            }
+        }
+        if tracker_done {
+            isolation_at_end = isolation_json(&plan, &running);
+            break;
+        }
+        for role in to_restart {
+            let restarts = running.get(&role).map_or(0, |r| r.restarts) + 1;
+            if restarts > MAX_RESTARTS {
+                failure = Some(IpcError::Role {
+                    role: role.name(),
+                    why: format!("crashed {restarts} times"),
+                });
+                break;
+            }
+            let start_frame = match role {
+                Role::Camera => last_posed.map_or(0, |f| f as usize + 1),
+                _ => 0,
+            };
+            let child = spawn(role, true, start_frame)?;
+            if fault.as_ref().is_none_or(|f| f.role != role) {
+                fault = Some(Fault {
+                    role,
+                    at: Instant::now(),
+                    recovered: None,
+                });
+            }
+            running.insert(
+                role,
+                Running {
+                    child,
+                    started: Instant::now(),
+                    last_beat: None,
+                    restarts,
+                },
+            );
+        }
+        std::thread::sleep(TICK);
+    }
+    if isolation_at_end.is_null() {
+        isolation_at_end = isolation_json(&plan, &running);
+    }
+
+    // Stop what is still running.
+    let restarts: BTreeMap<&'static str, u32> = running
+        .iter()
+        .map(|(role, r)| (role.name(), r.restarts))
+        .collect();
+    for r in running.values() {
+        signal(r.child.id(), libc::SIGTERM);
+    }
+    let mut forced = Vec::new();
+    for (role, r) in running.iter_mut() {
+        let timeout = if *role == Role::Tracker {
+            TRACKER_STOP_TIMEOUT
+        } else {
+            STOP_TIMEOUT
+        };
+        let since = Instant::now();
+        loop {
+            match r.child.try_wait() {
+                Ok(Some(_)) | Err(_) => break,
+                Ok(None) if since.elapsed() > timeout => {
+                    let _ = r.child.kill();
+                    let _ = r.child.wait();
+                    forced.push(role.name());
+                    break;
+                }
+                Ok(None) => std::thread::sleep(TICK),
+            }
+        }
+    }
+    drop(poses);
+    drop(heartbeats);
+    drop(transport);
+    // Whatever a killed role left behind goes now (its node is dead).
+    let _ = instance.remove_stale();
+    let leftover_files = instance.leftover_files();
+    let _ = std::fs::remove_file(options.lock_path());
+
+    let supervision = json!({
+        "restarts": restarts,
+        "poses": poses_seen,
+        "max_pose_gap_ms": max_gap_ms,
+        "fault": fault.as_ref().map(|f| json!({
+            "role": f.role.name(),
+            "restarted_after_ms": f.recovered.map(|t| t.duration_since(f.at).as_secs_f64() * 1e3),
+            "max_pose_gap_ms": recovery_gap_ms,
+        })),
+        "stale_nodes_removed_at_start": stale_nodes_removed,
+        "forced_kills_at_stop": forced,
+        "leftover_shared_memory_files": leftover_files.iter().map(|p| p.display().to_string()).collect::<Vec<_>>(),
+        "interrupted": interrupted,
+        "finished_ns": now_ns(),
+    });
+    let report = options.out.join("report.json");
+    if report.exists() {
+        let mut r = eval::Report::read_json(&report)?;
+        r.extra.insert("isolation".into(), isolation_at_end.clone());
+        r.extra.insert("supervision".into(), supervision.clone());
+        r.write_json(&report)?;
+    }
+    if let Some(e) = failure {
+        return Err(e);
+    }
+    Ok(RunSummary {
+        report,
+        isolation: isolation_at_end,
+        supervision,
+        stale_nodes_removed,
+        leftover_files,
+        max_pose_gap_ms: max_gap_ms,
+        max_recovery_gap_ms: recovery_gap_ms,
+        restarts,
+        interrupted,
+    })
+}
+
+fn signal(pid: u32, sig: libc::c_int) {
+    // SAFETY: plain kill(2) on a child we started.
+    unsafe { libc::kill(pid as libc::pid_t, sig) };
+}
+
+/// The plan and, per role, what the kernel reports for each of its threads.
+fn isolation_json(plan: &IsolationPlan, running: &BTreeMap<Role, Running>) -> Value {
+    let mut roles = serde_json::Map::new();
+    let mut problems = Vec::new();
+    for (role, r) in running {
+        let pid = r.child.id() as i32;
+        let main = isolation::read_back(pid);
+        if main.cores != plan.cores_for(*role) {
+            problems.push(format!(
+                "{} runs on cores {:?}, planned {:?}",
+                role.name(),
+                main.cores,
+                plan.cores_for(*role)
+            ));
+        }
+        if plan.fifo_for(*role).is_some() && main.policy != "SCHED_FIFO" {
+            problems.push(format!(
+                "{} runs {} (SCHED_FIFO refused: needs root or CAP_SYS_NICE and an RLIMIT_RTPRIO)",
+                role.name(),
+                main.policy
+            ));
+        }
+        roles.insert(
+            role.name().into(),
+            json!({
+                "pid": pid,
+                "cores": main.cores,
+                "policy": main.policy,
+                "priority": main.priority,
+                "threads": threads_of(pid),
+            }),
+        );
+    }
+    let mut value = plan.to_json();
+    if let Value::Object(map) = &mut value {
+        map.insert("roles".into(), Value::Object(roles));
+        map.insert("problems".into(), json!(problems));
+        map.insert("applied".into(), json!(problems.is_empty()));
+    }
+    value
+}
+
+/// Name, cores and policy of every thread of `pid` (from /proc).
+fn threads_of(pid: i32) -> Value {
+    let Ok(entries) = std::fs::read_dir(format!("/proc/{pid}/task")) else {
+        return Value::Null;
+    };
+    let mut threads = Vec::new();
+    for entry in entries.flatten() {
+        let Some(tid) = entry
+            .file_name()
+            .to_str()
+            .and_then(|s| s.parse::<i32>().ok())
+        else {
+            continue;
+        };
+        let name = std::fs::read_to_string(entry.path().join("comm"))
+            .map(|s| s.trim().to_string())
+            .unwrap_or_default();
+        let a = isolation::read_back(tid);
+        threads.push(json!({"tid": tid, "name": name, "cores": a.cores, "policy": a.policy}));
+    }
+    Value::Array(threads)
+}
+
+/// Removes what a killed run of `instance` left in shared memory, for callers outside a run.
+pub fn remove_stale(instance: &Instance) -> Result<usize, IpcError> {
+    instance.remove_stale()
+}
