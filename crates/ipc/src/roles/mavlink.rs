@@ -70,24 +70,51 @@ mod tests {
         assert_eq!(crc_x25(b"123456789", 0xFFFF), 0x6F91);
     }
 
+    /// The payload zero-filled back to its full 32 bytes, as a receiver does.
+    fn payload(frame: &[u8]) -> [u8; 32] {
+        let len = frame[1] as usize;
+        let mut p = [0u8; 32];
+        p[..len].copy_from_slice(&frame[10..10 + len]);
+        p
+    }
+
+    fn field(p: &[u8; 32], i: usize) -> f32 {
+        f32::from_le_bytes(p[8 + 4 * i..12 + 4 * i].try_into().unwrap())
+    }
+
     #[test]
     fn frame_layout_and_checksum() {
-        let pose = Isometry3::translation(1.0, -2.0, 0.5);
+        let pose = Isometry3::new(
+            nalgebra::Vector3::new(1.0, -2.0, 0.5),
+            nalgebra::Vector3::new(0.0, 0.0, 0.3),
+        );
         let frame = vision_position_estimate(7, 1, 123_456, &pose);
         assert_eq!(frame[0], STX_V2);
         let len = frame[1] as usize;
-        // Zero rotation: roll, pitch, yaw are zero and truncated away.
-        assert_eq!(len, 8 + 3 * 4);
-        assert_eq!(frame.len(), 10 + len + 2);
-        assert_eq!(&frame[7..10], &[102, 0, 0]);
         assert_eq!(
-            u64::from_le_bytes(frame[10..18].try_into().unwrap()),
-            123_456
+            len, 32,
+            "a non-zero yaw ends the payload: nothing to truncate"
         );
-        assert_eq!(f32::from_le_bytes(frame[18..22].try_into().unwrap()), 1.0);
-        assert_eq!(f32::from_le_bytes(frame[22..26].try_into().unwrap()), -2.0);
+        assert_eq!(frame.len(), 10 + len + 2);
+        assert_eq!((frame[4], frame[5], frame[6]), (7, 1, COMPONENT_ID));
+        assert_eq!(&frame[7..10], &[102, 0, 0]);
+        let p = payload(&frame);
+        assert_eq!(u64::from_le_bytes(p[..8].try_into().unwrap()), 123_456);
+        assert_eq!((field(&p, 0), field(&p, 1), field(&p, 2)), (1.0, -2.0, 0.5));
+        assert!((field(&p, 5) - 0.3).abs() < 1e-6);
         let crc = crc_x25(&frame[1..10 + len], 0xFFFF);
         let crc = crc_x25(&[VISION_POSITION_ESTIMATE_CRC_EXTRA], crc);
         assert_eq!(&frame[10 + len..], &crc.to_le_bytes());
+    }
+
+    #[test]
+    fn trailing_zero_bytes_are_dropped_and_restored() {
+        let frame = vision_position_estimate(0, 1, 5, &Isometry3::translation(2.0, 0.0, 0.0));
+        let len = frame[1] as usize;
+        assert!(len < 32, "zero rotation leaves trailing zero bytes to drop");
+        assert_ne!(frame[10 + len - 1], 0);
+        let p = payload(&frame);
+        assert_eq!(field(&p, 0), 2.0);
+        assert_eq!(field(&p, 5), 0.0);
     }
 }
