@@ -13,7 +13,7 @@ use dataset::SpecOptions;
 use nalgebra::Isometry3;
 use numpy::ndarray::Array2;
 use numpy::{PyArray1, PyArray2, PyArray3};
-use pyo3::exceptions::PyIndexError;
+use pyo3::exceptions::{PyIndexError, PyValueError};
 use pyo3::prelude::*;
 use pyo3::types::PyDict;
 
@@ -99,16 +99,21 @@ impl Sequence {
         (!gt.is_empty()).then(|| &gt[self.range.clone()])
     }
 
-    fn sub_range(&self, start: usize, stop: usize) -> PyResult<Range<usize>> {
-        if start > stop || stop > self.len() {
-            return Err(errors::dataset(dataset::DatasetError::BadRange {
-                name: self.inner.name.clone(),
-                start,
-                end: stop,
-                len: self.len(),
-            }));
+    fn sub_range(&self, start: isize, stop: isize) -> PyResult<Range<usize>> {
+        let bad = || {
+            PyValueError::new_err(format!(
+                "frame range {start}..{stop} is not inside 0..{} of sequence {}",
+                self.len(),
+                self.inner.name
+            ))
+        };
+        let (Ok(first), Ok(end)) = (usize::try_from(start), usize::try_from(stop)) else {
+            return Err(bad());
+        };
+        if first > end || end > self.len() {
+            return Err(bad());
         }
-        Ok(self.range.start + start..self.range.start + stop)
+        Ok(self.range.start + first..self.range.start + end)
     }
 
     fn decode<'py>(
@@ -176,7 +181,7 @@ impl Sequence {
 
     /// Frames `start..stop` as a new sequence, renumbered from 0 (timestamps kept). The
     /// original stays usable; both share the decoder.
-    fn truncated(slf: &Bound<'_, Self>, start: usize, stop: usize) -> PyResult<Py<PyAny>> {
+    fn truncated(slf: &Bound<'_, Self>, start: isize, stop: isize) -> PyResult<Py<PyAny>> {
         let this = slf.get();
         let view = Sequence {
             inner: Arc::clone(&this.inner),

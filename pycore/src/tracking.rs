@@ -139,7 +139,7 @@ impl Tracker {
     fn new(
         py: Python<'_>,
         calibration: &Bound<'_, PyAny>,
-        features: Option<usize>,
+        features: Option<i64>,
         fps: Option<f64>,
         mode: &str,
     ) -> PyResult<Self> {
@@ -158,12 +158,14 @@ impl Tracker {
         let frame_rate_hz = fps.or(file_fps).unwrap_or(DEFAULT_FRAME_RATE_HZ);
         let mut tracker = TrackerSettings::new(camera, frame_rate_hz);
         if let Some(n) = features {
-            if !(1..=MAX_FEATURES).contains(&n) {
-                return Err(PyValueError::new_err(format!(
-                    "features = {n}: expected 1..={MAX_FEATURES} ORB features per frame"
-                )));
-            }
-            tracker.orb.n_features = n;
+            tracker.orb.n_features = usize::try_from(n)
+                .ok()
+                .filter(|n| (1..=MAX_FEATURES).contains(n))
+                .ok_or_else(|| {
+                    PyValueError::new_err(format!(
+                        "features = {n}: expected 1..={MAX_FEATURES} ORB features per frame"
+                    ))
+                })?;
         }
         let features = tracker.orb.n_features;
         let settings = SlamSettings {

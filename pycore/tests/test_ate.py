@@ -197,5 +197,7 @@ def test_bad_input_is_value_error():
     collinear[:, 1:4] = np.outer(np.arange(30.0), [1.0, 2.0, 3.0])
     with pytest.raises(ValueError, match="degenerate|collinear"):
         edgeslam2.ate(collinear, collinear)
+    with pytest.raises(ValueError, match="timestamps must be"):
+        edgeslam2.tum_rows(np.zeros((4, 1)), np.tile(np.eye(4), (4, 1, 1)))
     with pytest.raises(ValueError, match="timestamps but"):
         edgeslam2.tum_rows(np.arange(3.0), np.tile(np.eye(4), (4, 1, 1)))

@@ -87,6 +87,8 @@ def test_truncated_is_a_renumbered_view():
         seq.truncated(30, 41)
     with pytest.raises(ValueError):
         seq.truncated(20, 10)
+    with pytest.raises(ValueError):
+        seq.truncated(-1, 10)
 
 
 def test_frame_index_out_of_range_is_index_error():

@@ -158,8 +158,9 @@ def test_bad_settings_are_rejected(tmp_path):
         edgeslam2.Tracker(42)
     with pytest.raises(ValueError, match="mapping mode"):
         edgeslam2.Tracker(camera, mode="parallel")
-    with pytest.raises(ValueError, match="features"):
-        edgeslam2.Tracker(camera, features=0)
+    for features in (0, -1, 10**7):
+        with pytest.raises(ValueError, match="features"):
+            edgeslam2.Tracker(camera, features=features)
     with pytest.raises(ValueError, match="frame rate"):
         edgeslam2.Tracker(camera, fps=0)
     with pytest.raises(TypeError):

@@ -140,6 +140,8 @@ def tum_rows(timestamps: _npt.ArrayLike, poses: _npt.ArrayLike) -> _np.ndarray:
     truth ready for :func:`ate` against ``Tracker.finish()``.
     """
     timestamps = _np.asarray(timestamps, dtype=_np.float64)
+    if timestamps.ndim != 1:
+        raise ValueError(f"timestamps must be a 1-D array, got shape {timestamps.shape}")
     poses = _np.asarray(poses, dtype=_np.float64)
     return _native.tum_rows(timestamps, poses)
 
