@@ -5,6 +5,8 @@
 //! * `mobile render SPEC --out DIR` — write a synthetic sequence in the TUM RGB-D layout.
 //! * `mobile ate GT EST` — ATE/RPE of a TUM trajectory against a TUM ground truth.
 
+mod multiprocess;
+
 use std::path::PathBuf;
 
 use anyhow::{Context, Result, bail};
@@ -45,6 +47,12 @@ enum Command {
         #[arg(long)]
         out: Option<PathBuf>,
     },
+    /// One role of a multi-process run (started by `run --processes`).
+    #[command(hide = true)]
+    Role {
+        #[arg(trailing_var_arg = true, allow_hyphen_values = true)]
+        args: Vec<String>,
+    },
 }
 
 #[derive(Args, Clone)]
@@ -78,6 +86,8 @@ struct RunArgs {
     /// No progress bar.
     #[arg(long)]
     quiet: bool,
+    #[command(flatten)]
+    processes: multiprocess::ProcessArgs,
 }
 
 fn parse_range(text: &str) -> Result<std::ops::Range<usize>, String> {
@@ -108,10 +118,14 @@ fn main() -> Result<()> {
             align,
             out,
         }) => ate(&ground_truth, &estimate, &align, out.as_deref()),
+        Some(Command::Role { args }) => multiprocess::role(&args),
     }
 }
 
 fn run(args: RunArgs) -> Result<()> {
+    if args.processes.processes {
+        return multiprocess::run(&args);
+    }
     let spec = args.spec.as_deref().unwrap_or(slam::DEFAULT_SPEC);
     let options = dataset::SpecOptions {
         calibration: args.calib.clone(),

@@ -108,6 +108,28 @@ impl Instance {
         found
     }
 
+    /// Removes iceoryx2's per-instance node counter segment, which it keeps on purpose across
+    /// runs; only when no node of the instance is alive (so after a clean exit nothing of
+    /// the run stays in /dev/shm).
+    pub fn remove_counter_if_unused(&self) -> Result<bool, IpcError> {
+        let config = self.config()?;
+        let mut alive = 0;
+        Node::<ipc::Service>::list(&config, |state| {
+            if !matches!(state, NodeState::Dead(_)) {
+                alive += 1;
+            }
+            CallbackProgression::Continue
+        })
+        .map_err(|e| IpcError::iceoryx("listing nodes", e))?;
+        if alive > 0 {
+            return Ok(false);
+        }
+        // SAFETY: iceoryx2 requires that no process uses the instance; none has a node (just
+        // checked) and every role of this instance was started and stopped by the caller.
+        unsafe { iceoryx2::testing::remove_global_mgmt_segment::<ipc::Service>(&config) }
+            .map_err(|e| IpcError::iceoryx("removing the node counter segment", e))
+    }
+
     /// Removes what dead processes of this instance left behind (segments, node records).
     /// Returns how many dead nodes were cleaned up.
     pub fn remove_stale(&self) -> Result<usize, IpcError> {

@@ -389,6 +389,7 @@ pub fn supervise(options: &RunOptions, child: &ChildCommand) -> Result<RunSummar
     drop(transport);
     // Whatever a killed role left behind goes now (its node is dead).
     let _ = instance.remove_stale();
+    let _ = instance.remove_counter_if_unused();
     let leftover_files = instance.leftover_files();
     let _ = std::fs::remove_file(options.lock_path());
 
