@@ -4,6 +4,7 @@ import numpy as np
 import pytest
 
 import edgeslam2
+from support import runs_other_threads
 
 STATES = {"NOT_INITIALISED", "OK", "RECENTLY_LOST", "LOST"}
 TIMING_KEYS = {"extraction_ms", "matching_ms", "pose_estimation_ms", "pose_optimisation_ms", "total_ms"}
@@ -176,3 +177,13 @@ def test_finish_ends_the_run():
         tracker.track(0.1, np.zeros((48, 64), np.uint8))
     with pytest.raises(RuntimeError, match="finish"):
         tracker.finish()
+
+
+def test_tracking_releases_the_gil(loop):
+    frames = [loop.frame(i) for i in range(10)]
+    tracker = edgeslam2.Tracker(loop.camera, fps=loop.frame_rate_hz)
+    assert any(runs_other_threads(lambda i: tracker.track(loop.timestamps[i], frames[i]), 10))
+    assert any(runs_other_threads(lambda i: loop.frame(i), 5))
+    assert any(runs_other_threads(lambda i: edgeslam2.features.extract(frames[i]), 5))
+    # The probe itself: a builtin that holds the GIL lets no other thread run.
+    assert not any(runs_other_threads(lambda i: sum(range(10**6)), 3))
