@@ -11,8 +11,10 @@ TIMING_KEYS = {"extraction_ms", "matching_ms", "pose_estimation_ms", "pose_optim
 
 # First frames of the synthetic warehouse loop (150 frames = 5 s, ~6 m of path).
 LOOP_FRAMES = 150
-# Bounds with margin over what sequential mode gave when this test was written: tracked
-# fraction 0.987 (initialised at frame 2), refined ATE (Sim3) 3.7 mm, online ATE 6.6 mm.
+# Bounds with margin over what sequential mode gave while this test was written (two tracker
+# revisions): tracked fraction 0.987-0.993 (initialised at frame 1-2), refined ATE (Sim3)
+# 3.7-6.4 mm, online ATE 6.6-9.8 mm. The refined trajectory equals the `mobile` binary's
+# trajectory.tum on the same frames bit for bit.
 MIN_TRACKED_FRACTION = 0.95
 MAX_REFINED_ATE_M = 0.015
 MAX_ONLINE_ATE_M = 0.025
