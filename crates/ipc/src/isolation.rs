@@ -12,6 +12,12 @@ use crate::messages::Role;
 /// real-time threads (migration, watchdog run at 99) and threaded interrupts (50).
 pub const TRACKER_FIFO_PRIORITY: i32 = 40;
 
+/// SCHED_FIFO priority of the camera's publishing thread in the isolated layout: a sensor
+/// driver that must publish on time even when the shared cores are saturated (measured here:
+/// at normal priority, frames went out up to 270 ms late under a full load). Its reader
+/// thread (decoding, rendering) stays at normal priority.
+pub const CAMERA_FIFO_PRIORITY: i32 = 30;
+
 /// How the roles are placed on cores.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum IsolationMode {
@@ -51,6 +57,8 @@ pub struct IsolationPlan {
     pub other_cores: Vec<usize>,
     /// `Some(priority)` when the tracker should run SCHED_FIFO.
     pub tracker_fifo: Option<i32>,
+    /// `Some(priority)` when the camera's publishing thread should run SCHED_FIFO.
+    pub camera_fifo: Option<i32>,
     /// Why the plan is not what the mode asked for (one core only, …).
     pub note: Option<String>,
 }
@@ -70,6 +78,7 @@ impl IsolationPlan {
                 other_cores: available.clone(),
                 available,
                 tracker_fifo: None,
+                camera_fifo: None,
                 note: None,
             },
             IsolationMode::Isolated if available.len() < 2 => Self {
@@ -78,6 +87,7 @@ impl IsolationPlan {
                 other_cores: available.clone(),
                 available,
                 tracker_fifo: Some(TRACKER_FIFO_PRIORITY),
+                camera_fifo: Some(CAMERA_FIFO_PRIORITY),
                 note: Some("one core only: the tracker cannot have a core to itself".into()),
             },
             IsolationMode::Isolated => Self {
@@ -86,6 +96,7 @@ impl IsolationPlan {
                 other_cores: available[1..].to_vec(),
                 available,
                 tracker_fifo: Some(TRACKER_FIFO_PRIORITY),
+                camera_fifo: Some(CAMERA_FIFO_PRIORITY),
                 note: None,
             },
         }
@@ -101,6 +112,7 @@ impl IsolationPlan {
     pub fn fifo_for(&self, role: Role) -> Option<i32> {
         match role {
             Role::Tracker => self.tracker_fifo,
+            Role::Camera => self.camera_fifo,
             _ => None,
         }
     }
@@ -113,6 +125,7 @@ impl IsolationPlan {
             "other_cores": self.other_cores,
             "tracker_policy": if self.tracker_fifo.is_some() { "SCHED_FIFO" } else { "SCHED_OTHER" },
             "tracker_priority": self.tracker_fifo,
+            "camera_priority": self.camera_fifo,
             "note": self.note,
         })
     }
@@ -291,7 +304,8 @@ mod tests {
         assert_eq!(plan.cores_for(Role::Tracker), &[0]);
         assert_eq!(plan.cores_for(Role::LocalBa), &[1]);
         assert_eq!(plan.fifo_for(Role::Tracker), Some(TRACKER_FIFO_PRIORITY));
-        assert_eq!(plan.fifo_for(Role::Camera), None);
+        assert_eq!(plan.fifo_for(Role::Camera), Some(CAMERA_FIFO_PRIORITY));
+        assert_eq!(plan.fifo_for(Role::LocalBa), None);
         let plan = IsolationPlan::for_cores(IsolationMode::Isolated, vec![0, 1, 2, 3]);
         assert_eq!(plan.cores_for(Role::Control), &[1, 2, 3]);
         let plan = IsolationPlan::for_cores(IsolationMode::Isolated, vec![3]);
@@ -299,6 +313,7 @@ mod tests {
         let plan = IsolationPlan::for_cores(IsolationMode::Shared, vec![0, 1]);
         assert_eq!(plan.cores_for(Role::Tracker), &[0, 1]);
         assert_eq!(plan.fifo_for(Role::Tracker), None);
+        assert_eq!(plan.fifo_for(Role::Camera), None);
     }
 
     #[test]

@@ -34,6 +34,10 @@ const TICK: Duration = Duration::from_millis(5);
 /// After a fault, pose gaps are watched for this long past the restarted role's first
 /// heartbeat (the resume and catching up happen then).
 const RECOVERY_WINDOW: Duration = Duration::from_secs(3);
+/// How often the placement of the running roles is read back from the kernel.
+const READ_BACK_PERIOD: Duration = Duration::from_secs(1);
+/// How many of the largest pose gaps the report lists.
+const WORST_GAPS: usize = 5;
 /// The order roles start in: consumers before producers, so nothing is published unheard.
 const START_ORDER: [Role; 4] = [Role::LocalBa, Role::Control, Role::Tracker, Role::Camera];
 
@@ -123,6 +127,9 @@ pub fn supervise(options: &RunOptions, child: &ChildCommand) -> Result<RunSummar
     let mut running: BTreeMap<Role, Running> = BTreeMap::new();
     let mut last_posed: Option<u64> = None;
     let mut last_pose_ns: Option<u64> = None;
+    let mut last_frame_ns: Option<u64> = None;
+    // The largest gaps, with how much of each the camera's publication accounts for.
+    let mut worst_gaps: Vec<(f64, u64, f64)> = Vec::new();
     let mut max_gap_ms = 0.0f64;
     let mut recovery_gap_ms: Option<f64> = None;
     let mut poses_seen = 0u64;
@@ -221,7 +228,9 @@ pub fn supervise(options: &RunOptions, child: &ChildCommand) -> Result<RunSummar
             );
         }
     }
+    // Read back while the roles are alive (the tracker's threads exist once it tracks).
     let mut isolation_at_end = Value::Null;
+    let mut last_read_back: Option<Instant> = None;
 
     // Supervise.
     while failure.is_none() {
@@ -233,9 +242,13 @@ pub fn supervise(options: &RunOptions, child: &ChildCommand) -> Result<RunSummar
             if p.end != 0 {
                 continue;
             }
-            if let Some(prev) = last_pose_ns {
+            if let (Some(prev), Some(prev_frame)) = (last_pose_ns, last_frame_ns) {
                 let gap = p.published_ns.saturating_sub(prev) as f64 * 1e-6;
+                let camera_gap = p.frame_published_ns.saturating_sub(prev_frame) as f64 * 1e-6;
                 max_gap_ms = max_gap_ms.max(gap);
+                worst_gaps.push((gap, p.frame_index, camera_gap));
+                worst_gaps.sort_by(|a, b| b.0.total_cmp(&a.0));
+                worst_gaps.truncate(WORST_GAPS);
                 if let Some(f) = &fault {
                     let in_window = f.recovered.is_none_or(|t| t.elapsed() < RECOVERY_WINDOW);
                     if in_window {
@@ -244,6 +257,7 @@ pub fn supervise(options: &RunOptions, child: &ChildCommand) -> Result<RunSummar
                 }
             }
             last_pose_ns = Some(p.published_ns);
+            last_frame_ns = Some(p.frame_published_ns);
             last_posed = Some(p.frame_index);
             poses_seen += 1;
         }
@@ -280,6 +294,14 @@ pub fn supervise(options: &RunOptions, child: &ChildCommand) -> Result<RunSummar
                 recovered: None,
             });
         }
+        if last_read_back.is_none_or(|t| t.elapsed() > READ_BACK_PERIOD) {
+            let fresh = isolation_json(&plan, &running);
+            let complete = fresh["roles"].as_object().map_or(0, |m| m.len()) == running.len();
+            if complete || isolation_at_end.is_null() {
+                isolation_at_end = fresh;
+            }
+            last_read_back = Some(Instant::now());
+        }
         let mut tracker_done = false;
         let mut to_restart = Vec::new();
         for (&role, r) in running.iter_mut() {
@@ -315,7 +337,6 @@ pub fn supervise(options: &RunOptions, child: &ChildCommand) -> Result<RunSummar
             }
         }
         if tracker_done {
-            isolation_at_end = isolation_json(&plan, &running);
             break;
         }
         for role in to_restart {
@@ -397,6 +418,9 @@ pub fn supervise(options: &RunOptions, child: &ChildCommand) -> Result<RunSummar
         "restarts": restarts,
         "poses": poses_seen,
         "max_pose_gap_ms": max_gap_ms,
+        "largest_pose_gaps": worst_gaps.iter().map(|(gap, frame, camera)| json!({
+            "frame": frame, "gap_ms": gap, "camera_gap_ms": camera,
+        })).collect::<Vec<_>>(),
         "fault": fault.as_ref().map(|f| json!({
             "role": f.role.name(),
             "restarted_after_ms": f.recovered.map(|t| t.duration_since(f.at).as_secs_f64() * 1e3),
@@ -450,6 +474,10 @@ fn isolation_json(plan: &IsolationPlan, running: &BTreeMap<Role, Running>) -> Va
                 main.cores,
                 plan.cores_for(*role)
             ));
+        }
+        if main.cores.is_empty() {
+            // Exited meanwhile: nothing to read.
+            continue;
         }
         if plan.fifo_for(*role).is_some() && main.policy != "SCHED_FIFO" {
             problems.push(format!(

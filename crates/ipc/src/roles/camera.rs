@@ -15,8 +15,11 @@ use crate::messages::{FrameHeader, FrameKind, Role, now_ns};
 use crate::options::{DEFAULT_FRAME_RATE_HZ, Pacing};
 use crate::services::Transport;
 
-/// Frames read ahead (decoding or rendering must not delay publication).
-const READ_AHEAD: usize = 32;
+/// Frames are read ahead up to this many bytes before the first is published, so that
+/// decoding or rendering never delays publication: the synthetic renderer needs ~10 ms per
+/// VGA frame on an idle core and falls behind 30 Hz on a loaded one (frames went out 270 ms
+/// late here). 512 MB holds ~1700 VGA frames; longer sequences stream the rest.
+const READ_AHEAD_BYTES: usize = 512 << 20;
 /// How long the camera waits for the tracker to subscribe before giving up.
 const TRACKER_WAIT: Duration = Duration::from_secs(60);
 /// Lockstep: a frame whose pose does not come within this is given up on (tracker dead or
@@ -50,10 +53,13 @@ pub fn run<S: Service>(ctx: &RoleContext) -> Result<(), IpcError> {
     }
 
     let start = o.start_frame.min(sequence.len());
-    let (tx, rx) = mpsc::sync_channel(READ_AHEAD);
+    let read_ahead = (READ_AHEAD_BYTES / (width as usize * height as usize).max(1)).max(1);
+    let (tx, rx) = mpsc::sync_channel(read_ahead);
     let reader = {
         let sequence = Arc::clone(&sequence);
         std::thread::spawn(move || {
+            // Reading is not time-critical: normal priority even if publishing is real-time.
+            crate::isolation::apply_to_current_thread(None, None);
             for i in start..sequence.len() {
                 if tx.send((i, sequence.frame(i))).is_err() {
                     break;
@@ -62,10 +68,16 @@ pub fn run<S: Service>(ctx: &RoleContext) -> Result<(), IpcError> {
         })
     };
     let mut queue = VecDeque::new();
-    while queue.len() < READ_AHEAD {
-        match rx.recv() {
+    let wanted = read_ahead.min(sequence.len() - start);
+    while queue.len() < wanted {
+        if ctx.stopping(&transport) {
+            return Ok(());
+        }
+        pulse.beat(0);
+        match rx.recv_timeout(Duration::from_millis(50)) {
             Ok(item) => queue.push_back(item),
-            Err(_) => break,
+            Err(mpsc::RecvTimeoutError::Timeout) => {}
+            Err(mpsc::RecvTimeoutError::Disconnected) => break,
         }
     }
     let period = 1.0 / sequence.frame_rate_hz.unwrap_or(DEFAULT_FRAME_RATE_HZ);

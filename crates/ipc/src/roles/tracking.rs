@@ -493,7 +493,7 @@ pub fn run<S: Service>(ctx: &RoleContext) -> Result<TrackerOutcome, IpcError> {
             if let Some(r) = result.relative {
                 relative.push(r);
             }
-            records.push(FrameRecord { result });
+            records.push(FrameRecord::new(result));
             pulse.beat(records.len() as u64);
             if o.mapping == MappingSync::Sequential && had_messages {
                 let since = Instant::now();

@@ -1,0 +1,231 @@
+//! The mobile side as real processes (this test binary starts itself again as each role).
+//!
+//! * kill -9 of local_ba in the middle of a run: tracking keeps publishing poses without a
+//!   gap longer than two frame periods, local_ba is restarted and resumes from the tracker's
+//!   snapshot, and the run's ATE stays within 20 % of an undisturbed run;
+//! * the multi-process run reproduces the single-process run (ATE within 5 %);
+//! * no shared memory remains after a clean exit, nor after the next start following a
+//!   killed run.
+//!
+//! A plain `main` (harness = false): the children need this binary to be a role runner.
+
+use std::process::Command;
+use std::time::{Duration, Instant};
+
+use ipc::{ChildCommand, Instance, MappingSync, Pacing, Role, RunOptions, RunSummary, supervise};
+
+/// Short synthetic runs keep this test at a few tens of seconds.
+const SPEC: &str = "synthetic:warehouse-loop?frames=200";
+const FRAME_PERIOD_MS: f64 = 1000.0 / 30.0;
+/// Issue 5: "no gap longer than two frame periods", "ATE within 20 % of an undisturbed run",
+/// "ATE differ by ≤ 5 %".
+const MAX_GAP_FRAMES: f64 = 2.0;
+const KILL_ATE_TOLERANCE: f64 = 0.20;
+const SINGLE_PROCESS_ATE_TOLERANCE: f64 = 0.05;
+
+fn main() {
+    let args: Vec<String> = std::env::args().collect();
+    match args.get(1).map(String::as_str) {
+        Some("role") => {
+            if let Err(e) = ipc::child_main(&args[2..]) {
+                eprintln!("role failed: {e}");
+                std::process::exit(1);
+            }
+            return;
+        }
+        Some("supervise") => {
+            let (options, _) = RunOptions::parse(&args[2..]).unwrap();
+            let child = ChildCommand::current_exe(Vec::new()).unwrap();
+            supervise(&options, &child).unwrap();
+            return;
+        }
+        _ => {}
+    }
+    if ipc::services::check_shared_memory().is_err() {
+        println!("skipping: no usable /dev/shm on this machine");
+        println!("0 passed, 0 failed");
+        return;
+    }
+    let filter = args.iter().skip(1).find(|a| !a.starts_with('-')).cloned();
+    let tests: [(&str, fn()); 3] = [
+        ("kill_local_ba_mid_run", kill_local_ba_mid_run),
+        (
+            "matches_the_single_process_run",
+            matches_the_single_process_run,
+        ),
+        ("no_shared_memory_left_behind", no_shared_memory_left_behind),
+    ];
+    let (mut passed, mut failed) = (0, 0);
+    for (name, test) in tests {
+        if filter.as_ref().is_some_and(|f| !name.contains(f.as_str())) {
+            continue;
+        }
+        let start = Instant::now();
+        let ok = std::panic::catch_unwind(test).is_ok();
+        println!(
+            "test {name} ... {} ({:.1} s)",
+            if ok { "ok" } else { "FAILED" },
+            start.elapsed().as_secs_f64()
+        );
+        if ok {
+            passed += 1;
+        } else {
+            failed += 1;
+        }
+    }
+    println!("{passed} passed, {failed} failed");
+    if failed > 0 {
+        std::process::exit(1);
+    }
+}
+
+fn options(name: &str) -> RunOptions {
+    let out = std::env::temp_dir().join(format!("ipc_proc_{name}_{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&out);
+    let mut o = RunOptions::new(SPEC, out);
+    o.instance = Instance::new(format!("{name}{}", std::process::id())).unwrap();
+    o.mavlink = None;
+    o.quiet = true;
+    o
+}
+
+fn run(o: &RunOptions) -> (RunSummary, eval::Report) {
+    let child = ChildCommand::current_exe(Vec::new()).unwrap();
+    let summary = supervise(o, &child).unwrap();
+    let report = eval::Report::read_json(&summary.report).unwrap();
+    assert!(
+        summary.leftover_files.is_empty(),
+        "shared memory left after a clean exit: {:?}",
+        summary.leftover_files
+    );
+    (summary, report)
+}
+
+fn get(report: &eval::Report, path: &[&str]) -> serde_json::Value {
+    let mut v = serde_json::Value::Object(report.extra.clone());
+    for key in path {
+        v = v.get(*key).cloned().unwrap_or(serde_json::Value::Null);
+    }
+    v
+}
+
+fn kill_local_ba_mid_run() {
+    let calm = options("calm");
+    let (_, calm_report) = run(&calm);
+    let mut hit = options("kill");
+    hit.kill = Some((Role::LocalBa, 100));
+    let (summary, report) = run(&hit);
+    let calm_ate = calm_report.ate_rmse_m.unwrap();
+    let ate = report.ate_rmse_m.unwrap();
+    let gap = summary.max_recovery_gap_ms.unwrap();
+    println!(
+        "  undisturbed ATE {calm_ate:.4} m; killed local_ba at frame 100: ATE {ate:.4} m, \
+         restarts {:?}, largest pose gap around the fault {gap:.1} ms (whole run {:.1} ms), resumes {}",
+        summary.restarts,
+        summary.max_pose_gap_ms,
+        get(&report, &["multiprocess", "resumes_sent"])
+    );
+    assert_eq!(summary.restarts.get("local_ba"), Some(&1));
+    assert!(
+        gap <= MAX_GAP_FRAMES * FRAME_PERIOD_MS,
+        "pose gap of {gap:.1} ms around the fault"
+    );
+    assert!(get(&report, &["multiprocess", "resumes_sent"]).as_u64() >= Some(1));
+    assert_eq!(
+        get(&report, &["multiprocess", "final_map_from_local_ba"]),
+        serde_json::Value::Bool(true)
+    );
+    assert_eq!(report.frames, 200);
+    assert!(report.tracked_fraction > 0.9, "{}", report.tracked_fraction);
+    assert!(
+        (ate - calm_ate).abs() <= KILL_ATE_TOLERANCE * calm_ate,
+        "ATE {ate} after the kill vs {calm_ate} undisturbed"
+    );
+    let isolation = get(&report, &["isolation"]);
+    assert_eq!(isolation["mode"], "isolated");
+    assert!(isolation["roles"]["tracker"]["cores"].is_array());
+    for o in [calm, hit] {
+        let _ = std::fs::remove_dir_all(&o.out);
+    }
+}
+
+fn matches_the_single_process_run() {
+    let mut o = options("seq");
+    o.spec = "synthetic:warehouse-loop?frames=150".into();
+    o.pacing = Pacing::Lockstep;
+    o.mapping = MappingSync::Sequential;
+    let (_, report) = run(&o);
+    let multi = report.ate_rmse_m.unwrap();
+    let sequence = slam::open_sequence(&o.spec, &dataset::SpecOptions::default()).unwrap();
+    let settings = slam::SlamSettings {
+        tracker: o.tracker_settings(&sequence),
+        mapping: local_ba::LocalMappingSettings::default(),
+        mode: slam::MappingMode::Sequential,
+    };
+    let (single_run, errors) = slam::run::run_sequence(&sequence, settings, |_| {}).unwrap();
+    let single = slam::run::evaluate(&single_run, &sequence, &errors, "sequential")
+        .report
+        .ate_rmse_m
+        .unwrap();
+    println!("  ATE multi-process {multi:.4} m, single process {single:.4} m");
+    assert!(
+        (multi - single).abs() <= SINGLE_PROCESS_ATE_TOLERANCE * single,
+        "multi-process ATE {multi} vs single-process {single}"
+    );
+    let _ = std::fs::remove_dir_all(&o.out);
+}
+
+fn no_shared_memory_left_behind() {
+    let mut o = options("shm");
+    o.spec = "synthetic:warehouse-loop?frames=300".into();
+    let instance = o.instance.clone();
+    // A whole run killed with SIGKILL: supervisor and roles in their own process group.
+    let mut args = vec!["supervise".to_string()];
+    args.extend(o.to_args());
+    let mut killed = {
+        use std::os::unix::process::CommandExt;
+        Command::new(std::env::current_exe().unwrap())
+            .args(&args)
+            .env("IOX2_LOG_LEVEL", "Error")
+            .process_group(0)
+            .spawn()
+            .unwrap()
+    };
+    let since = Instant::now();
+    while !o.out.join("control_poses.csv").exists() && since.elapsed() < Duration::from_secs(60) {
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    std::thread::sleep(Duration::from_secs(2));
+    // SAFETY: kill(2) on the process group we created.
+    unsafe { libc::kill(-(killed.id() as i32), libc::SIGKILL) };
+    killed.wait().unwrap();
+    std::thread::sleep(Duration::from_millis(200));
+    let left = instance.leftover_files();
+    println!(
+        "  after kill -9 of the whole run: {} files of the instance",
+        left.len()
+    );
+    assert!(
+        left.iter().any(|p| p.starts_with("/dev/shm")),
+        "a killed run should leave segments behind (else this test shows nothing): {left:?}"
+    );
+    // The next start cleans up, and its clean exit leaves nothing.
+    let mut next = options("shm");
+    next.instance = instance.clone();
+    next.spec = "synthetic:warehouse-loop?frames=40".into();
+    next.pacing = Pacing::Lockstep;
+    let (summary, _) = run(&next);
+    println!(
+        "  next start removed {} dead nodes; files left after it: {}",
+        summary.stale_nodes_removed,
+        summary.leftover_files.len()
+    );
+    assert!(
+        summary.stale_nodes_removed >= 4,
+        "{}",
+        summary.stale_nodes_removed
+    );
+    assert!(instance.leftover_files().is_empty());
+    let _ = std::fs::remove_dir_all(&o.out);
+    let _ = std::fs::remove_dir_all(&next.out);
+}
