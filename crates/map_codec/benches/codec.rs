@@ -7,215 +7,24 @@
 
 use std::time::Instant;
 
-use std::collections::HashMap;
-
 use map_codec::testing::{SyntheticConfig, summarise, synthetic_submap};
 use map_codec::{
-    CodecConfig, CovisibilityEdge, Descriptor, Feature, Keyframe, MapPoint, Precision,
-    QuantisationSteps, Submap, TrimConfig, TrimMethod, decode, encode, encode_trimmed, hamming,
-    stats, to_raw_bytes,
+    CodecConfig, Precision, QuantisationSteps, Submap, TrimConfig, TrimMethod, decode, encode,
+    encode_trimmed, stats, to_raw_bytes,
 };
-use nalgebra::{Point2, Point3, Vector3};
 
-/// ORB-SLAM's matcher thresholds: a match needs a Hamming distance ≤ TH_LOW = 50.
-const MATCH_MAX_HAMMING: u32 = 50;
-/// Search radius (level-0 pixels, times the level scale) around a point's projection, as
-/// ORB-SLAM's SearchByProjection with th = 3 (well-localised ground-truth poses).
-const MATCH_RADIUS_PX: f64 = 3.0;
-/// ORB-SLAM draws a covisibility edge between keyframes sharing ≥ 15 points.
-const COVISIBILITY_MIN_SHARED: u32 = 15;
+mod support;
+use support::orb_submap;
 
-/// A map point's index and its projection into the current frame.
-type Projection = (usize, Point2<f64>);
-
-struct Track {
-    position_sum: Vector3<f64>,
-    samples: usize,
-    last_descriptor: Descriptor,
-    /// (keyframe index, feature index)
-    observations: Vec<(usize, usize)>,
-}
-
-/// A submap built from real ORB features (the `features` crate) on rendered frames (the
-/// `synth` crate): every `stride`-th frame is a keyframe; features are associated to map
-/// points by searching around the projection of existing points with the ground-truth pose
-/// (ORB-SLAM's search by projection with a perfect tracker), new points are created from the
-/// rendered depth, and only points seen by ≥ 2 keyframes are kept (monocular triangulation).
-fn orb_submap(
-    spec: &str,
-    keyframes: usize,
-    stride: usize,
-) -> Result<Submap, Box<dyn std::error::Error>> {
-    let seq = synth::SyntheticSequence::new(&spec.parse()?)?;
-    let camera = seq.camera();
-    let mut extractor = features::OrbExtractor::new(features::OrbConfig::default())?;
-    let mut tracks: Vec<Track> = Vec::new();
-    let mut frames: Vec<(usize, nalgebra::Isometry3<f64>, features::Features)> = Vec::new();
-    let mut owner: Vec<Vec<Option<usize>>> = Vec::new();
-    for k in 0..keyframes {
-        let index = (k * stride).min(seq.len() - 1);
-        let image = seq.render(index);
-        let depth = seq.render_depth(index);
-        let f = extractor.extract(features::GrayView::from_image(&image)?, Some(&camera))?;
-        let world_from_camera = seq.world_from_camera(index);
-        let camera_from_world = world_from_camera.inverse();
-        // Projections of the existing points, bucketed by 8-pixel cell.
-        let mut grid: HashMap<(i64, i64), Vec<Projection>> = HashMap::new();
-        for (t, track) in tracks.iter().enumerate() {
-            let x = track.position_sum / track.samples as f64;
-            let pc = camera_from_world * Point3::from(x);
-            if let Some(px) = camera.project(&pc) {
-                grid.entry(((px.x / 8.0) as i64, (px.y / 8.0) as i64))
-                    .or_default()
-                    .push((t, px));
-            }
-        }
-        let mut candidates: Vec<(u32, usize, usize)> = Vec::new();
-        for (j, kp) in f.keypoints.iter().enumerate() {
-            let radius = MATCH_RADIUS_PX * f.scale_factor.powi(kp.octave as i32) as f64;
-            let (cx, cy) = ((kp.x as f64 / 8.0) as i64, (kp.y as f64 / 8.0) as i64);
-            let reach = (radius / 8.0).ceil() as i64;
-            for gx in cx - reach..=cx + reach {
-                for gy in cy - reach..=cy + reach {
-                    for &(t, px) in grid.get(&(gx, gy)).into_iter().flatten() {
-                        let d2 = (px.x - kp.x as f64).powi(2) + (px.y - kp.y as f64).powi(2);
-                        let h = hamming(&f.descriptors[j], &tracks[t].last_descriptor);
-                        if d2 <= radius * radius && h <= MATCH_MAX_HAMMING {
-                            candidates.push((h, j, t));
-                        }
-                    }
-                }
-            }
-        }
-        candidates.sort_unstable();
-        let mut feature_owner: Vec<Option<usize>> = vec![None; f.len()];
-        let mut track_used = vec![false; tracks.len()];
-        for (_, j, t) in candidates {
-            if feature_owner[j].is_none() && !track_used[t] {
-                feature_owner[j] = Some(t);
-                track_used[t] = true;
-            }
-        }
-        for (j, kp) in f.keypoints.iter().enumerate() {
-            let (u, v) = (kp.x.round() as u32, kp.y.round() as u32);
-            let z = if u < depth.width() && v < depth.height() {
-                depth.get_pixel(u, v).0[0] as f64
-            } else {
-                0.0
-            };
-            let world = camera
-                .normalised_of_pixel(&Point2::new(kp.x as f64, kp.y as f64))
-                .filter(|_| z.is_finite() && z > 0.0)
-                .map(|n| (world_from_camera * Point3::new(n.x * z, n.y * z, z)).coords);
-            match feature_owner[j] {
-                Some(t) => {
-                    let track = &mut tracks[t];
-                    if let Some(w) = world {
-                        track.position_sum += w;
-                        track.samples += 1;
-                    }
-                    track.last_descriptor = f.descriptors[j];
-                    track.observations.push((k, j));
-                }
-                None => {
-                    if let Some(w) = world {
-                        feature_owner[j] = Some(tracks.len());
-                        tracks.push(Track {
-                            position_sum: w,
-                            samples: 1,
-                            last_descriptor: f.descriptors[j],
-                            observations: vec![(k, j)],
-                        });
-                    }
-                }
-            }
-        }
-        owner.push(feature_owner);
-        frames.push((index, camera_from_world, f));
-    }
-    let kept: Vec<bool> = tracks.iter().map(|t| t.observations.len() >= 2).collect();
-    let mut points = Vec::new();
-    for (t, track) in tracks.iter().enumerate() {
-        if !kept[t] {
-            continue;
-        }
-        let descriptors: Vec<Descriptor> = track
-            .observations
-            .iter()
-            .map(|&(k, j)| frames[k].2.descriptors[j])
-            .collect();
-        // ORB-SLAM's distinctive descriptor: least median distance to the others.
-        let medoid = (0..descriptors.len())
-            .min_by_key(|&a| {
-                let mut d: Vec<u32> = descriptors
-                    .iter()
-                    .map(|b| hamming(&descriptors[a], b))
-                    .collect();
-                d.sort_unstable();
-                d[d.len() / 2]
-            })
-            .unwrap_or(0);
-        let x = track.position_sum / track.samples as f64;
-        points.push(MapPoint {
-            id: t as u64,
-            position: [x.x as f32, x.y as f32, x.z as f32],
-            descriptor: descriptors[medoid],
-        });
-    }
-    let mut shared: HashMap<(usize, usize), u32> = HashMap::new();
-    for (t, track) in tracks.iter().enumerate() {
-        if kept[t] {
-            for (a, &(ka, _)) in track.observations.iter().enumerate() {
-                for &(kb, _) in &track.observations[a + 1..] {
-                    *shared.entry((ka, kb)).or_default() += 1;
-                }
-            }
-        }
-    }
-    let mut keyframes_out: Vec<Keyframe> = frames
-        .iter()
-        .zip(&owner)
-        .map(|((index, camera_from_world, f), own)| Keyframe {
-            id: *index as u64,
-            camera_from_world: *camera_from_world,
-            features: f
-                .keypoints
-                .iter()
-                .zip(&f.descriptors)
-                .zip(own)
-                .map(|((kp, d), o)| Feature {
-                    keypoint: [kp.x, kp.y],
-                    descriptor: *d,
-                    point_id: o.filter(|&t| kept[t]).map(|t| t as u64),
-                })
-                .collect(),
-            covisibility: Vec::new(),
-        })
-        .collect();
-    let mut pairs: Vec<_> = shared
-        .into_iter()
-        .filter(|(_, w)| *w >= COVISIBILITY_MIN_SHARED)
-        .collect();
-    pairs.sort();
-    for ((a, b), w) in pairs {
-        let (ida, idb) = (keyframes_out[a].id, keyframes_out[b].id);
-        keyframes_out[a].covisibility.push(CovisibilityEdge {
-            keyframe_id: idb,
-            weight: w,
-        });
-        keyframes_out[b].covisibility.push(CovisibilityEdge {
-            keyframe_id: ida,
-            weight: w,
-        });
-    }
-    Ok(Submap {
-        agent_id: 0,
-        map_id: 0,
-        epoch: 0,
-        keyframes: keyframes_out,
-        points,
-    })
-}
+/// Real sequences run through the SLAM pipeline (kind, folder under the data directory, ORB
+/// features per frame: the issue's `--features 2000`).
+const REAL_RUNS: [(&str, &str, usize); 2] = [
+    ("kitti", "kitti-07-first160/sequences/07", 2000),
+    ("tum", "icl-nuim-livingroom-kt3-noisy-first200", 2000),
+];
+/// Keyframes per real-run submap: edgeSLAM2 uploads a stable submap "when it contains more
+/// than 20 keyframes" (§III-B), the issue asks for windows of ≥ 20.
+const REAL_WINDOW_KEYFRAMES: usize = 24;
 
 /// The issue's targets, printed next to the measurements.
 const TARGET_RATIO_RAW: f64 = 3.0;
@@ -227,22 +36,47 @@ const ZSTD_LEVEL: i32 = 19;
 struct Timing {
     median_s: f64,
     p90_s: f64,
+    /// Median CPU time of this thread (what the code costs on one core, whatever the load).
+    cpu_median_s: f64,
+}
+
+/// CPU time of the calling thread (Linux `/proc/thread-self/schedstat`, first field, ns);
+/// `None` elsewhere.
+fn thread_cpu_s() -> Option<f64> {
+    let s = std::fs::read_to_string("/proc/thread-self/schedstat").ok()?;
+    let ns: f64 = s.split_whitespace().next()?.parse().ok()?;
+    Some(ns * 1e-9)
 }
 
 fn time<F: FnMut()>(runs: usize, mut f: F) -> Timing {
     f(); // warm-up
-    let mut t: Vec<f64> = (0..runs)
+    let (mut wall, mut cpu): (Vec<f64>, Vec<f64>) = (0..runs)
         .map(|_| {
+            let c0 = thread_cpu_s();
             let start = Instant::now();
             f();
-            start.elapsed().as_secs_f64()
+            let w = start.elapsed().as_secs_f64();
+            let c = match (c0, thread_cpu_s()) {
+                (Some(a), Some(b)) => b - a,
+                _ => f64::NAN,
+            };
+            (w, c)
         })
-        .collect();
-    t.sort_by(f64::total_cmp);
+        .unzip();
+    wall.sort_by(f64::total_cmp);
+    cpu.sort_by(f64::total_cmp);
     Timing {
-        median_s: t[t.len() / 2],
-        p90_s: t[(t.len() * 9 / 10).min(t.len() - 1)],
+        median_s: wall[wall.len() / 2],
+        p90_s: wall[(wall.len() * 9 / 10).min(wall.len() - 1)],
+        cpu_median_s: cpu[cpu.len() / 2],
     }
+}
+
+/// The load average (`/proc/loadavg`), printed with the timings: the machine is shared.
+fn load_average() -> String {
+    std::fs::read_to_string("/proc/loadavg")
+        .map(|s| s.split_whitespace().take(3).collect::<Vec<_>>().join(" "))
+        .unwrap_or_else(|_| "unknown".into())
 }
 
 fn mbps(bytes: usize, seconds: f64) -> f64 {
@@ -282,6 +116,30 @@ fn main() {
         ..SyntheticConfig::default()
     };
     cases.push(("synthetic seed 4, 40 kf".into(), synthetic_submap(&long)));
+    // Real runs: the sequential SLAM pipeline's final map, cut into windows of keyframes.
+    for (kind, folder, features) in REAL_RUNS {
+        if let Some(run) = support::run_slam(kind, folder, features) {
+            for (i, w) in support::windows(&run.map, REAL_WINDOW_KEYFRAMES)
+                .iter()
+                .enumerate()
+            {
+                let short = if w.len() < REAL_WINDOW_KEYFRAMES {
+                    format!(" (the run made only {} keyframes)", w.len())
+                } else {
+                    String::new()
+                };
+                cases.push((
+                    format!(
+                        "real run {}, {features} features, window {i}: keyframes {}..={}{short}",
+                        run.name,
+                        w.first().map_or(0, |k| k.0),
+                        w.last().map_or(0, |k| k.0)
+                    ),
+                    support::window_submap(&run.map, w),
+                ));
+            }
+        }
+    }
 
     let lossless = CodecConfig::default();
     let quantised = CodecConfig {
@@ -396,32 +254,33 @@ fn main() {
             std::hint::black_box(zstd::bulk::decompress(&zstd, raw.len()).expect("zstd"));
         });
         println!(
-            "speed, MB/s of raw (median / p90-slowest): encode {:.0} / {:.0} (target {TARGET_ENCODE_MBPS}), decode {:.0} / {:.0} (target {TARGET_DECODE_MBPS}); zstd-{ZSTD_LEVEL} compress {:.1}, decompress {:.0}",
+            "speed, MB/s of raw (wall median / p90-slowest / CPU median): encode {:.0} / {:.0} / {:.0} (target {TARGET_ENCODE_MBPS}), decode {:.0} / {:.0} / {:.0} (target {TARGET_DECODE_MBPS}); zstd-{ZSTD_LEVEL} compress {:.1}, decompress {:.0} (CPU); load average {}",
             mbps(raw.len(), enc.median_s),
             mbps(raw.len(), enc.p90_s),
+            mbps(raw.len(), enc.cpu_median_s),
             mbps(raw.len(), dec.median_s),
             mbps(raw.len(), dec.p90_s),
-            mbps(raw.len(), zenc.median_s),
-            mbps(raw.len(), zdec.median_s),
+            mbps(raw.len(), dec.cpu_median_s),
+            mbps(raw.len(), zenc.cpu_median_s),
+            mbps(raw.len(), zdec.cpu_median_s),
+            load_average(),
         );
         let r_raw = raw.len() as f64 / ours.len() as f64;
         let r_zstd = zstd.len() as f64 / ours.len() as f64;
+        let verdict = |ok: bool| if ok { "met" } else { "MISSED" };
+        let (enc_cpu, dec_cpu) = (
+            mbps(raw.len(), enc.cpu_median_s),
+            mbps(raw.len(), dec.cpu_median_s),
+        );
         println!(
-            "targets: raw/ours {r_raw:.2} ≥ {TARGET_RATIO_RAW} {}, zstd/ours {r_zstd:.2} ≥ {TARGET_RATIO_ZSTD} {}",
-            if r_raw >= TARGET_RATIO_RAW {
-                "met"
-            } else {
-                "MISSED"
-            },
-            if r_zstd >= TARGET_RATIO_ZSTD {
-                "met"
-            } else {
-                "MISSED"
-            },
+            "targets (trim off, lossless): raw/ours {r_raw:.2} ≥ {TARGET_RATIO_RAW} {}, zstd/ours {r_zstd:.2} ≥ {TARGET_RATIO_ZSTD} {}, encode {enc_cpu:.0} MB/s CPU ≥ {TARGET_ENCODE_MBPS} {}, decode {dec_cpu:.0} MB/s CPU ≥ {TARGET_DECODE_MBPS} {}",
+            verdict(r_raw >= TARGET_RATIO_RAW),
+            verdict(r_zstd >= TARGET_RATIO_ZSTD),
+            verdict(enc_cpu >= TARGET_ENCODE_MBPS),
+            verdict(dec_cpu >= TARGET_DECODE_MBPS),
         );
         println!();
     }
-    println!("== real-run submaps: PENDING (needs the SLAM core's maps)");
     println!(
         "== ATE of a map decoded from a trimmed submap vs untrimmed: PENDING (needs the SLAM core's relocalisation and tracking)"
     );

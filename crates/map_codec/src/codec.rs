@@ -4,7 +4,7 @@
 //!
 //! ```text
 //! 0   magic "ES2M"
-//! 4   format version (u16) = 1
+//! 4   format version (u16) = 2
 //! 6   flags (u16): bit 0 quantised, bit 1 trimmed
 //! 8   CRC-32 (u32) of every byte of the container except these four
 //! 12  section count (u16), reserved (u16) = 0
@@ -35,7 +35,7 @@ use crate::model::{
 };
 
 pub const MAGIC: [u8; 4] = *b"ES2M";
-pub const FORMAT_VERSION: u16 = 1;
+pub const FORMAT_VERSION: u16 = 2;
 const HEADER_BYTES: usize = 16;
 const TABLE_ENTRY_BYTES: usize = 8;
 const MAX_SECTIONS: usize = 16;

@@ -3,7 +3,7 @@
 //! edge weights are Hamming distances. Each observation is coded as the XOR residual to its
 //! tree parent, in breadth-first order from the root.
 
-use crate::entropy::{Bin, Reader, UIntModel, Writer};
+use crate::entropy::{Reader, UIntModel, Writer};
 use crate::error::{DecodeError, DecodeErrorKind, EncodeError};
 use crate::model::{Descriptor, hamming};
 
@@ -129,11 +129,8 @@ fn rice_k(max_gap: u32, ones: u32) -> u32 {
 }
 
 const RICE_K_MAX: usize = 8;
-const PREFIX_CONTEXTS: usize = 3;
 /// Buckets of the history size (bits that already flipped on this point's tree).
 const HISTORY_BUCKETS: usize = 6;
-
-type Prefix = [[Bin; PREFIX_CONTEXTS]; RICE_K_MAX];
 
 /// Adaptive contexts of the residual coder.
 ///
@@ -149,9 +146,6 @@ pub(crate) struct ResidualModels {
     outside_count: [UIntModel; 4],
     /// Set bits inside the history, per history-size bucket.
     inside_count: [UIntModel; HISTORY_BUCKETS],
-    /// Unary prefixes of the Rice-coded run lengths, per Rice parameter and prefix position.
-    prefix_outside: Prefix,
-    prefix_inside: Prefix,
 }
 
 impl Default for ResidualModels {
@@ -159,8 +153,6 @@ impl Default for ResidualModels {
         ResidualModels {
             outside_count: std::array::from_fn(|_| UIntModel::default()),
             inside_count: std::array::from_fn(|_| UIntModel::default()),
-            prefix_outside: [[Bin::default(); PREFIX_CONTEXTS]; RICE_K_MAX],
-            prefix_inside: [[Bin::default(); PREFIX_CONTEXTS]; RICE_K_MAX],
         }
     }
 }
@@ -189,12 +181,7 @@ fn history_bucket(size: u32) -> usize {
 
 /// Positions (ascending, below `space`) as Rice-coded run lengths. The count is coded by the
 /// caller.
-fn encode_positions(
-    w: &mut Writer,
-    positions: &[u8],
-    space: u32,
-    prefix: &mut Prefix,
-) -> Result<(), EncodeError> {
+fn encode_positions(w: &mut Writer, positions: &[u8], space: u32) -> Result<(), EncodeError> {
     let mut next = 0u32;
     let mut ones = positions.len() as u32;
     for &pos in positions {
@@ -208,13 +195,7 @@ fn encode_positions(
         let k = rice_k(max_gap, ones);
         let q = gap >> k;
         let q_max = max_gap >> k;
-        let ctx = &mut prefix[k as usize];
-        for c in 0..q {
-            w.bit(&mut ctx[(c as usize).min(PREFIX_CONTEXTS - 1)], true);
-        }
-        if q < q_max {
-            w.bit(&mut ctx[(q as usize).min(PREFIX_CONTEXTS - 1)], false);
-        }
+        w.unary(q, q_max);
         w.bypass((gap & ((1 << k) - 1)) as u64, k);
         next = pos + 1;
         ones -= 1;
@@ -227,7 +208,6 @@ fn decode_positions(
     r: &mut Reader<'_>,
     count: u32,
     space: u32,
-    prefix: &mut Prefix,
     out: &mut [u8; DESCRIPTOR_BITS as usize],
 ) -> Result<(), DecodeError> {
     let mut next = 0u32;
@@ -245,11 +225,7 @@ fn decode_positions(
         let max_gap = slots - ones;
         let k = rice_k(max_gap, ones);
         let q_max = max_gap >> k;
-        let ctx = &mut prefix[k as usize];
-        let mut q = 0u32;
-        while q < q_max && r.bit(&mut ctx[(q as usize).min(PREFIX_CONTEXTS - 1)]) {
-            q += 1;
-        }
+        let q = r.unary(q_max);
         let gap = (q << k) | r.bypass(k) as u32;
         if gap > max_gap {
             return Err(r.error(DecodeErrorKind::OutOfRange {
@@ -304,15 +280,10 @@ impl ResidualModels {
         }
         let ctx = !parent_is_root as usize + 2 * (history_size > 0) as usize;
         self.outside_count[ctx].encode(w, n_out as u64)?;
-        encode_positions(
-            w,
-            &outside[..n_out],
-            DESCRIPTOR_BITS,
-            &mut self.prefix_outside,
-        )?;
+        encode_positions(w, &outside[..n_out], DESCRIPTOR_BITS)?;
         if history_size > 0 {
             self.inside_count[history_bucket(history_size)].encode(w, n_in as u64)?;
-            encode_positions(w, &inside[..n_in], history_size, &mut self.prefix_inside)?;
+            encode_positions(w, &inside[..n_in], history_size)?;
         }
         for i in 0..4 {
             history[i] |= bits[i];
@@ -338,13 +309,7 @@ impl ResidualModels {
             }));
         }
         let mut positions = [0u8; DESCRIPTOR_BITS as usize];
-        decode_positions(
-            r,
-            n_out,
-            DESCRIPTOR_BITS,
-            &mut self.prefix_outside,
-            &mut positions,
-        )?;
+        decode_positions(r, n_out, DESCRIPTOR_BITS, &mut positions)?;
         let mut bits = [0u64; 4];
         for &pos in &positions[..n_out as usize] {
             bits[(pos / 64) as usize] |= 1 << (pos % 64);
@@ -359,13 +324,7 @@ impl ResidualModels {
                     value: n_in as u64,
                 }));
             }
-            decode_positions(
-                r,
-                n_in,
-                history_size,
-                &mut self.prefix_inside,
-                &mut positions,
-            )?;
+            decode_positions(r, n_in, history_size, &mut positions)?;
             // Ranks among the history bits back to bit positions.
             let mut next = 0usize;
             let mut rank = 0u32;

@@ -21,13 +21,12 @@ use crate::error::{DecodeError, DecodeErrorKind, EncodeError};
 /// Probability precision of the binary models (bits).
 const PRECISION: u32 = 16;
 const ONE: u32 = 1 << PRECISION;
-/// Adaptation speed: a window of about 2^5 = 32 decisions (LZMA's choice). The probability
-/// stays ≥ 31/2^16, so a mispredicted decision costs at most 11 bits.
+/// Adaptation speed: a window of about 2^5 = 32 decisions (LZMA's choice).
 const ADAPT_SHIFT: u32 = 5;
+/// Smallest probability of either decision: a mispredicted decision costs at most 11 bits.
+const P_MIN: u32 = 32;
 /// The range is renormalised (one byte shifted out) whenever it drops below 2^24.
 const TOP: u32 = 1 << 24;
-/// Bypass bits coded per step: the range stays ≥ 2^(24 − 8) before renormalising.
-const BYPASS_CHUNK: u32 = 8;
 
 /// An adaptive probability of a binary decision.
 #[derive(Debug, Clone, Copy)]
@@ -43,15 +42,14 @@ impl Default for Bin {
 }
 
 impl Bin {
-    /// Moves the probability 1/32 of the way towards the observed decision. With a shift of
-    /// 5, `p0` stays within [31, 2^16 − 31] without clamping, so both decisions stay codable.
+    /// Moves the probability 1/32 of the way towards [`P_MIN`] or `ONE − P_MIN`, without a
+    /// branch (the arithmetic shift rounds towards the target's side, so `p0` never leaves
+    /// [P_MIN, ONE − P_MIN] and both decisions stay codable).
     #[inline(always)]
     fn update(&mut self, bit: bool) {
-        if bit {
-            self.p0 -= self.p0 >> ADAPT_SHIFT;
-        } else {
-            self.p0 += (ONE - self.p0) >> ADAPT_SHIFT;
-        }
+        let target = if bit { P_MIN } else { ONE - P_MIN } as i32;
+        let p = self.p0 as i32;
+        self.p0 = (p + ((target - p) >> ADAPT_SHIFT)) as u32;
     }
 }
 
@@ -62,6 +60,10 @@ pub(crate) struct Writer {
     cache: u8,
     cache_size: u64,
     out: Vec<u8>,
+    /// Equiprobable bits go to a plain bit stream after the range-coded bytes (LSB first).
+    raw: Vec<u8>,
+    raw_acc: u64,
+    raw_bits: u32,
     /// Information content of everything coded so far (bits), when metering is on.
     cost_bits: Option<f64>,
 }
@@ -74,6 +76,9 @@ impl Writer {
             cache: 0,
             cache_size: 1,
             out: Vec::new(),
+            raw: Vec::new(),
+            raw_acc: 0,
+            raw_bits: 0,
             cost_bits: metered.then_some(0.0),
         }
     }
@@ -127,30 +132,73 @@ impl Writer {
         self.normalise();
     }
 
-    /// The low `bits` bits of `value`, equiprobable, in chunks of up to 8 bits (one
-    /// multiplication per chunk instead of a branch per bit).
+    /// The low `bits` bits of `value` (at most 64), equiprobable: into the plain bit stream,
+    /// which costs a shift and an or instead of a division per chunk in the decoder.
     #[inline(always)]
     pub(crate) fn bypass(&mut self, value: u64, bits: u32) {
-        let mut left = bits;
-        while left > 0 {
-            let chunk = left.min(BYPASS_CHUNK);
-            left -= chunk;
-            let v = ((value >> left) & ((1u64 << chunk) - 1)) as u32;
-            self.range >>= chunk;
-            self.low += (v as u64) * (self.range as u64);
-            self.normalise();
+        if bits > 32 {
+            self.bypass_32(value as u32, 32);
+            self.bypass_32((value >> 32) as u32, bits - 32);
+        } else {
+            self.bypass_32(value as u32, bits);
         }
         if let Some(cost) = &mut self.cost_bits {
             *cost += bits as f64;
         }
     }
 
+    /// `q` as plain unary bits: `q` ones and a closing zero, which is left out when `q` equals
+    /// `max` (the decoder knows the largest possible value).
+    #[inline(always)]
+    pub(crate) fn unary(&mut self, q: u32, max: u32) {
+        let mut left = q;
+        while left >= 32 {
+            self.bypass_32(u32::MAX, 32);
+            left -= 32;
+        }
+        if q < max {
+            self.bypass_32((1u32 << left) - 1, left + 1);
+        } else {
+            self.bypass_32((1u32 << left).wrapping_sub(1), left);
+        }
+        if let Some(cost) = &mut self.cost_bits {
+            *cost += (q + (q < max) as u32) as f64;
+        }
+    }
+
+    #[inline(always)]
+    fn bypass_32(&mut self, value: u32, bits: u32) {
+        let v = (value as u64) & ((1u64 << bits) - 1);
+        self.raw_acc |= v << self.raw_bits;
+        self.raw_bits += bits;
+        if self.raw_bits >= 32 {
+            self.raw
+                .extend_from_slice(&(self.raw_acc as u32).to_le_bytes());
+            self.raw_acc >>= 32;
+            self.raw_bits -= 32;
+        }
+    }
+
     /// The section bytes.
+    /// Layout: length of the range-coded part (u32), the range-coded bytes, the plain bits.
     pub(crate) fn finish(mut self) -> Result<Vec<u8>, EncodeError> {
         for _ in 0..5 {
             self.shift_low();
         }
-        Ok(self.out)
+        while self.raw_bits > 0 {
+            self.raw.push(self.raw_acc as u8);
+            self.raw_acc >>= 8;
+            self.raw_bits = self.raw_bits.saturating_sub(8);
+        }
+        let mut section = Vec::with_capacity(4 + self.out.len() + self.raw.len());
+        let len = u32::try_from(self.out.len()).map_err(|_| EncodeError::TooLarge {
+            what: "bytes in a section",
+            count: self.out.len(),
+        })?;
+        section.extend_from_slice(&len.to_le_bytes());
+        section.extend_from_slice(&self.out);
+        section.extend_from_slice(&self.raw);
+        Ok(section)
     }
 }
 
@@ -160,6 +208,13 @@ pub(crate) struct Reader<'a> {
     pos: usize,
     code: u32,
     range: u32,
+    /// The plain bit stream (see [`Writer::bypass`]).
+    raw: &'a [u8],
+    raw_pos: usize,
+    bit_buffer: u64,
+    bits_in_buffer: u32,
+    /// Plain bits consumed so far.
+    raw_bits_read: u64,
     section: &'static str,
     offset: usize,
 }
@@ -172,16 +227,29 @@ impl<'a> Reader<'a> {
         offset: usize,
     ) -> Result<Self, DecodeError> {
         let mut r = Reader {
-            data,
+            data: &[],
             pos: 0,
             code: 0,
             range: u32::MAX,
+            raw: &[],
+            raw_pos: 0,
+            bit_buffer: 0,
+            bits_in_buffer: 0,
+            raw_bits_read: 0,
             section,
             offset,
         };
-        if data.len() < 5 || data[0] != 0 {
+        let split = match data.get(..4) {
+            Some(b) => u32::from_le_bytes([b[0], b[1], b[2], b[3]]) as usize,
+            None => return Err(r.error(DecodeErrorKind::InvalidEntropyData)),
+        };
+        let rest = &data[4..];
+        if split < 5 || split > rest.len() || rest[0] != 0 {
             return Err(r.error(DecodeErrorKind::InvalidEntropyData));
         }
+        r.data = &rest[..split];
+        r.raw = &rest[split..];
+        r.offset = offset + 4;
         for _ in 0..5 {
             r.code = (r.code << 8) | r.next_byte() as u32;
         }
@@ -216,38 +284,99 @@ impl<'a> Reader<'a> {
     pub(crate) fn bit(&mut self, ctx: &mut Bin) -> bool {
         let bound = (self.range >> PRECISION) * ctx.p0;
         let bit = self.code >= bound;
-        if bit {
-            self.code -= bound;
-            self.range -= bound;
+        // Selects rather than branches: the decision is unpredictable by construction.
+        let (code, range) = if bit {
+            (self.code - bound, self.range - bound)
         } else {
-            self.range = bound;
-        }
+            (self.code, bound)
+        };
+        self.code = code;
+        self.range = range;
         ctx.update(bit);
         self.normalise();
         bit
     }
 
+    /// `bits` (at most 64) plain bits. Past the end of the stream, zeros (counted, see
+    /// [`Reader::overran`]).
     #[inline(always)]
     pub(crate) fn bypass(&mut self, bits: u32) -> u64 {
-        let mut value = 0u64;
-        let mut left = bits;
-        while left > 0 {
-            let chunk = left.min(BYPASS_CHUNK);
-            left -= chunk;
-            self.range >>= chunk;
-            // Garbage can put the code above the range; clamp so the state stays consistent.
-            let v = (self.code / self.range).min((1 << chunk) - 1);
-            self.code -= v * self.range;
-            value = (value << chunk) | v as u64;
-            self.normalise();
+        if bits > 32 {
+            let lo = self.bypass_32(32) as u64;
+            lo | ((self.bypass_32(bits - 32) as u64) << 32)
+        } else {
+            self.bypass_32(bits) as u64
         }
-        value
+    }
+
+    #[inline(always)]
+    fn bypass_32(&mut self, bits: u32) -> u32 {
+        if self.bits_in_buffer < bits {
+            self.refill();
+        }
+        let v = (self.bit_buffer & ((1u64 << bits) - 1)) as u32;
+        self.bit_buffer >>= bits;
+        self.bits_in_buffer -= bits;
+        self.raw_bits_read += bits as u64;
+        v
+    }
+
+    /// Inverse of [`Writer::unary`]: at most `max`.
+    #[inline(always)]
+    pub(crate) fn unary(&mut self, max: u32) -> u32 {
+        let mut q = 0u32;
+        loop {
+            if self.bits_in_buffer < 33 {
+                self.refill();
+            }
+            let ones = (!self.bit_buffer).trailing_zeros().min(32);
+            if q + ones >= max {
+                let take = max - q;
+                self.consume(take);
+                return max;
+            }
+            if ones < 32 {
+                self.consume(ones + 1);
+                return q + ones;
+            }
+            self.consume(32);
+            q += 32;
+        }
+    }
+
+    #[inline(always)]
+    fn consume(&mut self, bits: u32) {
+        self.bit_buffer = self.bit_buffer.checked_shr(bits).unwrap_or(0);
+        self.bits_in_buffer -= bits;
+        self.raw_bits_read += bits as u64;
+    }
+
+    /// Tops the bit buffer up to at least 57 bits.
+    #[inline(always)]
+    fn refill(&mut self) {
+        if let Some(chunk) = self.raw.get(self.raw_pos..self.raw_pos + 8) {
+            let mut w = [0u8; 8];
+            w.copy_from_slice(chunk);
+            self.bit_buffer |= u64::from_le_bytes(w) << self.bits_in_buffer;
+            self.raw_pos += ((63 - self.bits_in_buffer) >> 3) as usize;
+            self.bits_in_buffer |= 56;
+        } else {
+            while self.bits_in_buffer <= 56 {
+                let b = self.raw.get(self.raw_pos).copied().unwrap_or(0);
+                self.raw_pos += 1;
+                self.bit_buffer |= (b as u64) << self.bits_in_buffer;
+                self.bits_in_buffer += 8;
+            }
+        }
     }
 
     /// Checks that the section was consumed exactly: a valid stream is read to its last byte,
     /// never past it, and leaves the code inside the range.
     pub(crate) fn finish(&self) -> Result<(), DecodeError> {
-        if self.pos != self.data.len() || self.code >= self.range {
+        if self.pos != self.data.len()
+            || self.code >= self.range
+            || self.raw_bits_read.div_ceil(8) != self.raw.len() as u64
+        {
             return Err(self.error(DecodeErrorKind::InvalidEntropyData));
         }
         Ok(())
@@ -256,7 +385,7 @@ impl<'a> Reader<'a> {
     /// True once the decoder has read past the end of its section (garbage input).
     #[inline(always)]
     pub(crate) fn overran(&self) -> bool {
-        self.pos > self.data.len()
+        self.pos > self.data.len() || self.raw_bits_read > 8 * self.raw.len() as u64
     }
 }
 
@@ -414,6 +543,41 @@ mod tests {
             assert_eq!(r.bit(&mut ctx), i % 3 == 0);
             assert_eq!(r.bypass(21), v & 0x1F_FFFF);
         }
+    }
+
+    #[test]
+    fn unary_and_plain_bits_round_trip_and_detect_overrun() {
+        let values: Vec<(u32, u32)> = (0..500u32).map(|i| ((i * 37) % 90, 40 + i % 50)).collect();
+        let mut w = Writer::new("test", false);
+        let mut ctx = Bin::default();
+        for &(q, max) in &values {
+            let q = q.min(max);
+            w.unary(q, max);
+            w.bit(&mut ctx, q % 2 == 0);
+            w.bypass(q as u64 * 0x1_0000_0001, 40);
+        }
+        let bytes = w.finish().unwrap();
+        let mut r = Reader::new(&bytes, "test", 0).unwrap();
+        let mut ctx = Bin::default();
+        for &(q, max) in &values {
+            let q = q.min(max);
+            assert_eq!(r.unary(max), q);
+            assert_eq!(r.bit(&mut ctx), q % 2 == 0);
+            assert_eq!(r.bypass(40), (q as u64 * 0x1_0000_0001) & ((1 << 40) - 1));
+        }
+        assert!(!r.overran());
+        r.finish().unwrap();
+        // Dropping the last plain byte: reads run past the end and finish() refuses.
+        let truncated = &bytes[..bytes.len() - 1];
+        let mut r = Reader::new(truncated, "test", 0).unwrap();
+        let mut ctx = Bin::default();
+        for &(_, max) in &values {
+            r.unary(max);
+            r.bit(&mut ctx);
+            r.bypass(40);
+        }
+        assert!(r.overran());
+        assert!(r.finish().is_err());
     }
 
     #[test]

@@ -38,6 +38,8 @@ mod coords;
 mod descriptors;
 mod entropy;
 pub mod error;
+#[cfg(feature = "map")]
+mod from_map;
 pub mod keypoints;
 pub mod model;
 pub mod raw;

@@ -1,0 +1,43 @@
+//! `prof_file encode|decode FILE [iterations]`: loops encode or decode of a dumped submap.
+fn main() {
+    let mode = std::env::args().nth(1).unwrap();
+    let path = std::env::args().nth(2).unwrap();
+    let n: usize = std::env::args()
+        .nth(3)
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(100);
+    let bytes = std::fs::read(path).unwrap();
+    let s = map_codec::decode(&bytes).unwrap();
+    let raw = map_codec::to_raw_bytes(&s).unwrap().len();
+    let cpu = || -> f64 {
+        std::fs::read_to_string("/proc/thread-self/schedstat")
+            .ok()
+            .and_then(|s| {
+                s.split_whitespace()
+                    .next()
+                    .and_then(|v| v.parse::<f64>().ok())
+            })
+            .unwrap_or(0.0)
+            * 1e-9
+    };
+    let c0 = cpu();
+    let t = std::time::Instant::now();
+    for _ in 0..n {
+        if mode == "encode" {
+            std::hint::black_box(
+                map_codec::encode(&s, &map_codec::CodecConfig::default()).unwrap(),
+            );
+        } else {
+            std::hint::black_box(map_codec::decode(&bytes).unwrap());
+        }
+    }
+    let dt = t.elapsed().as_secs_f64() / n as f64;
+    let dc = (cpu() - c0) / n as f64;
+    println!(
+        "{mode}: wall {:.2} ms, {:.0} MB/s; cpu {:.2} ms, {:.0} MB/s",
+        dt * 1e3,
+        raw as f64 / 1e6 / dt,
+        dc * 1e3,
+        raw as f64 / 1e6 / dc
+    );
+}
