@@ -29,8 +29,10 @@ pub struct ProcessArgs {
     /// iceoryx2 instance name (runs with different names do not see each other).
     #[arg(long, default_value = ipc::Instance::DEFAULT, requires = "processes")]
     pub instance: String,
-    /// Local mapping beside tracking: concurrent (tracking never waits) or sequential
-    /// (tracking waits for each snapshot: reproduces `--mode sequential` over processes).
+    /// Local mapping beside tracking: concurrent (tracking never waits), sequential
+    /// (tracking waits for each snapshot: reproduces `--mode sequential` over processes) or
+    /// delayed (never waits, snapshots take effect a fixed 6 frames after their keyframe:
+    /// reproducible while local mapping keeps up).
     #[arg(long, default_value = "concurrent", requires = "processes")]
     pub mapping: ipc::MappingSync,
     /// Fault injection: SIGKILL ROLE once frame FRAME is posed (e.g. local_ba@100).

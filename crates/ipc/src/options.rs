@@ -28,6 +28,12 @@ pub enum MappingSync {
     /// After each message to local mapping, tracking waits for its snapshot before the next
     /// frame: the single-process `Sequential` mode over processes (reproducible).
     Sequential,
+    /// Like concurrent (tracking never waits), but local mapping's answer to a message
+    /// takes effect exactly [`RunOptions::map_delay_frames`] frames after it was sent, not
+    /// whenever it happens to arrive: the run is reproducible as long as local mapping keeps
+    /// up (a later answer is taken when it comes). Used to compare a disturbed run with an
+    /// undisturbed one.
+    Delayed,
 }
 
 /// How tracking reads the map.
@@ -61,7 +67,7 @@ macro_rules! named_enum {
 }
 
 named_enum!(Pacing, Pacing::Realtime => "realtime", Pacing::Lockstep => "lockstep");
-named_enum!(MappingSync, MappingSync::Concurrent => "concurrent", MappingSync::Sequential => "sequential");
+named_enum!(MappingSync, MappingSync::Concurrent => "concurrent", MappingSync::Sequential => "sequential", MappingSync::Delayed => "delayed");
 named_enum!(MapAccess, MapAccess::DoubleBuffer => "double_buffer", MapAccess::Locked => "locked");
 
 /// Everything a multi-process run is told.
@@ -79,6 +85,8 @@ pub struct RunOptions {
     pub pacing: Pacing,
     pub mapping: MappingSync,
     pub map_access: MapAccess,
+    /// [`MappingSync::Delayed`]: frames between a message and its snapshot taking effect.
+    pub map_delay_frames: usize,
     pub isolation: IsolationMode,
     /// Where the control role sends MAVLink `VISION_POSITION_ESTIMATE`; `None`: nowhere.
     pub mavlink: Option<SocketAddr>,
@@ -108,6 +116,7 @@ impl RunOptions {
             pacing: Pacing::Realtime,
             mapping: MappingSync::Concurrent,
             map_access: MapAccess::DoubleBuffer,
+            map_delay_frames: DEFAULT_MAP_DELAY_FRAMES,
             isolation: IsolationMode::Isolated,
             mavlink: DEFAULT_MAVLINK.parse().ok(),
             kill: None,
@@ -142,6 +151,7 @@ impl RunOptions {
         push("--pacing", self.pacing.name().into());
         push("--mapping", self.mapping.name().into());
         push("--map-access", self.map_access.name().into());
+        push("--map-delay-frames", self.map_delay_frames.to_string());
         push("--isolation", self.isolation.name().into());
         push(
             "--mavlink",
@@ -210,6 +220,14 @@ impl RunOptions {
                 "--pacing" => o.pacing = value.parse().map_err(|e| bad("pacing", e))?,
                 "--mapping" => o.mapping = value.parse().map_err(|e| bad("mapping", e))?,
                 "--map-access" => o.map_access = value.parse().map_err(|e| bad("map-access", e))?,
+                "--map-delay-frames" => {
+                    o.map_delay_frames = value.parse().map_err(|_| {
+                        bad(
+                            "map-delay-frames",
+                            format!("`{value}` is not a frame count"),
+                        )
+                    })?
+                }
                 "--isolation" => o.isolation = value.parse().map_err(|e| bad("isolation", e))?,
                 "--mavlink" => {
                     o.mavlink = if value == "off" {
@@ -276,6 +294,10 @@ impl RunOptions {
     }
 }
 
+/// [`MappingSync::Delayed`]: 6 frames (200 ms at 30 Hz) covers local mapping's steps here
+/// (p99 106 ms on an idle machine; the median step under a full load is 64 ms).
+pub const DEFAULT_MAP_DELAY_FRAMES: usize = 6;
+
 /// Frame rate assumed for sequences that do not say (as `mobile run` does).
 pub const DEFAULT_FRAME_RATE_HZ: f64 = 30.0;
 
@@ -292,6 +314,7 @@ mod tests {
         o.pacing = Pacing::Lockstep;
         o.mapping = MappingSync::Sequential;
         o.map_access = MapAccess::Locked;
+        o.map_delay_frames = 9;
         o.isolation = IsolationMode::Shared;
         o.mavlink = None;
         o.kill = Some((Role::LocalBa, 77));

@@ -110,9 +110,13 @@ fn get(report: &eval::Report, path: &[&str]) -> serde_json::Value {
 }
 
 fn kill_local_ba_mid_run() {
-    let calm = options("calm");
+    // Delayed mapping makes the undisturbed run reproducible, so the comparison measures the
+    // kill and not the run-to-run spread of concurrent mapping (±50 % ATE on this sequence).
+    let mut calm = options("calm");
+    calm.mapping = MappingSync::Delayed;
     let (_, calm_report) = run(&calm);
     let mut hit = options("kill");
+    hit.mapping = MappingSync::Delayed;
     hit.kill = Some((Role::LocalBa, 100));
     let (summary, report) = run(&hit);
     let calm_ate = calm_report.ate_rmse_m.unwrap();
@@ -124,6 +128,10 @@ fn kill_local_ba_mid_run() {
         summary.restarts,
         summary.max_pose_gap_ms,
         get(&report, &["multiprocess", "resumes_sent"])
+    );
+    println!(
+        "  largest pose gaps: {}",
+        summary.supervision["largest_pose_gaps"]
     );
     assert_eq!(summary.restarts.get("local_ba"), Some(&1));
     assert!(

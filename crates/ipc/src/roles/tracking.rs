@@ -421,6 +421,8 @@ pub fn run<S: Service>(ctx: &RoleContext) -> Result<TrackerOutcome, IpcError> {
     let mut latencies = FrameLatencies::default();
     let mut sent = 0u64;
     let mut abort_sent_for = 0u64;
+    // Frame count when the last message went to local mapping.
+    let mut sent_at_frame: Option<usize> = None;
     let interrupted = 'run: loop {
         if ctx.stopping(&transport) {
             break true;
@@ -442,12 +444,15 @@ pub fn run<S: Service>(ctx: &RoleContext) -> Result<TrackerOutcome, IpcError> {
             let lock_start = Instant::now();
             let guard = lock.as_ref().map(|l| l.lock()).transpose()?;
             let lock_wait_ms = lock_start.elapsed().as_secs_f64() * 1e3;
-            if let Some((snapshot, _)) = link.take_latest() {
+            // Delayed mapping: the answer to the last message counts only once it is due.
+            let due = o.mapping != MappingSync::Delayed
+                || sent_at_frame.is_none_or(|f| records.len() >= f + o.map_delay_frames);
+            if due && let Some((snapshot, _)) = link.take_latest() {
                 let old = tracker.snapshot().clone();
                 tracker.set_snapshot(snapshot);
                 link.dispose(old);
             }
-            let idle = link.acked() >= sent;
+            let idle = due && link.acked() >= sent;
             let (result, messages) =
                 tracker.track(header.index as usize, header.timestamp, view, idle)?;
             drop(guard);
@@ -476,6 +481,9 @@ pub fn run<S: Service>(ctx: &RoleContext) -> Result<TrackerOutcome, IpcError> {
                 .push(pose.published_ns.saturating_sub(received_ns) as f64 * 1e-6);
             latencies.lock_wait.push(lock_wait_ms);
             let had_messages = !messages.is_empty();
+            if had_messages {
+                sent_at_frame = Some(records.len());
+            }
             for message in messages {
                 sent += 1;
                 link.send(Sequenced {
@@ -483,7 +491,11 @@ pub fn run<S: Service>(ctx: &RoleContext) -> Result<TrackerOutcome, IpcError> {
                     body: MapperBody::Mapping(message),
                 })?;
             }
-            if result.keyframe_deferred && abort_sent_for != sent {
+            // Stopping local BA early depends on timing: not in the reproducible modes.
+            if result.keyframe_deferred
+                && o.mapping == MappingSync::Concurrent
+                && abort_sent_for != sent
+            {
                 abort.notify()?;
                 abort_sent_for = sent;
             }
