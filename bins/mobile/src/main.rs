@@ -74,6 +74,11 @@ struct RunArgs {
     /// ORB features per frame.
     #[arg(long)]
     features: Option<usize>,
+    /// Run the two-view initialisation on a background thread, so that a slow attempt does
+    /// not delay the frames after it (the default runs it on the tracking thread:
+    /// deterministic).
+    #[arg(long)]
+    background_init: bool,
     /// Smallest parallax (degrees) of the two-view initialisation.
     #[arg(long)]
     init_parallax: Option<f64>,
@@ -145,6 +150,7 @@ fn run(args: RunArgs) -> Result<()> {
     if let Some(n) = args.features {
         tracker.orb.n_features = n;
     }
+    tracker.background_init = args.background_init;
     if let Some(p) = args.init_parallax {
         tracker.init.min_parallax_deg = p;
     }

@@ -700,6 +700,9 @@ pub enum VocabularyError {
     /// A DBoW2 text vocabulary line could not be parsed.
     #[error("DBoW2 vocabulary line {line}: {what}")]
     Text { line: usize, what: String },
+    /// The vocabulary embedded in the binary did not decode (a build problem).
+    #[error("embedded default vocabulary: {0}")]
+    Embedded(String),
 }
 
 /// An inverse-index database of images for place recognition.
@@ -849,6 +852,23 @@ pub fn match_by_bow(
             distance: d,
         })
         .collect()
+}
+
+/// The project's own vocabulary (`fixtures/vocabulary/edgeslam2-k10-l5.voc`, trained on
+/// synthetic frames by `examples/make_default_vocabulary`), embedded in the binary and decoded
+/// once on first use (≈ 4 MB).
+pub fn default_vocabulary() -> Result<std::sync::Arc<Vocabulary>, VocabularyError> {
+    static DEFAULT: std::sync::OnceLock<Result<std::sync::Arc<Vocabulary>, String>> =
+        std::sync::OnceLock::new();
+    static BYTES: &[u8] = include_bytes!("../../../fixtures/vocabulary/edgeslam2-k10-l5.voc");
+    DEFAULT
+        .get_or_init(|| {
+            Vocabulary::from_bytes(BYTES)
+                .map(std::sync::Arc::new)
+                .map_err(|e| e.to_string())
+        })
+        .clone()
+        .map_err(VocabularyError::Embedded)
 }
 
 #[cfg(test)]

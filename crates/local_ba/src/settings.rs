@@ -107,6 +107,11 @@ pub struct LocalMappingSettings {
     pub keyframe_redundant_observers: usize,
     pub keyframe_culling_scale_slack: u8,
 
+    /// Triangulation pairs only features under the same vocabulary node (ORB-SLAM's
+    /// `SearchForTriangulation`); the pipeline then builds the mapper with the embedded default
+    /// vocabulary. Without it every unmatched pair is tried.
+    pub bow_triangulation: bool,
+
     /// When set, every local-BA window is written there (`ba::window` format,
     /// `window-<keyframe id>.txt`) before it is solved, for `cargo bench -p ba --bench
     /// local_window`.
@@ -143,6 +148,7 @@ impl Default for LocalMappingSettings {
             keyframe_redundancy: KEYFRAME_REDUNDANCY,
             keyframe_redundant_observers: KEYFRAME_REDUNDANT_OBSERVERS,
             keyframe_culling_scale_slack: KEYFRAME_CULLING_SCALE_SLACK,
+            bow_triangulation: false,
             dump_windows: None,
         }
     }

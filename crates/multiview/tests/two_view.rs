@@ -295,7 +295,10 @@ fn tiny_baseline_is_refused_for_low_parallax() {
             },
         );
         assert!(
-            result.as_ref().err().is_some_and(InitError::is_low_parallax),
+            result
+                .as_ref()
+                .err()
+                .is_some_and(InitError::is_low_parallax),
             "{result:?}"
         );
     }

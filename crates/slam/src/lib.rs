@@ -62,6 +62,8 @@ pub enum SlamError {
     Tracker(#[from] TrackerError),
     #[error("local mapping: {0}")]
     Mapping(#[from] LocalMappingError),
+    #[error("vocabulary: {0}")]
+    Vocabulary(String),
     #[error("the local mapping thread stopped: {0}")]
     MappingThread(String),
 }
@@ -70,6 +72,22 @@ pub enum SlamError {
 #[derive(Clone, Debug)]
 pub struct FrameRecord {
     pub result: TrackResult,
+    /// When `track` received the frame.
+    pub received: std::time::Instant,
+    /// The pose was output after the frame's own `track` call returned (the second keyframe of
+    /// a background initialisation); `result.timings.total_ms` is then receipt → that output.
+    pub late: bool,
+}
+
+impl FrameRecord {
+    /// A record of a result returned just now.
+    pub fn new(result: TrackResult) -> Self {
+        Self {
+            result,
+            received: std::time::Instant::now(),
+            late: false,
+        }
+    }
 }
 
 /// Everything a run produced.
@@ -132,7 +150,14 @@ impl std::fmt::Debug for Slam {
 impl Slam {
     pub fn new(settings: SlamSettings) -> Result<Self, SlamError> {
         let tracker = Tracker::new(settings.tracker)?;
-        let mapper = LocalMapper::with_checked_settings(settings.mapping)?;
+        settings.mapping.validate()?;
+        let mapper = if settings.mapping.bow_triangulation {
+            let vocabulary = features::bow::default_vocabulary()
+                .map_err(|e| SlamError::Vocabulary(e.to_string()))?;
+            LocalMapper::with_vocabulary(settings.mapping, vocabulary)
+        } else {
+            LocalMapper::new(settings.mapping)
+        };
         let mapping = match settings.mode {
             MappingMode::Sequential => Mapping::Sequential(Box::new(mapper)),
             MappingMode::Concurrent => spawn_mapper(mapper),
@@ -159,6 +184,7 @@ impl Slam {
         timestamp: f64,
         image: GrayView<'_>,
     ) -> Result<TrackResult, SlamError> {
+        let received = std::time::Instant::now();
         let idle = match &self.mapping {
             Mapping::Sequential(_) => true,
             Mapping::Concurrent {
@@ -185,8 +211,23 @@ impl Slam {
         if let Some(relative) = result.relative {
             self.relative.push(relative);
         }
+        for (placement, world_from_camera) in &result.late {
+            self.relative.push(*placement);
+            if let Some(record) = self
+                .frames
+                .iter_mut()
+                .rev()
+                .find(|r| r.result.frame_index == placement.frame_index)
+            {
+                record.result.world_from_camera = Some(*world_from_camera);
+                record.result.timings.total_ms = record.received.elapsed().as_secs_f64() * 1e3;
+                record.late = true;
+            }
+        }
         self.frames.push(FrameRecord {
             result: result.clone(),
+            received,
+            late: false,
         });
         Ok(result)
     }

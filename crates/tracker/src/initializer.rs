@@ -6,7 +6,7 @@ use std::sync::Arc;
 
 use ba::{PoseCamera, PoseProblem, RobustKernel, SolverOptions};
 use map::{Keyframe, KeyframeId, Map};
-use multiview::{InitError, InitSettings, TwoViewMatch, sigma2_of_octave};
+use multiview::{InitSettings, TwoViewMatch, sigma2_of_octave};
 use nalgebra::{Isometry3, Point2};
 
 use crate::frame::Frame;
@@ -82,9 +82,18 @@ impl Initializer {
         self.first = Some(frame.clone());
     }
 
-    /// Tries to initialise with `frame`; on success the keyframes get ids `next_id` and
-    /// `next_id + 1`.
+    /// Tries to initialise with `frame` at once; on success the keyframes get ids `next_id`
+    /// and `next_id + 1`.
     pub fn try_frame(&mut self, frame: &Frame, next_id: u64) -> Result<InitialMap, InitOutcome> {
+        let attempt = self.prepare(frame)?;
+        let result = attempt.solve(next_id);
+        self.settle(frame, &result);
+        result
+    }
+
+    /// The cheap half of an attempt: matches `frame` against the first frame. The returned
+    /// attempt can be solved anywhere (another thread), then [`Initializer::settle`]d.
+    pub fn prepare(&mut self, frame: &Frame) -> Result<InitAttempt, InitOutcome> {
         if frame.len() <= MIN_INIT_KEYPOINTS {
             self.reset();
             return Err(InitOutcome::Restarted {
@@ -112,8 +121,50 @@ impl Initializer {
             self.start(frame);
             return Err(InitOutcome::Restarted { reason });
         }
+        Ok(InitAttempt {
+            first: first.clone(),
+            second: frame.clone(),
+            pairs,
+            settings: InitSettings {
+                scale_factor: frame.scale_factor(),
+                seed: frame.index as u64,
+                ..self.settings
+            },
+        })
+    }
+
+    /// Applies what an attempt's outcome means for the next attempts: after a success or a
+    /// restart the attempt starts over from `frame`; a refusal keeps the first frame.
+    pub fn settle(&mut self, frame: &Frame, result: &Result<InitialMap, InitOutcome>) {
+        match result {
+            Ok(_) => self.reset(),
+            Err(InitOutcome::Restarted { .. }) => self.start(frame),
+            Err(_) => {}
+        }
+    }
+}
+
+/// Matched frames waiting for the two-view geometry (the expensive half of an attempt).
+#[derive(Debug, Clone)]
+pub struct InitAttempt {
+    first: Frame,
+    second: Frame,
+    pairs: Vec<(usize, usize)>,
+    settings: InitSettings,
+}
+
+impl InitAttempt {
+    /// The frame that would become the second keyframe.
+    pub fn second(&self) -> &Frame {
+        &self.second
+    }
+
+    /// Two-view reconstruction, initial map, global BA and scale.
+    pub fn solve(&self, next_id: u64) -> Result<InitialMap, InitOutcome> {
+        let (first, frame) = (&self.first, &self.second);
         let camera = frame.features.camera;
-        let two_view: Vec<TwoViewMatch> = pairs
+        let two_view: Vec<TwoViewMatch> = self
+            .pairs
             .iter()
             .map(|&(i, j)| {
                 TwoViewMatch::new(
@@ -124,33 +175,14 @@ impl Initializer {
                 )
             })
             .collect();
-        let settings = InitSettings {
-            scale_factor: frame.scale_factor(),
-            seed: frame.index as u64,
-            ..self.settings
-        };
-        let reconstruction = match multiview::initialize(&camera, &two_view, &settings) {
-            Ok(r) => r,
-            Err(e @ (InitError::TooFewMatches { .. } | InitError::NoModel)) => {
-                return Err(InitOutcome::Refused {
+        let reconstruction =
+            multiview::initialize(&camera, &two_view, &self.settings).map_err(|e| {
+                InitOutcome::Refused {
                     reason: e.to_string(),
-                });
-            }
-            Err(e) => {
-                return Err(InitOutcome::Refused {
-                    reason: e.to_string(),
-                });
-            }
-        };
-        let first = self.first.take().ok_or(InitOutcome::Started)?;
-        let built = build_initial_map(&first, frame, &pairs, &reconstruction, next_id);
-        match built {
-            Ok(initial) => Ok(initial),
-            Err(reason) => {
-                self.start(frame);
-                Err(InitOutcome::Restarted { reason })
-            }
-        }
+                }
+            })?;
+        build_initial_map(first, frame, &self.pairs, &reconstruction, next_id)
+            .map_err(|reason| InitOutcome::Restarted { reason })
     }
 }
 

@@ -13,7 +13,7 @@ use multiview::{InitSettings, PoseObservation, PoseOptimizationSettings, sigma2_
 use nalgebra::Isometry3;
 
 use crate::frame::Frame;
-use crate::initializer::{InitOutcome, Initializer};
+use crate::initializer::{InitOutcome, InitialMap, Initializer};
 use crate::relocalization;
 use crate::search::{
     ImageBounds, LocalPointQuery, TH_LOW, in_frustum, search_keyframe_by_descriptor,
@@ -91,6 +91,10 @@ pub struct TrackerSettings {
     pub frame_rate_hz: f64,
     pub init: InitSettings,
     pub pose_optimization: PoseOptimizationSettings,
+    /// Run the two-view initialisation on another thread so that frames keep their tracking
+    /// latency while it runs (the second keyframe's pose is then reported a frame or two
+    /// late); off: the frame that initialises waits for it (deterministic, for tests).
+    pub background_init: bool,
 }
 
 impl TrackerSettings {
@@ -104,6 +108,7 @@ impl TrackerSettings {
                 ..InitSettings::default()
             },
             pose_optimization: PoseOptimizationSettings::default(),
+            background_init: false,
         }
     }
 }
@@ -160,6 +165,9 @@ pub struct TrackResult {
     /// frame that initialises — the first frame of the pair, now placed too.
     pub relative: Option<RelativePose>,
     pub initial_frame: Option<RelativePose>,
+    /// Earlier frames placed by this frame's processing (the second keyframe of a background
+    /// initialisation), with their `world_from_camera`.
+    pub late: Vec<(RelativePose, Isometry3<f64>)>,
     /// Tracking wanted a keyframe but local mapping was busy (the pipeline may ask local BA to
     /// stop early, as ORB-SLAM's `InterruptBA`).
     pub keyframe_deferred: bool,
@@ -190,6 +198,13 @@ pub enum TrackerError {
     BadSetting { field: &'static str, why: String },
 }
 
+/// Two-view initialisation running on another thread, and the frame it would make the second
+/// keyframe.
+struct InitJob {
+    second: Frame,
+    handle: std::thread::JoinHandle<Result<InitialMap, InitOutcome>>,
+}
+
 /// The last tracked frame, kept for the motion model.
 #[derive(Clone, Debug)]
 struct LastFrame {
@@ -207,6 +222,7 @@ pub struct Tracker {
     bounds: ImageBounds,
     state: TrackingState,
     initializer: Initializer,
+    init_job: Option<InitJob>,
     snapshot: MapSnapshot,
     last: Option<LastFrame>,
     /// `camera_from_last`: the motion between the last two tracked frames.
@@ -250,6 +266,7 @@ impl Tracker {
         let bounds = ImageBounds::of(&settings.camera);
         Ok(Self {
             initializer: Initializer::new(settings.init),
+            init_job: None,
             settings,
             extractor,
             init_extractor,
@@ -339,6 +356,7 @@ impl Tracker {
             keyframe: None,
             relative: None,
             initial_frame: None,
+            late: Vec::new(),
             keyframe_deferred: false,
             timings,
             diagnostics: TrackDiagnostics::default(),
@@ -348,8 +366,7 @@ impl Tracker {
 
         let tracked = match self.state {
             TrackingState::NotInitialised => {
-                self.initialise(&mut frame, &mut result, &mut messages);
-                false
+                self.initialise(&mut frame, &mut result, &mut messages)
             }
             TrackingState::Ok => {
                 let ok = self.track_ok(&mut frame, &mut result.timings);
@@ -397,6 +414,7 @@ impl Tracker {
 
     fn reset_map(&mut self, messages: &mut Vec<MappingInput>, _why: &str) {
         messages.push(MappingInput::Reset);
+        self.init_job = None;
         self.state = TrackingState::NotInitialised;
         self.initializer.reset();
         self.snapshot = MapSnapshot::empty();
@@ -409,26 +427,125 @@ impl Tracker {
         self.local_points.clear();
     }
 
+    /// One frame before the map exists. Returns true when the frame itself was tracked (the
+    /// background initialisation finished and the frame was tracked against the new map).
     fn initialise(
         &mut self,
         frame: &mut Frame,
         result: &mut TrackResult,
         messages: &mut Vec<MappingInput>,
-    ) {
+    ) -> bool {
         let start = Instant::now();
+        if let Some(job) = self.init_job.take() {
+            if !job.handle.is_finished() {
+                self.init_job = Some(job);
+                return false;
+            }
+            let outcome = job.handle.join().unwrap_or_else(|_| {
+                Err(InitOutcome::Restarted {
+                    reason: "the initialisation worker panicked".into(),
+                })
+            });
+            self.initializer.settle(&job.second, &outcome);
+            match outcome {
+                Ok(initial) => {
+                    let mut second = job.second;
+                    self.adopt(initial, &mut second, result, messages);
+                    result.timings.pose_estimation_ms += ms_since(start);
+                    let ok = self.track_ok(frame, &mut result.timings);
+                    if !ok {
+                        self.reset_map(messages, "tracking lost right after initialisation");
+                        result.note = Some("lost right after initialisation: starting over".into());
+                    }
+                    return ok;
+                }
+                Err(InitOutcome::Restarted { reason } | InitOutcome::Refused { reason }) => {
+                    result.note = Some(format!(
+                        "initialisation (frame {}): {reason}",
+                        job.second.index
+                    ));
+                }
+                Err(InitOutcome::Started) => {}
+            }
+        }
         let first_before = self.initializer.has_first_frame();
-        let attempt = self.initializer.try_frame(frame, self.next_keyframe_id);
-        result.timings.pose_estimation_ms += ms_since(start);
-        let initial = match attempt {
-            Ok(initial) => initial,
-            Err(InitOutcome::Started) => return,
+        let attempt = match self.initializer.prepare(frame) {
+            Ok(attempt) => attempt,
             Err(InitOutcome::Restarted { reason } | InitOutcome::Refused { reason }) => {
                 if first_before {
                     result.note = Some(format!("initialisation: {reason}"));
                 }
-                return;
+                result.timings.pose_estimation_ms += ms_since(start);
+                return false;
             }
+            Err(InitOutcome::Started) => return false,
         };
+        let next_id = self.next_keyframe_id;
+        if self.settings.background_init {
+            let second = frame.clone();
+            let spawned = std::thread::Builder::new()
+                .name("initialisation".into())
+                .spawn(move || attempt.solve(next_id));
+            match spawned {
+                Ok(handle) => {
+                    self.init_job = Some(InitJob { second, handle });
+                    result.timings.pose_estimation_ms += ms_since(start);
+                    return false;
+                }
+                Err(_) => {
+                    // No thread to be had: the attempt went with the failed spawn; the next
+                    // frame tries again, inline.
+                    self.settings.background_init = false;
+                    result.note =
+                        Some("no thread for background initialisation: inline from now on".into());
+                    return false;
+                }
+            }
+        }
+        let outcome = attempt.solve(next_id);
+        self.finish_inline(frame, outcome, result, messages, start)
+    }
+
+    fn finish_inline(
+        &mut self,
+        frame: &mut Frame,
+        outcome: Result<InitialMap, InitOutcome>,
+        result: &mut TrackResult,
+        messages: &mut Vec<MappingInput>,
+        start: Instant,
+    ) -> bool {
+        self.initializer.settle(frame, &outcome);
+        result.timings.pose_estimation_ms += ms_since(start);
+        match outcome {
+            Ok(initial) => {
+                self.adopt(initial, frame, result, messages);
+                // The frame is the second keyframe: its pose is the map's, nothing to track.
+                let inliers = frame.inlier_count();
+                result.world_from_camera = Some(frame.camera_from_world.inverse());
+                result.tracked_points = inliers;
+                if let Some(relative) = result.late.pop() {
+                    result.relative = Some(relative.0);
+                }
+                false
+            }
+            Err(InitOutcome::Restarted { reason } | InitOutcome::Refused { reason }) => {
+                result.note = Some(format!("initialisation: {reason}"));
+                false
+            }
+            Err(InitOutcome::Started) => false,
+        }
+    }
+
+    /// Installs an initial map whose second keyframe is `second` (the current frame when
+    /// initialisation ran inline, an earlier frame when it ran in the background: that frame's
+    /// pose is then reported late, in `result.late`).
+    fn adopt(
+        &mut self,
+        initial: InitialMap,
+        second: &mut Frame,
+        result: &mut TrackResult,
+        messages: &mut Vec<MappingInput>,
+    ) {
         let mut map = initial.map;
         self.next_keyframe_id += 2;
         let snapshot = map.snapshot();
@@ -436,22 +553,23 @@ impl Tracker {
         self.reference = snapshot.keyframe(initial.second).cloned();
         self.snapshot = snapshot;
         messages.push(MappingInput::Initial(Box::new(map)));
-        frame.points = initial.second_points;
-        frame.outliers = vec![false; frame.points.len()];
-        frame.camera_from_world = initial.second_camera_from_world;
+        second.points = initial.second_points;
+        second.outliers = vec![false; second.points.len()];
+        second.camera_from_world = initial.second_camera_from_world;
         self.state = TrackingState::Ok;
         self.velocity = None;
-        self.last_keyframe_frame = frame.index;
+        self.last_keyframe_frame = second.index;
         result.keyframe = Some(initial.second);
-        result.world_from_camera = Some(frame.camera_from_world.inverse());
-        result.tracked_points = frame.inlier_count();
-        result.relative = Some(RelativePose {
-            frame_index: frame.index,
-            timestamp: frame.timestamp,
+        let placement = RelativePose {
+            frame_index: second.index,
+            timestamp: second.timestamp,
             keyframe: initial.second,
             camera_from_keyframe: Isometry3::identity(),
-        });
-        if let Some(kf) = first_kf {
+        };
+        result
+            .late
+            .push((placement, second.camera_from_world.inverse()));
+        if let Some(kf) = &first_kf {
             result.initial_frame = Some(RelativePose {
                 frame_index: kf.frame_index,
                 timestamp: kf.timestamp,
@@ -460,11 +578,13 @@ impl Tracker {
             });
         }
         result.note = Some(format!(
-            "initialised with {} map points",
-            self.snapshot.n_points()
+            "initialised with {} map points (keyframes at frames {} and {})",
+            self.snapshot.n_points(),
+            first_kf.as_ref().map_or(0, |k| k.frame_index),
+            second.index
         ));
         self.last = Some(LastFrame {
-            frame: frame.clone(),
+            frame: second.clone(),
             reference: initial.second,
             camera_from_reference: Isometry3::identity(),
         });
@@ -799,7 +919,15 @@ impl Tracker {
         messages: &mut Vec<MappingInput>,
     ) {
         if let Some(last) = &self.last {
-            self.velocity = Some(frame.camera_from_world * last.frame.camera_from_world.inverse());
+            // Motion per frame: when frames were skipped (a background initialisation, a dropped
+            // frame) the motion since the last tracked frame is spread evenly over the gap.
+            let motion = frame.camera_from_world * last.frame.camera_from_world.inverse();
+            let gap = frame.index.saturating_sub(last.frame.index).max(1);
+            self.velocity = Some(if gap == 1 {
+                motion
+            } else {
+                geometry::se3::se3_exp(&(geometry::se3::se3_log(&motion) / gap as f64))
+            });
         }
         let inliers = frame.inlier_count();
         result.world_from_camera = Some(frame.camera_from_world.inverse());
