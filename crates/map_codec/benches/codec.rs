@@ -40,12 +40,16 @@ struct Timing {
     cpu_median_s: f64,
 }
 
-/// CPU time of the calling thread (Linux `/proc/thread-self/schedstat`, first field, ns);
-/// `None` elsewhere.
+/// CPU time of the calling thread (`CLOCK_THREAD_CPUTIME_ID`, ns resolution; schedstat
+/// was tried first and only advances at scheduler ticks).
 fn thread_cpu_s() -> Option<f64> {
-    let s = std::fs::read_to_string("/proc/thread-self/schedstat").ok()?;
-    let ns: f64 = s.split_whitespace().next()?.parse().ok()?;
-    Some(ns * 1e-9)
+    let mut t = libc::timespec {
+        tv_sec: 0,
+        tv_nsec: 0,
+    };
+    // SAFETY: `t` is a valid, writable timespec for the duration of the call.
+    let rc = unsafe { libc::clock_gettime(libc::CLOCK_THREAD_CPUTIME_ID, &mut t) };
+    (rc == 0).then_some(t.tv_sec as f64 + t.tv_nsec as f64 * 1e-9)
 }
 
 fn time<F: FnMut()>(runs: usize, mut f: F) -> Timing {

@@ -4,7 +4,7 @@
 //!
 //! ```text
 //! 0   magic "ES2M"
-//! 4   format version (u16) = 2
+//! 4   format version (u16) = 3
 //! 6   flags (u16): bit 0 quantised, bit 1 trimmed
 //! 8   CRC-32 (u32) of every byte of the container except these four
 //! 12  section count (u16), reserved (u16) = 0
@@ -13,7 +13,8 @@
 //! ```
 //!
 //! Sections, in this order: `meta`, `keyframes` (plain varints and raw fields), `point_ids`,
-//! `positions`, `observations` (range-coded), `root_descriptors` (32 raw bytes per point),
+//! `positions`, `observations` (range-coded), `root_descriptors` (per point a plain flag bit,
+//! then 256 plain bits or the gap back to an earlier point's root and the XOR residual to it),
 //! `residuals`, `keypoints` (range-coded), then an optional `padding` section (see
 //! [`MAX_DECODED_BYTES_PER_INPUT_BYTE`]).
 
@@ -22,7 +23,8 @@ use nalgebra::{Isometry3, Quaternion, Translation3, UnitQuaternion, Vector4};
 use crate::bytes::{ByteReader, ByteWriter};
 use crate::coords::{FloatModel, QuantModel, quantise};
 use crate::descriptors::{
-    ResidualModels, breadth_first, parent_from_symbol, parent_symbol, spanning_tree,
+    MIN_ROOT_BITS, ResidualModels, RootModels, breadth_first, parent_from_symbol, parent_symbol,
+    root_references, spanning_tree,
 };
 use crate::entropy::{Reader, UIntModel, Writer, unzigzag, zigzag};
 use crate::error::{DecodeError, DecodeErrorKind, EncodeError};
@@ -35,7 +37,8 @@ use crate::model::{
 };
 
 pub const MAGIC: [u8; 4] = *b"ES2M";
-pub const FORMAT_VERSION: u16 = 2;
+/// 3: root descriptors coded against an earlier point's root (2: 32 plain bytes each).
+pub const FORMAT_VERSION: u16 = 3;
 const HEADER_BYTES: usize = 16;
 const TABLE_ENTRY_BYTES: usize = 8;
 const MAX_SECTIONS: usize = 16;
@@ -237,7 +240,9 @@ pub(crate) fn encode_canonical(
     let keyframes = encode_keyframes(s, steps)?;
 
     let mut point_ids = Writer::new("point_ids", metered);
-    let mut roots = ByteWriter::default();
+    let mut roots = Writer::new("root_descriptors", metered);
+    let root_descriptors: Vec<Descriptor> = s.points.iter().map(|p| p.descriptor).collect();
+    let references = root_references(&root_descriptors);
     let mut positions = Writer::new("positions", metered);
     let mut observations = Writer::new("observations", metered);
     let mut residuals = Writer::new("residuals", metered);
@@ -249,6 +254,7 @@ pub(crate) fn encode_canonical(
 
     for (p, point) in s.points.iter().enumerate() {
         let before = [
+            roots.cost_bits(),
             point_ids.cost_bits(),
             positions.cost_bits(),
             observations.cost_bits(),
@@ -264,7 +270,12 @@ pub(crate) fn encode_canonical(
             }
         }
         prev.id = Some(point.id);
-        roots.bytes(&point.descriptor);
+        models.roots.encode(
+            &mut roots,
+            p,
+            &point.descriptor,
+            references[p].map(|q| (q, &root_descriptors[q as usize])),
+        )?;
 
         // Position.
         for a in 0..3 {
@@ -366,6 +377,7 @@ pub(crate) fn encode_canonical(
 
         if metered {
             let after = [
+                roots.cost_bits(),
                 point_ids.cost_bits(),
                 positions.cost_bits(),
                 observations.cost_bits(),
@@ -373,8 +385,7 @@ pub(crate) fn encode_canonical(
                 keypoints.cost_bits(),
             ];
             let coded: f64 = after.iter().zip(before).map(|(a, b)| a - b).sum();
-            // + the root descriptor, 32 plain bytes.
-            costs.push(coded / 8.0 + 32.0);
+            costs.push(coded / 8.0);
         }
     }
 
@@ -384,7 +395,7 @@ pub(crate) fn encode_canonical(
         (SectionKind::PointIds, point_ids.finish()?),
         (SectionKind::Positions, positions.finish()?),
         (SectionKind::Observations, observations.finish()?),
-        (SectionKind::RootDescriptors, roots.buf),
+        (SectionKind::RootDescriptors, roots.finish()?),
         (SectionKind::Residuals, residuals.finish()?),
         (SectionKind::Keypoints, keypoints.finish()?),
     ];
@@ -477,6 +488,7 @@ struct PointModels {
     first_keyframe: UIntModel,
     keyframe_gap: UIntModel,
     parent: UIntModel,
+    roots: RootModels,
     residual: ResidualModels,
     keypoints: KeypointCoder,
 }
@@ -491,6 +503,7 @@ impl PointModels {
             first_keyframe: UIntModel::default(),
             keyframe_gap: UIntModel::default(),
             parent: UIntModel::default(),
+            roots: RootModels::default(),
             residual: ResidualModels::default(),
             keypoints: KeypointCoder::new(lattice, steps.map(|q| q.keypoint_px)),
         }
@@ -526,7 +539,7 @@ impl Counts {
         // Per observation: the feature plus the decoder's working arrays (keyframe index,
         // parent, descriptor, keypoint).
         let per_observation = (size_of::<Feature>() + 4 + 4 + 32 + 8) as u64;
-        let per_point = (size_of::<MapPoint>() + 4 + 16) as u64;
+        let per_point = (size_of::<MapPoint>() + 4 + 16 + 32) as u64;
         let per_keyframe = (size_of::<Keyframe>() + 8) as u64;
         let per_edge = size_of::<CovisibilityEdge>() as u64;
         self.observations
@@ -905,7 +918,8 @@ fn check_counts(c: &Container<'_>, input_len: usize, counts: &Counts) -> Result<
             counts.covisibility_edges,
         ));
     }
-    if counts.points.saturating_mul(32) != roots.bytes.len() as u64 {
+    // Every root takes at least MIN_ROOT_BITS of its section.
+    if counts.points.saturating_mul(MIN_ROOT_BITS) > 8 * roots.bytes.len() as u64 {
         return Err(bad(roots, "map point count", counts.points));
     }
     if counts.observations > counts.keyframes.saturating_mul(counts.points) {
@@ -961,7 +975,8 @@ pub fn decode(bytes: &[u8]) -> Result<Submap, DecodeError> {
     }
     ids.finish()?;
 
-    let roots = c.section(SectionKind::RootDescriptors)?;
+    let mut roots = section_reader(&c, SectionKind::RootDescriptors)?;
+    let mut root_descriptors: Vec<Descriptor> = Vec::with_capacity(n_points);
     let mut positions = section_reader(&c, SectionKind::Positions)?;
     let mut observations = section_reader(&c, SectionKind::Observations)?;
     let mut residuals = section_reader(&c, SectionKind::Residuals)?;
@@ -978,9 +993,9 @@ pub fn decode(bytes: &[u8]) -> Result<Submap, DecodeError> {
     let mut obs_offsets: Vec<u32> = Vec::with_capacity(n_points + 1);
     obs_offsets.push(0);
 
-    for (p, &id) in point_ids.iter().enumerate() {
-        let mut descriptor = [0u8; 32];
-        descriptor.copy_from_slice(&roots.bytes[p * 32..p * 32 + 32]);
+    for &id in &point_ids {
+        let descriptor = models.roots.decode(&mut roots, &root_descriptors)?;
+        root_descriptors.push(descriptor);
         let mut position = [0f32; 3];
         for (a, coordinate) in position.iter_mut().enumerate() {
             *coordinate = match meta.steps {
@@ -1091,13 +1106,13 @@ pub fn decode(bytes: &[u8]) -> Result<Submap, DecodeError> {
             obs_keypoint.push(kp);
         }
         obs_offsets.push(obs_keyframe.len() as u32);
-        for reader in [&positions, &observations, &residuals, &keypoints] {
+        for reader in [&roots, &positions, &observations, &residuals, &keypoints] {
             if reader.overran() {
                 return Err(reader.error(DecodeErrorKind::Truncated { needed: 1 }));
             }
         }
     }
-    for reader in [&positions, &observations, &residuals, &keypoints] {
+    for reader in [&roots, &positions, &observations, &residuals, &keypoints] {
         reader.finish()?;
     }
     if obs_keyframe.len() != n_obs {
@@ -1271,4 +1286,72 @@ pub fn stats(bytes: &[u8]) -> Result<Stats, DecodeError> {
         quantised: c.flags & FLAG_QUANTISED != 0,
         trimmed: c.flags & FLAG_TRIMMED != 0,
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::testing::{SyntheticConfig, synthetic_submap};
+
+    /// The container of `bytes` with the meta section's map point count replaced.
+    fn with_point_count(bytes: &[u8], points: u64) -> Vec<u8> {
+        let c = parse_container(bytes).unwrap();
+        let meta = parse_meta(&c).unwrap();
+        let mut m = ByteWriter::default();
+        m.varint(meta.agent_id as u64);
+        m.varint(meta.map_id as u64);
+        m.varint(meta.epoch);
+        m.varint(meta.counts.keyframes);
+        m.varint(points);
+        m.varint(meta.counts.observations);
+        m.varint(meta.counts.covisibility_edges);
+        // Precision mode and lattice, unchanged: the tail of the old meta section.
+        let old = &c.section(SectionKind::Meta).unwrap().bytes;
+        let mut r = ByteReader::new(old, 0, "meta");
+        for _ in 0..7 {
+            r.varint().unwrap();
+        }
+        let tail = &old[old.len() - r.remaining()..];
+        m.bytes(tail);
+        let sections = c
+            .sections
+            .iter()
+            .filter(|s| s.kind != SectionKind::Padding)
+            .map(|s| {
+                let b = if s.kind == SectionKind::Meta {
+                    m.buf.clone()
+                } else {
+                    s.bytes.to_vec()
+                };
+                (s.kind, b)
+            })
+            .collect();
+        assemble(c.flags, sections, &meta.counts)
+    }
+
+    #[test]
+    fn point_counts_beyond_the_root_section_are_refused_before_allocation() {
+        let s = synthetic_submap(&SyntheticConfig {
+            keyframes: 3,
+            ..SyntheticConfig::default()
+        });
+        let bytes = encode(&s, &CodecConfig::default()).unwrap();
+        let n = s.streamlined().unwrap().points.len() as u64;
+        // Unchanged count: still decodes (the rebuilt container is valid).
+        assert!(decode(&with_point_count(&bytes, n)).is_ok());
+        let c = parse_container(&bytes).unwrap();
+        let root_bits = 8 * c.section(SectionKind::RootDescriptors).unwrap().bytes.len() as u64;
+        let err = decode(&with_point_count(&bytes, root_bits / MIN_ROOT_BITS + 1)).unwrap_err();
+        assert_eq!(err.section, "root_descriptors");
+        assert!(
+            matches!(
+                err.kind,
+                DecodeErrorKind::OutOfRange {
+                    field: "map point count",
+                    ..
+                }
+            ),
+            "{err:?}"
+        );
+    }
 }

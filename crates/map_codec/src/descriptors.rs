@@ -355,6 +355,189 @@ impl ResidualModels {
     }
 }
 
+/// Chunks of the multi-index search for root references: a reference within 15 bits shares at
+/// least one whole 16-bit chunk (pigeonhole); at the ≈ 30–50 bits typical of the nearest other
+/// root of real ORB maps, one chunk of 16 still matches for most points (measured on KITTI 07
+/// windows: see the benchmark's root_descriptors share).
+const ROOT_CHUNKS: usize = 16;
+/// Earlier roots compared per chunk group (the nearest in point order): bounds the search at
+/// O(ROOT_CHUNKS · n · ROOT_CANDIDATES_PER_CHUNK) distances even when many roots share a chunk
+/// (blank or duplicated descriptors would otherwise make it quadratic).
+const ROOT_CANDIDATES_PER_CHUNK: usize = 32;
+/// A reference is used only if its estimated cost is below the 256 plain bits by this margin.
+const ROOT_REFERENCE_MARGIN_BITS: f64 = 4.0;
+
+/// `log2 C(256, d)` for `d = 0..=256` (encoder-side cost estimates only).
+fn log2_binomial_256() -> Vec<f64> {
+    let mut t = Vec::with_capacity(257);
+    let mut acc = 0.0f64;
+    t.push(0.0);
+    for d in 1..=256u32 {
+        acc += ((257 - d) as f64).log2() - (d as f64).log2();
+        t.push(acc);
+    }
+    t
+}
+
+/// For each root descriptor (map point order), an earlier one to code it against, if that
+/// looks cheaper than 256 plain bits. ORB descriptors of different points are far from
+/// random: on real maps most points have another point within 32–64 bits. Candidates are
+/// the earlier points sharing a whole 16-bit chunk (multi-index hashing: one sort per chunk,
+/// O(n log n)), at most [`ROOT_CANDIDATES_PER_CHUNK`] per chunk; an exhaustive scan would be
+/// O(n²) (≈ 7 M distances for a 24-keyframe KITTI submap, too slow for the encoder's budget).
+pub(crate) fn root_references(roots: &[Descriptor]) -> Vec<Option<u32>> {
+    let n = roots.len();
+    let mut best: Vec<(u32, u32)> = vec![(u32::MAX, u32::MAX); n];
+    let mut order: Vec<(u16, u32)> = Vec::with_capacity(n);
+    for c in 0..ROOT_CHUNKS {
+        order.clear();
+        order.extend(
+            roots
+                .iter()
+                .enumerate()
+                .map(|(i, d)| (u16::from_le_bytes([d[2 * c], d[2 * c + 1]]), i as u32)),
+        );
+        order.sort_unstable();
+        // Within a group of equal chunks (sorted by index), every member is a candidate for
+        // the later ones.
+        let mut start = 0;
+        while start < n {
+            let mut end = start + 1;
+            while end < n && order[end].0 == order[start].0 {
+                end += 1;
+            }
+            for a in start + 1..end {
+                let p = order[a].1 as usize;
+                let first = start.max(a.saturating_sub(ROOT_CANDIDATES_PER_CHUNK));
+                for &(_, q) in &order[first..a] {
+                    let dist = hamming(&roots[p], &roots[q as usize]);
+                    // Ties: the nearer reference (smaller index gap codes cheaper).
+                    if (dist, u32::MAX - q) < (best[p].0, u32::MAX - best[p].1) {
+                        best[p] = (dist, q);
+                    }
+                }
+            }
+            start = end;
+        }
+    }
+    let table = log2_binomial_256();
+    best.iter()
+        .enumerate()
+        .map(|(p, &(dist, q))| {
+            if dist == u32::MAX {
+                return None;
+            }
+            let gap = (p as u32 - q - 1) as f64;
+            // Flag, reference gap (≈ 2 log2 bits as an Elias-gamma-like integer), count (≈ 5),
+            // positions (≈ log2 C(256, d)).
+            let estimate = 1.0 + 2.0 * (gap + 1.0).log2() + 5.0 + table[dist as usize];
+            (estimate + ROOT_REFERENCE_MARGIN_BITS < DESCRIPTOR_BITS as f64 + 1.0).then_some(q)
+        })
+        .collect()
+}
+
+/// Contexts of the root descriptor coder. A root starts with one plain bit: 0 for 256 plain
+/// bits, 1 for an earlier root plus the XOR residual (gap back to that root, count, then
+/// Rice-coded positions). The flag is plain rather than adaptive so that every root costs at
+/// least one bit of the section ([`MIN_ROOT_BITS`]): the decoder checks the declared point
+/// count against the section length before allocating (an adaptive flag costs ≈ 0.0007
+/// bits at its most skewed, which bounds nothing useful).
+#[derive(Debug, Clone)]
+pub(crate) struct RootModels {
+    reference_gap: UIntModel,
+    count: UIntModel,
+}
+
+/// Fewest bits one root occupies in the `root_descriptors` section (its plain flag bit).
+pub(crate) const MIN_ROOT_BITS: u64 = 1;
+
+impl Default for RootModels {
+    fn default() -> Self {
+        RootModels {
+            // Gaps between a point and its reference are hundreds to thousands.
+            reference_gap: UIntModel::wide(),
+            count: UIntModel::default(),
+        }
+    }
+}
+
+impl RootModels {
+    /// Codes root `p`; `reference` is an earlier root index and its descriptor.
+    pub(crate) fn encode(
+        &mut self,
+        w: &mut Writer,
+        p: usize,
+        root: &Descriptor,
+        reference: Option<(u32, &Descriptor)>,
+    ) -> Result<(), EncodeError> {
+        w.bypass(reference.is_some() as u64, 1);
+        match reference {
+            None => {
+                for word in words(root) {
+                    w.bypass(word, 64);
+                }
+            }
+            Some((q, r)) => {
+                self.reference_gap.encode(w, (p as u32 - q - 1) as u64)?;
+                let bits = words(&crate::model::xor(root, r));
+                let mut positions = [0u8; DESCRIPTOR_BITS as usize];
+                let mut n = 0usize;
+                for (i, &word) in bits.iter().enumerate() {
+                    let mut m = word;
+                    while m != 0 {
+                        positions[n] = (64 * i as u32 + m.trailing_zeros()) as u8;
+                        n += 1;
+                        m &= m - 1;
+                    }
+                }
+                self.count.encode(w, n as u64)?;
+                encode_positions(w, &positions[..n], DESCRIPTOR_BITS)?;
+            }
+        }
+        Ok(())
+    }
+
+    /// Decodes root `p`; `earlier` are the roots `0..p`.
+    pub(crate) fn decode(
+        &mut self,
+        r: &mut Reader<'_>,
+        earlier: &[Descriptor],
+    ) -> Result<Descriptor, DecodeError> {
+        let mut bits = [0u64; 4];
+        if r.bypass(1) == 1 {
+            let gap = self.reference_gap.decode(r, 33, "root reference gap")?;
+            let reference = (earlier.len() as u64).checked_sub(gap + 1).ok_or_else(|| {
+                r.error(DecodeErrorKind::OutOfRange {
+                    field: "root reference gap",
+                    value: gap,
+                })
+            })?;
+            bits = words(&earlier[reference as usize]);
+            let n = self.count.decode(r, 9, "root residual bits")? as u32;
+            if n > DESCRIPTOR_BITS {
+                return Err(r.error(DecodeErrorKind::OutOfRange {
+                    field: "root residual bits",
+                    value: n as u64,
+                }));
+            }
+            let mut positions = [0u8; DESCRIPTOR_BITS as usize];
+            decode_positions(r, n, DESCRIPTOR_BITS, &mut positions)?;
+            for &pos in &positions[..n as usize] {
+                bits[(pos / 64) as usize] ^= 1 << (pos % 64);
+            }
+        } else {
+            for word in &mut bits {
+                *word = r.bypass(64);
+            }
+        }
+        let mut out = [0u8; 32];
+        for (i, w) in bits.iter().enumerate() {
+            out[i * 8..i * 8 + 8].copy_from_slice(&w.to_le_bytes());
+        }
+        Ok(out)
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -452,5 +635,45 @@ mod tests {
                 r
             );
         }
+    }
+
+    #[test]
+    fn near_roots_are_coded_against_earlier_ones_and_round_trip() {
+        // Ten families of roots, each a base descriptor with a few bits flipped per member.
+        let roots: Vec<Descriptor> = (0..400u64)
+            .map(|i| {
+                let mut d = descriptor(i % 10 + 1);
+                let noise = descriptor(1000 + i);
+                for (b, n) in d.iter_mut().zip(noise) {
+                    *b ^= n & n.rotate_left(3) & n.rotate_left(5);
+                }
+                d
+            })
+            .collect();
+        let refs = root_references(&roots);
+        let used = refs.iter().filter(|r| r.is_some()).count();
+        assert!(used > 300, "only {used} of 400 roots use a reference");
+        for (p, r) in refs.iter().enumerate() {
+            if let Some(q) = r {
+                assert!((*q as usize) < p);
+            }
+        }
+        let mut w = Writer::new("t", false);
+        let mut models = RootModels::default();
+        for (p, root) in roots.iter().enumerate() {
+            let reference = refs[p].map(|q| (q, &roots[q as usize]));
+            models.encode(&mut w, p, root, reference).unwrap();
+        }
+        let bytes = w.finish().unwrap();
+        assert!(bytes.len() < 400 * 32 * 3 / 4, "{} bytes", bytes.len());
+        let mut r = Reader::new(&bytes, "t", 0).unwrap();
+        let mut models = RootModels::default();
+        let mut decoded = Vec::new();
+        for root in &roots {
+            let d = models.decode(&mut r, &decoded).unwrap();
+            assert_eq!(&d, root);
+            decoded.push(d);
+        }
+        r.finish().unwrap();
     }
 }

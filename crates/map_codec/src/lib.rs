@@ -9,7 +9,9 @@
 //!    descriptor is coded as the XOR residual to its tree parent, in breadth-first order. The
 //!    residual bits are entropy-coded with an adaptive binary range coder: run lengths between
 //!    set bits, Rice-binarised, split by the point's flip history (bits that already flipped on
-//!    this point's tree flip again far more often).
+//!    this point's tree flip again far more often). A point's own descriptor is coded as the
+//!    XOR residual to an earlier point's descriptor when a near one exists (found by
+//!    multi-index hashing over 16-bit chunks), else as 256 plain bits.
 //! 3. Keypoints, positions and poses are lossless by default (f32 / f32 / f64). Keypoints that
 //!    lie on the ORB pyramid lattice (integer position × level scale) are coded as level and
 //!    integer, predicted along the point's track; [`Precision::Quantised`] trades a stated error
