@@ -31,8 +31,8 @@ pub struct ProcessArgs {
     pub instance: String,
     /// Local mapping beside tracking: concurrent (tracking never waits), sequential
     /// (tracking waits for each snapshot: reproduces `--mode sequential` over processes) or
-    /// delayed (never waits, snapshots take effect a fixed 6 frames after their keyframe:
-    /// reproducible while local mapping keeps up).
+    /// delayed (never waits, snapshots take effect a fixed number of frames after their
+    /// keyframe (3 frames, an initial map 1): reproducible while local mapping keeps up).
     #[arg(long, default_value = "concurrent", requires = "processes")]
     pub mapping: ipc::MappingSync,
     /// Fault injection: SIGKILL ROLE once frame FRAME is posed (e.g. local_ba@100).

@@ -18,6 +18,10 @@ pub const TRACKER_FIFO_PRIORITY: i32 = 40;
 /// thread (decoding, rendering) stays at normal priority.
 pub const CAMERA_FIFO_PRIORITY: i32 = 30;
 
+/// SCHED_FIFO priority of local mapping in [`crate::MappingSync::Delayed`] runs: below the
+/// camera, so frames still go out on time, above the normal tasks sharing its core.
+pub const LOCAL_BA_FIFO_PRIORITY: i32 = 20;
+
 /// How the roles are placed on cores.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum IsolationMode {

@@ -29,10 +29,11 @@ pub enum MappingSync {
     /// frame: the single-process `Sequential` mode over processes (reproducible).
     Sequential,
     /// Like concurrent (tracking never waits), but local mapping's answer to a message
-    /// takes effect exactly [`RunOptions::map_delay_frames`] frames after it was sent, not
-    /// whenever it happens to arrive: the run is reproducible as long as local mapping keeps
-    /// up (a later answer is taken when it comes). Used to compare a disturbed run with an
-    /// undisturbed one.
+    /// takes effect exactly [`RunOptions::map_delay_frames`] frames after it was sent (an
+    /// initial map's or a reset's one frame after), not whenever it happens to arrive: the
+    /// run is reproducible as long as local mapping keeps up (a later answer is taken when it
+    /// comes; local mapping runs SCHED_FIFO below the camera in this mode when the OS
+    /// permits). Used to compare a disturbed run with an undisturbed one.
     Delayed,
 }
 
@@ -294,9 +295,13 @@ impl RunOptions {
     }
 }
 
-/// [`MappingSync::Delayed`]: 6 frames (200 ms at 30 Hz) covers local mapping's steps here
-/// (p99 106 ms on an idle machine; the median step under a full load is 64 ms).
-pub const DEFAULT_MAP_DELAY_FRAMES: usize = 6;
+/// [`MappingSync::Delayed`]: frames before the answer to a keyframe counts. Tracking can
+/// insert a keyframe only every `1 + delay` frames, and on synthetic:warehouse-loop?frames=200
+/// 4 frames or more lose tracking (6: a new map every 8 frames, ATE 2.9 m; 4: 12 % of frames
+/// lost), while 2 frames (about 50 ms once the keyframe is sent and the snapshot moved) is
+/// shorter than the slower steps (up to 93 ms at 19 keyframes, local mapping at SCHED_FIFO),
+/// so those runs were not reproducible (ATE 0.040–0.059 m). 3 frames: three runs identical.
+pub const DEFAULT_MAP_DELAY_FRAMES: usize = 3;
 
 /// Frame rate assumed for sequences that do not say (as `mobile run` does).
 pub const DEFAULT_FRAME_RATE_HZ: f64 = 30.0;

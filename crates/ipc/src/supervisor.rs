@@ -15,7 +15,7 @@ use serde_json::{Value, json};
 use crate::IpcError;
 use crate::isolation::{self, IsolationPlan, format_cores};
 use crate::messages::{Role, now_ns};
-use crate::options::RunOptions;
+use crate::options::{MappingSync, RunOptions};
 use crate::services::{Instance, Transport};
 
 /// A role that sends no heartbeat for this long is killed and restarted (a local-mapping step
@@ -148,7 +148,7 @@ pub fn supervise(options: &RunOptions, child: &ChildCommand) -> Result<RunSummar
         args.push("--cores".into());
         args.push(format_cores(plan.cores_for(role)));
         args.push("--fifo".into());
-        args.push(plan.fifo_for(role).map_or("none".into(), |p| p.to_string()));
+        args.push(fifo_for(&plan, options, role).map_or("none".into(), |p| p.to_string()));
         if role == Role::Tracker {
             args.push("--helper-cores".into());
             args.push(format_cores(&plan.other_cores));
@@ -453,6 +453,19 @@ pub fn supervise(options: &RunOptions, child: &ChildCommand) -> Result<RunSummar
         restarts,
         interrupted,
     })
+}
+
+/// The plan's priority, and in [`MappingSync::Delayed`] real-time priority for local mapping
+/// too: that mode is reproducible only while every step finishes within the delay, and at
+/// normal priority a step shares its core with whatever else runs there (steps of 115 ms
+/// instead of 60 on this machine while another engineer's test ran).
+fn fifo_for(plan: &IsolationPlan, options: &RunOptions, role: Role) -> Option<i32> {
+    match role {
+        Role::LocalBa if options.mapping == MappingSync::Delayed => {
+            plan.tracker_fifo.map(|_| isolation::LOCAL_BA_FIFO_PRIORITY)
+        }
+        _ => plan.fifo_for(role),
+    }
 }
 
 fn signal(pid: u32, sig: libc::c_int) {

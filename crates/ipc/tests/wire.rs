@@ -4,7 +4,7 @@
 
 use std::time::Instant;
 
-use ipc::messages::{MapperBody, Sequenced, SnapshotMessage, ToMapper};
+use ipc::messages::{MapperBody, Sequenced, SnapshotMessage, ToMapper, encode_resume};
 use ipc::wire::{Reader, Writer, get_full_map, put_full_map};
 use map::{Map, MappingInput};
 
@@ -186,4 +186,30 @@ fn real_maps_round_trip_and_bad_bytes_are_refused() {
     );
     // The point of leaving features out of snapshots: they are most of the bytes.
     assert!(full_bytes.len() > 2 * snapshot_bytes.len());
+}
+
+/// After a reset local mapping holds no map, but its snapshot still acknowledges messages: a
+/// resume from there must say after which message to go on (else the restarted local mapping
+/// waits for message 1, which the tracker no longer keeps).
+#[test]
+fn a_resume_after_a_reset_keeps_its_acknowledgement() {
+    let map = slam_map();
+    let next = Sequenced {
+        seq: 13,
+        body: MapperBody::Mapping(MappingInput::Initial(Box::new(map))),
+    };
+    let mut w = Writer::default();
+    encode_resume(&mut w, 5, Some((12, &Map::new())), [&next].into_iter());
+    match ToMapper::decode(&w.buf).unwrap() {
+        ToMapper::Resume {
+            session: 5,
+            base: Some((12, base)),
+            pending,
+        } => {
+            assert_eq!(base.n_keyframes(), 0);
+            assert_eq!(pending.len(), 1);
+            assert_eq!(pending[0].seq, 13);
+        }
+        other => panic!("not the resume that was sent: {other:?}"),
+    }
 }

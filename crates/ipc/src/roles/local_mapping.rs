@@ -162,7 +162,13 @@ pub fn run<S: Service>(ctx: &RoleContext) -> Result<(), IpcError> {
                         // Resume: the map as the tracker last saw it replaces whatever we had.
                         let step = Instant::now();
                         let _guard = lock.as_ref().map(|l| l.lock()).transpose()?;
-                        match m.mapper.process(MappingInput::Initial(map)) {
+                        // No keyframes: local mapping had no map after `ack` (a reset).
+                        let input = if map.n_keyframes() == 0 {
+                            MappingInput::Reset
+                        } else {
+                            MappingInput::Initial(map)
+                        };
+                        match m.mapper.process(input) {
                             Ok(Some(snapshot)) => {
                                 m.processed = ack;
                                 if let Some(old) = m.mapper.take_retired_map() {
@@ -172,7 +178,13 @@ pub fn run<S: Service>(ctx: &RoleContext) -> Result<(), IpcError> {
                                 m.steps.push((ms, m.mapper.last_step().clone()));
                                 publish(&snapshots, &mut buf, &m, snapshot.to_parts(), false)?;
                             }
-                            Ok(None) => m.processed = ack,
+                            Ok(None) => {
+                                m.processed = ack;
+                                if let Some(old) = m.mapper.take_retired_map() {
+                                    m.retired.push(old);
+                                }
+                                publish(&snapshots, &mut buf, &m, MapParts::default(), false)?;
+                            }
                             Err(e) => {
                                 m.errors += 1;
                                 eprintln!("local_ba: resuming: {e}");
@@ -209,10 +221,12 @@ pub fn run<S: Service>(ctx: &RoleContext) -> Result<(), IpcError> {
                         Ok(Some(snapshot)) => snapshot.to_parts(),
                         // A reset publishes no map; the empty one acknowledges the message.
                         Ok(None) => MapParts::default(),
+                        // The map local mapping goes on with, so that a resume from this
+                        // snapshot restores it.
                         Err(e) => {
                             m.errors += 1;
                             eprintln!("local_ba: message {}: {e}", m.processed);
-                            MapParts::default()
+                            m.mapper.map().to_parts()
                         }
                     };
                     publish(&snapshots, &mut buf, &m, parts, false)?;

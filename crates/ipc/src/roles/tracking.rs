@@ -52,6 +52,9 @@ const LINK_POLL: Duration = Duration::from_millis(2);
 const FINAL_WAIT: Duration = Duration::from_secs(120);
 /// After SIGINT/SIGTERM the run is cut short: wait only briefly.
 const FINAL_WAIT_INTERRUPTED: Duration = Duration::from_secs(3);
+/// Delayed mapping: frames before the answer to an initial map or a reset counts (local
+/// mapping only stores the map: 0.1 ms, plus about 5 ms to move a 1 MB snapshot).
+const INITIAL_MAP_DELAY_FRAMES: usize = 1;
 /// Sequential mapping: how long tracking waits for a snapshot before going on without it.
 const SEQUENTIAL_WAIT: Duration = Duration::from_secs(60);
 
@@ -242,7 +245,10 @@ fn link_loop<S: Service>(
     let _ = ready.send(Ok(()));
     let mut features: BTreeMap<KeyframeId, Arc<KeyframeFeatures>> = BTreeMap::new();
     let mut pending: VecDeque<Sequenced> = VecDeque::new();
-    let mut base: Option<(u64, MapSnapshot)> = None;
+    // The newest snapshot: the message it answers and local mapping's map after it (`None`:
+    // local mapping held no map then, after a reset). A resume starts from there.
+    let mut base: Option<(u64, Option<MapSnapshot>)> = None;
+    let no_map = Map::new();
     let mut served: HashSet<(u32, u64)> = HashSet::new();
     let mut sent_any = false;
     let mut buf = Vec::new();
@@ -312,8 +318,11 @@ fn link_loop<S: Service>(
                             });
                         }
                     } else {
-                        base = map.map(|m| (ack, MapSnapshot::from_map(m)));
-                        if let Some((_, snapshot)) = &base {
+                        // An empty map still acknowledges its messages: forgetting the
+                        // acknowledgement would resume local mapping before messages that
+                        // are no longer kept (it would then wait for them for ever).
+                        base = Some((ack, map.map(MapSnapshot::from_map)));
+                        if let Some((_, Some(snapshot))) = &base {
                             // The snapshot before the acknowledgement: a tracker waiting for
                             // `acked` must find the map that goes with it.
                             shared
@@ -343,14 +352,18 @@ fn link_loop<S: Service>(
             encode_resume(
                 &mut w,
                 session,
-                base.as_ref().map(|(ack, s)| (*ack, &**s)),
+                base.as_ref()
+                    .map(|(ack, s)| (*ack, s.as_deref().unwrap_or(&no_map))),
                 pending.iter(),
             );
             outbox.send((), &w.buf)?;
             eprintln!(
-                "tracker: resumed local_ba (pid {}) from snapshot epoch {} + {} messages, {} bytes",
+                "tracker: resumed local_ba (pid {}) after message {} (map of {} keyframes) + {} messages, {} bytes",
                 beat.pid,
-                base.as_ref().map_or(0, |(_, s)| s.epoch()),
+                base.as_ref().map_or(0, |(ack, _)| *ack),
+                base.as_ref()
+                    .and_then(|(_, s)| s.as_ref())
+                    .map_or(0, |s| s.n_keyframes()),
                 pending.len(),
                 w.buf.len()
             );
@@ -421,8 +434,8 @@ pub fn run<S: Service>(ctx: &RoleContext) -> Result<TrackerOutcome, IpcError> {
     let mut latencies = FrameLatencies::default();
     let mut sent = 0u64;
     let mut abort_sent_for = 0u64;
-    // Frame count when the last message went to local mapping.
-    let mut sent_at_frame: Option<usize> = None;
+    // Delayed mapping: frame count from which the answer to the last messages counts.
+    let mut due_at_frame: Option<usize> = None;
     let interrupted = 'run: loop {
         if ctx.stopping(&transport) {
             break true;
@@ -446,7 +459,7 @@ pub fn run<S: Service>(ctx: &RoleContext) -> Result<TrackerOutcome, IpcError> {
             let lock_wait_ms = lock_start.elapsed().as_secs_f64() * 1e3;
             // Delayed mapping: the answer to the last message counts only once it is due.
             let due = o.mapping != MappingSync::Delayed
-                || sent_at_frame.is_none_or(|f| records.len() >= f + o.map_delay_frames);
+                || due_at_frame.is_none_or(|f| records.len() >= f);
             if due && let Some((snapshot, _)) = link.take_latest() {
                 let old = tracker.snapshot().clone();
                 tracker.set_snapshot(snapshot);
@@ -482,7 +495,18 @@ pub fn run<S: Service>(ctx: &RoleContext) -> Result<TrackerOutcome, IpcError> {
             latencies.lock_wait.push(lock_wait_ms);
             let had_messages = !messages.is_empty();
             if had_messages {
-                sent_at_frame = Some(records.len());
+                // An initial map or a reset costs local mapping almost nothing: waiting the
+                // keyframe delay for its answer would only keep the next keyframe out (a new
+                // two-keyframe map is lost before it, seen on synthetic:warehouse-loop).
+                let keyframe = messages
+                    .iter()
+                    .any(|m| matches!(m, MappingInput::Keyframe { .. }));
+                let delay = if keyframe {
+                    o.map_delay_frames
+                } else {
+                    INITIAL_MAP_DELAY_FRAMES
+                };
+                due_at_frame = Some(records.len() + delay);
             }
             for message in messages {
                 sent += 1;
