@@ -242,6 +242,44 @@ fn decode_positions(
     Ok(())
 }
 
+/// `SELECT_IN_BYTE[v][k]`: position of the `k`-th (from 0) set bit of byte `v` (8 if none).
+const SELECT_IN_BYTE: [[u8; 8]; 256] = {
+    let mut t = [[8u8; 8]; 256];
+    let mut v = 0;
+    while v < 256 {
+        let mut k = 0;
+        let mut b = 0;
+        while b < 8 {
+            if (v >> b) & 1 == 1 {
+                t[v][k] = b as u8;
+                k += 1;
+            }
+            b += 1;
+        }
+        v += 1;
+    }
+    t
+};
+
+/// Position of the `r`-th (from 0) set bit of `x`, for `r < x.count_ones()` (broadword
+/// select: byte popcounts, their prefix sums by one multiply, then a byte table).
+#[inline(always)]
+fn select64(x: u64, r: u32) -> u32 {
+    const L8: u64 = 0x0101_0101_0101_0101;
+    const H8: u64 = 0x8080_8080_8080_8080;
+    let mut s = x - ((x >> 1) & 0x5555_5555_5555_5555);
+    s = (s & 0x3333_3333_3333_3333) + ((s >> 2) & 0x3333_3333_3333_3333);
+    s = (s + (s >> 4)) & 0x0F0F_0F0F_0F0F_0F0F;
+    // Byte j: set bits in bytes 0..=j (≤ 64, so no carries between bytes).
+    let prefix = s.wrapping_mul(L8);
+    // High bit of byte j set iff prefix_j ≤ r (each byte r + 128 − prefix_j, never negative).
+    let le = (((r as u64 & 0x7F) * L8) | H8).wrapping_sub(prefix) & H8;
+    let byte = ((le >> 7).wrapping_mul(L8) >> 56).min(7) as u32;
+    let before = (((prefix << 8) >> (8 * byte)) & 0xFF) as u32;
+    let in_byte = ((x >> (8 * byte)) & 0xFF) as usize;
+    8 * byte + SELECT_IN_BYTE[in_byte][(r.wrapping_sub(before) & 7) as usize] as u32
+}
+
 impl ResidualModels {
     /// Codes `residual` and adds it to the point's `history`.
     pub(crate) fn encode(
@@ -325,23 +363,20 @@ impl ResidualModels {
                 }));
             }
             decode_positions(r, n_in, history_size, &mut positions)?;
-            // Ranks among the history bits back to bit positions.
-            let mut next = 0usize;
-            let mut rank = 0u32;
-            'words: for i in 0..4 {
-                let mut m = h[i];
-                while m != 0 {
-                    if next == n_in as usize {
-                        break 'words;
-                    }
-                    let b = m.trailing_zeros();
-                    m &= m - 1;
-                    if positions[next] as u32 == rank {
-                        bits[i] |= 1 << b;
-                        next += 1;
-                    }
-                    rank += 1;
+            // Ranks among the history bits back to bit positions: one select per set bit
+            // (ranks ascend, so the word only moves forward). Walking every history bit
+            // instead measured ≈ 15 % of decode time on KITTI windows.
+            let mut word = 0usize;
+            let mut base = 0u32;
+            for &rank in &positions[..n_in as usize] {
+                let rank = rank as u32;
+                // Ranks are below the history size and ascending (`decode_positions`), so
+                // the wrapping and the mask never act; they keep garbage from panicking.
+                while word < 3 && rank.wrapping_sub(base) >= h[word].count_ones() {
+                    base += h[word].count_ones();
+                    word += 1;
                 }
+                bits[word] |= 1 << (select64(h[word], rank.wrapping_sub(base)) & 63);
             }
         }
         for i in 0..4 {
@@ -355,15 +390,17 @@ impl ResidualModels {
     }
 }
 
-/// Chunks of the multi-index search for root references: a reference within 15 bits shares at
-/// least one whole 16-bit chunk (pigeonhole); at the ≈ 30–50 bits typical of the nearest other
-/// root of real ORB maps, one chunk of 16 still matches for most points (measured on KITTI 07
-/// windows: see the benchmark's root_descriptors share).
-const ROOT_CHUNKS: usize = 16;
-/// Earlier roots compared per chunk group (the nearest in point order): bounds the search at
-/// O(ROOT_CHUNKS · n · ROOT_CANDIDATES_PER_CHUNK) distances even when many roots share a chunk
-/// (blank or duplicated descriptors would otherwise make it quadratic).
-const ROOT_CANDIDATES_PER_CHUNK: usize = 32;
+/// Chunks of the multi-index search for root references: one per descriptor byte. A reference
+/// within 31 bits shares at least one whole byte (pigeonhole); farther ones often still do.
+/// Measured on the benchmark's real and rendered-ORB submaps (8 containers, 3.30 MB in all):
+/// byte chunks come within 0.1 % of an exhaustive nearest-root search's total size, 16-bit
+/// chunks stay 1.4 % above it (roots ≈ 209 against ≈ 223 bits per point on KITTI 07).
+const ROOT_CHUNKS: usize = 32;
+/// Earlier roots compared per chunk value (the most recent ones in point order): bounds the
+/// search at ROOT_CHUNKS · n · ROOT_CANDIDATES_PER_CHUNK distances whatever the data (blank or
+/// duplicated descriptors would otherwise make it quadratic). Measured on the same submaps: 8
+/// costs 0.07 % more bytes than 16 with half the distances, 4 costs 0.15 % more than 8.
+const ROOT_CANDIDATES_PER_CHUNK: usize = 8;
 /// A reference is used only if its estimated cost is below the 256 plain bits by this margin.
 const ROOT_REFERENCE_MARGIN_BITS: f64 = 4.0;
 
@@ -381,43 +418,33 @@ fn log2_binomial_256() -> Vec<f64> {
 
 /// For each root descriptor (map point order), an earlier one to code it against, if that
 /// looks cheaper than 256 plain bits. ORB descriptors of different points are far from
-/// random: on real maps most points have another point within 32–64 bits. Candidates are
-/// the earlier points sharing a whole 16-bit chunk (multi-index hashing: one sort per chunk,
-/// O(n log n)), at most [`ROOT_CANDIDATES_PER_CHUNK`] per chunk; an exhaustive scan would be
-/// O(n²) (≈ 7 M distances for a 24-keyframe KITTI submap, too slow for the encoder's budget).
+/// random, so a near earlier root often costs well under 256 bits. Candidates are the
+/// most recent earlier points with the same byte at some position (multi-index hashing, one
+/// streaming pass per byte with a small table of recent points per byte value); an exhaustive
+/// scan would be O(n²) (≈ 7 M distances for a 24-keyframe KITTI submap, 3× the encoder's time).
 pub(crate) fn root_references(roots: &[Descriptor]) -> Vec<Option<u32>> {
+    const EMPTY: u32 = u32::MAX;
     let n = roots.len();
-    let mut best: Vec<(u32, u32)> = vec![(u32::MAX, u32::MAX); n];
-    let mut order: Vec<(u16, u32)> = Vec::with_capacity(n);
+    // (distance, reference); ties go to the later reference (a smaller gap codes cheaper).
+    let mut best: Vec<(u32, u32)> = vec![(u32::MAX, 0); n];
+    let mut recent = vec![[EMPTY; ROOT_CANDIDATES_PER_CHUNK]; 256];
+    let mut next_slot = vec![0usize; 256];
     for c in 0..ROOT_CHUNKS {
-        order.clear();
-        order.extend(
-            roots
-                .iter()
-                .enumerate()
-                .map(|(i, d)| (u16::from_le_bytes([d[2 * c], d[2 * c + 1]]), i as u32)),
-        );
-        order.sort_unstable();
-        // Within a group of equal chunks (sorted by index), every member is a candidate for
-        // the later ones.
-        let mut start = 0;
-        while start < n {
-            let mut end = start + 1;
-            while end < n && order[end].0 == order[start].0 {
-                end += 1;
-            }
-            for a in start + 1..end {
-                let p = order[a].1 as usize;
-                let first = start.max(a.saturating_sub(ROOT_CANDIDATES_PER_CHUNK));
-                for &(_, q) in &order[first..a] {
-                    let dist = hamming(&roots[p], &roots[q as usize]);
-                    // Ties: the nearer reference (smaller index gap codes cheaper).
-                    if (dist, u32::MAX - q) < (best[p].0, u32::MAX - best[p].1) {
+        recent.fill([EMPTY; ROOT_CANDIDATES_PER_CHUNK]);
+        next_slot.fill(0);
+        for (p, d) in roots.iter().enumerate() {
+            let v = d[c] as usize;
+            for &q in &recent[v] {
+                if q != EMPTY {
+                    let dist = hamming(d, &roots[q as usize]);
+                    let (bd, bq) = best[p];
+                    if dist < bd || (dist == bd && q > bq) {
                         best[p] = (dist, q);
                     }
                 }
             }
-            start = end;
+            recent[v][next_slot[v]] = p as u32;
+            next_slot[v] = (next_slot[v] + 1) % ROOT_CANDIDATES_PER_CHUNK;
         }
     }
     let table = log2_binomial_256();
@@ -634,6 +661,37 @@ mod tests {
                 &models.decode(&mut rd, i % 2 == 0, &mut history).unwrap(),
                 r
             );
+        }
+    }
+
+    #[test]
+    fn identical_roots_reference_the_previous_one() {
+        // Blank descriptors: every root matches every earlier one (the capped search stays
+        // linear), and the tie goes to the nearest, which codes the smallest gap.
+        let roots = vec![[0u8; 32]; 20_000];
+        let refs = root_references(&roots);
+        assert_eq!(refs[0], None);
+        for (p, r) in refs.iter().enumerate().skip(1) {
+            assert_eq!(*r, Some(p as u32 - 1));
+        }
+    }
+
+    #[test]
+    fn select64_finds_every_set_bit() {
+        let mut x = 0x9E37_79B9_7F4A_7C15u64;
+        for _ in 0..2000 {
+            x ^= x << 13;
+            x ^= x >> 7;
+            x ^= x << 17;
+            for word in [x, x & (x >> 3), x | (x << 5), u64::MAX, 1 << 63, 1] {
+                let mut m = word;
+                let mut r = 0;
+                while m != 0 {
+                    assert_eq!(select64(word, r), m.trailing_zeros(), "{word:#x} rank {r}");
+                    m &= m - 1;
+                    r += 1;
+                }
+            }
         }
     }
 
