@@ -22,6 +22,10 @@ pub const CAMERA_FIFO_PRIORITY: i32 = 30;
 /// camera, so frames still go out on time, above the normal tasks sharing its core.
 pub const LOCAL_BA_FIFO_PRIORITY: i32 = 20;
 
+/// SCHED_FIFO priority of the tracker's map link thread when local mapping runs SCHED_FIFO:
+/// above local mapping (it must not wait for a whole step), below the camera.
+pub const MAP_LINK_FIFO_PRIORITY: i32 = 25;
+
 /// How the roles are placed on cores.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum IsolationMode {

@@ -40,7 +40,7 @@ pub use supervisor::{ChildCommand, RunSummary, supervise};
 
 /// Runs one role as a process: `args` are what follows `role` on the command line (the role
 /// name, then [`RunOptions::to_args`] and the supervisor's placement: `--cores`, `--fifo`,
-/// `--helper-cores`, `--restarted`). The placement is applied before any thread starts, so
+/// `--helper-cores`, `--helper-fifo`, `--restarted`). The placement is applied before any thread starts, so
 /// every thread of the role inherits it.
 pub fn child_main(args: &[String]) -> Result<(), IpcError> {
     let (name, rest) = args.split_first().ok_or_else(|| IpcError::BadOption {
@@ -55,6 +55,7 @@ pub fn child_main(args: &[String]) -> Result<(), IpcError> {
     let mut cores = None;
     let mut fifo = None;
     let mut helper_cores = None;
+    let mut helper_fifo = None;
     let mut restarted = false;
     for (key, value) in extra {
         let bad = |why: String| IpcError::BadOption {
@@ -67,6 +68,14 @@ pub fn child_main(args: &[String]) -> Result<(), IpcError> {
             "--fifo" if value == "none" => fifo = None,
             "--fifo" => {
                 fifo = Some(
+                    value
+                        .parse()
+                        .map_err(|_| bad(format!("`{value}` is not a priority")))?,
+                )
+            }
+            "--helper-fifo" if value == "none" => helper_fifo = None,
+            "--helper-fifo" => {
+                helper_fifo = Some(
                     value
                         .parse()
                         .map_err(|_| bad(format!("`{value}` is not a priority")))?,
@@ -86,6 +95,7 @@ pub fn child_main(args: &[String]) -> Result<(), IpcError> {
     }
     let mut ctx = RoleContext::new(options);
     ctx.helper_cores = helper_cores;
+    ctx.helper_fifo = helper_fifo;
     ctx.restarted = restarted;
     run_role::<iceoryx2::prelude::ipc::Service>(role, &ctx)
 }

@@ -152,6 +152,8 @@ pub fn supervise(options: &RunOptions, child: &ChildCommand) -> Result<RunSummar
         if role == Role::Tracker {
             args.push("--helper-cores".into());
             args.push(format_cores(&plan.other_cores));
+            args.push("--helper-fifo".into());
+            args.push(helper_fifo_for(&plan, options).map_or("none".into(), |p| p.to_string()));
         }
         if restarted {
             args.push("--restarted".into());
@@ -466,6 +468,13 @@ fn fifo_for(plan: &IsolationPlan, options: &RunOptions, role: Role) -> Option<i3
         }
         _ => plan.fifo_for(role),
     }
+}
+
+/// The tracker's map link shares local mapping's cores; a real-time local mapping would hold
+/// it off for whole steps, and the tracking thread with it when they contend for the process's
+/// memory map (suspected of one 83 ms stall in the tracker's matching). So it runs above.
+fn helper_fifo_for(plan: &IsolationPlan, options: &RunOptions) -> Option<i32> {
+    fifo_for(plan, options, Role::LocalBa).map(|_| isolation::MAP_LINK_FIFO_PRIORITY)
 }
 
 fn signal(pid: u32, sig: libc::c_int) {

@@ -30,6 +30,8 @@ pub struct RoleContext {
     pub stop: Arc<AtomicBool>,
     /// Cores for the role's helper threads (the tracker's map link runs off the tracker core).
     pub helper_cores: Option<Vec<usize>>,
+    /// SCHED_FIFO priority for those helper threads (`None`: normal scheduling).
+    pub helper_fifo: Option<i32>,
     /// This process replaces one that died (local mapping then asks for a resume at once).
     pub restarted: bool,
 }
@@ -40,6 +42,7 @@ impl RoleContext {
             options,
             stop: Arc::new(AtomicBool::new(false)),
             helper_cores: None,
+            helper_fifo: None,
             restarted: false,
         }
     }

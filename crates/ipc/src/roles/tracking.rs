@@ -105,6 +105,7 @@ impl Link {
         instance: Instance,
         session: u64,
         cores: Option<Vec<usize>>,
+        fifo: Option<i32>,
     ) -> Result<Self, IpcError> {
         let shared = Arc::new(Shared {
             latest: ArcSwapOption::empty(),
@@ -123,8 +124,9 @@ impl Link {
             std::thread::Builder::new()
                 .name("map_link".into())
                 .spawn(move || {
-                    // Off the tracker core, normal scheduling (the tracking thread may be FIFO).
-                    let applied = isolation::apply_to_current_thread(cores.as_deref(), None);
+                    // Off the tracker core; normal scheduling unless the supervisor says
+                    // otherwise (the tracking thread may be FIFO).
+                    let applied = isolation::apply_to_current_thread(cores.as_deref(), fifo);
                     if !applied.errors.is_empty() {
                         eprintln!("tracker: map link placement: {:?}", applied.errors);
                     }
@@ -422,7 +424,12 @@ pub fn run<S: Service>(ctx: &RoleContext) -> Result<TrackerOutcome, IpcError> {
     let abort = transport.abort_sender()?;
     let mut pulse = Pulse::new(&transport, Role::Tracker)?;
     let session = now_ns() ^ (u64::from(std::process::id()) << 40);
-    let link = Link::spawn::<S>(o.instance.clone(), session, ctx.helper_cores.clone())?;
+    let link = Link::spawn::<S>(
+        o.instance.clone(),
+        session,
+        ctx.helper_cores.clone(),
+        ctx.helper_fifo,
+    )?;
     // Subscribe last: the camera starts once it sees this subscriber.
     let frames = transport.frame_receiver()?;
     let lock = match o.map_access {
