@@ -61,9 +61,7 @@ pub fn slam(error: SlamError) -> PyErr {
     let text = error.to_string();
     match &error {
         SlamError::Tracker(_) => PyValueError::new_err(text),
-        SlamError::Mapping(_) | SlamError::MappingThread(_) | SlamError::Vocabulary(_) => {
-            PyRuntimeError::new_err(text)
-        }
+        SlamError::Mapping(_) | SlamError::MappingThread(_) => PyRuntimeError::new_err(text),
     }
 }
 

@@ -29,4 +29,7 @@ pub enum LocalMappingError {
     /// A setting out of range.
     #[error("bad local-mapping setting `{field}`: {reason}")]
     BadSetting { field: &'static str, reason: String },
+    /// `bow_triangulation` asked for the embedded default vocabulary and it did not decode.
+    #[error("the default vocabulary for BoW triangulation: {0}")]
+    Vocabulary(#[from] features::bow::VocabularyError),
 }

@@ -36,13 +36,22 @@ pub struct LocalMapper {
 }
 
 impl LocalMapper {
+    /// A mapper with `settings`; with `bow_triangulation` it indexes keyframes with the
+    /// project's embedded default vocabulary (decoded once; its decoding is tested in
+    /// `features`, so a failure here is a broken build, not bad input).
     pub fn new(settings: LocalMappingSettings) -> Self {
+        let bow = settings.bow_triangulation.then(|| {
+            BowIndex::new(
+                features::bow::default_vocabulary()
+                    .expect("the embedded default vocabulary decodes (features::bow tests)"),
+            )
+        });
         Self {
             settings,
             map: Map::new(),
             retired: None,
             recent: Vec::new(),
-            bow: None,
+            bow,
             step: 0,
             abort: Arc::new(AtomicBool::new(false)),
             last: StepReport::default(),
@@ -54,7 +63,10 @@ impl LocalMapper {
     pub fn with_vocabulary(settings: LocalMappingSettings, vocabulary: Arc<Vocabulary>) -> Self {
         Self {
             bow: Some(BowIndex::new(vocabulary)),
-            ..Self::new(settings)
+            ..Self::new(LocalMappingSettings {
+                bow_triangulation: false,
+                ..settings
+            })
         }
     }
 
@@ -63,6 +75,10 @@ impl LocalMapper {
         settings: LocalMappingSettings,
     ) -> Result<Self, LocalMappingError> {
         settings.validate()?;
+        if settings.bow_triangulation {
+            let vocabulary = features::bow::default_vocabulary()?;
+            return Ok(Self::with_vocabulary(settings, vocabulary));
+        }
         Ok(Self::new(settings))
     }
 

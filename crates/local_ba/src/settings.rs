@@ -1,10 +1,13 @@
-//! Local-mapping settings. The defaults are ORB-SLAM2's monocular numbers (`LocalMapping.cc`,
-//! `ORBmatcher.cc`, `Optimizer::LocalBundleAdjustment`); each constant says where it comes from.
+//! Local-mapping settings. The defaults are ORB-SLAM's monocular numbers (ORB-SLAM2's
+//! `LocalMapping.cc`, `ORBmatcher.cc`, `Optimizer::LocalBundleAdjustment`; ORB-SLAM3's where it
+//! differs and measured better); each constant says where it comes from.
 
 use std::path::PathBuf;
 
-/// `CreateNewMapPoints`: `nn = 20` best covisible keyframes for a monocular camera.
-pub const TRIANGULATION_NEIGHBOURS: usize = 20;
+/// `CreateNewMapPoints`: the `nn` best covisible keyframes for a monocular camera: 30 as in
+/// ORB-SLAM3 (ORB-SLAM2: 20). With BoW triangulation, 30 beat 20 and 10 on the accuracy
+/// sequences (crates/slam/tests/accuracy.rs; the sweep is in the issue-4 note).
+pub const TRIANGULATION_NEIGHBOURS: usize = 30;
 /// `SearchInNeighbors`: `nn = 20` first-order neighbours for a monocular camera …
 pub const FUSION_NEIGHBOURS: usize = 20;
 /// … and the 5 best covisible keyframes of each of them.
@@ -108,8 +111,9 @@ pub struct LocalMappingSettings {
     pub keyframe_culling_scale_slack: u8,
 
     /// Triangulation pairs only features under the same vocabulary node (ORB-SLAM's
-    /// `SearchForTriangulation`); the pipeline then builds the mapper with the embedded default
-    /// vocabulary. Without it every unmatched pair is tried.
+    /// `SearchForTriangulation`, on by default), with the embedded default vocabulary unless
+    /// the mapper is given one ([`crate::LocalMapper::with_vocabulary`]). Off: every
+    /// unmatched pair is tried.
     pub bow_triangulation: bool,
 
     /// When set, every local-BA window is written there (`ba::window` format,
@@ -148,7 +152,7 @@ impl Default for LocalMappingSettings {
             keyframe_redundancy: KEYFRAME_REDUNDANCY,
             keyframe_redundant_observers: KEYFRAME_REDUNDANT_OBSERVERS,
             keyframe_culling_scale_slack: KEYFRAME_CULLING_SCALE_SLACK,
-            bow_triangulation: false,
+            bow_triangulation: true,
             dump_windows: None,
         }
     }

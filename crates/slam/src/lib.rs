@@ -62,8 +62,6 @@ pub enum SlamError {
     Tracker(#[from] TrackerError),
     #[error("local mapping: {0}")]
     Mapping(#[from] LocalMappingError),
-    #[error("vocabulary: {0}")]
-    Vocabulary(String),
     #[error("the local mapping thread stopped: {0}")]
     MappingThread(String),
 }
@@ -150,14 +148,7 @@ impl std::fmt::Debug for Slam {
 impl Slam {
     pub fn new(settings: SlamSettings) -> Result<Self, SlamError> {
         let tracker = Tracker::new(settings.tracker)?;
-        settings.mapping.validate()?;
-        let mapper = if settings.mapping.bow_triangulation {
-            let vocabulary = features::bow::default_vocabulary()
-                .map_err(|e| SlamError::Vocabulary(e.to_string()))?;
-            LocalMapper::with_vocabulary(settings.mapping, vocabulary)
-        } else {
-            LocalMapper::new(settings.mapping)
-        };
+        let mapper = LocalMapper::with_checked_settings(settings.mapping)?;
         let mapping = match settings.mode {
             MappingMode::Sequential => Mapping::Sequential(Box::new(mapper)),
             MappingMode::Concurrent => spawn_mapper(mapper),

@@ -56,6 +56,12 @@ const LOCAL_NEIGHBOURS: usize = 10;
 /// of the reference keyframe's well-observed points and more than 15 in all.
 const KEYFRAME_REFERENCE_RATIO: f64 = 0.9;
 const KEYFRAME_MIN_INLIERS: usize = 15;
+/// No keyframe this many frames after a relocalisation, while the relocalised pose proves
+/// itself at the raised inlier threshold. ORB-SLAM waits a whole second (`mMaxFrames`); on the
+/// synthetic warehouse loop at 30 Hz the relocalised view leaves the mapped area before that
+/// (tracked points 317 -> 56 in 11 frames, then 16 frames lost again), and 5 frames give
+/// five consecutive confirmations of the pose.
+const KEYFRAME_HOLDOFF_AFTER_RELOCALISATION: usize = 5;
 /// Tracking lost with a map of more keyframes than this goes to RECENTLY_LOST (relocalise);
 /// a smaller map is thrown away and initialisation starts over (ORB-SLAM3: 10).
 const MIN_KEYFRAMES_TO_KEEP_MAP: usize = 10;
@@ -884,7 +890,7 @@ impl Tracker {
         let max_frames = self.max_frames();
         if self
             .last_relocalisation_frame
-            .is_some_and(|r| frame.index < r + max_frames)
+            .is_some_and(|r| frame.index < r + KEYFRAME_HOLDOFF_AFTER_RELOCALISATION)
             && n_keyframes > max_frames
         {
             return (false, false);
