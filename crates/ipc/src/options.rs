@@ -296,11 +296,10 @@ impl RunOptions {
 }
 
 /// [`MappingSync::Delayed`]: frames before the answer to a keyframe counts. Tracking can
-/// insert a keyframe only every `1 + delay` frames, and on synthetic:warehouse-loop?frames=200
-/// 4 frames or more lose tracking (6: a new map every 8 frames, ATE 2.9 m; 4: 12 % of frames
-/// lost), while 2 frames (about 50 ms once the keyframe is sent and the snapshot moved) is
-/// shorter than the slower steps (up to 93 ms at 19 keyframes, local mapping at SCHED_FIFO),
-/// so those runs were not reproducible (ATE 0.040–0.059 m). 3 frames: three runs identical.
+/// insert a keyframe only every `1 + delay` frames. On synthetic:warehouse-loop?frames=200:
+/// 6 frames lost tracking every 8 frames (ATE 2.9 m), 4 lost 12 % of the frames (local_ba
+/// before d2219fc); 1 and 2 frames are shorter than the slower steps (up to 42 and 51 ms at
+/// d2219fc), so two runs differ (ATE 0.074/0.086 m, 0.035/0.036 m); 3: identical runs.
 pub const DEFAULT_MAP_DELAY_FRAMES: usize = 3;
 
 /// Frame rate assumed for sequences that do not say (as `mobile run` does).
