@@ -2,9 +2,13 @@
 //! the frame, descriptor matches to their map points, PnP in RANSAC, pose optimisation, and a
 //! guided search for more matches until the pose is well supported.
 
+use std::collections::HashMap;
+use std::sync::Arc;
+
+use features::bow::{BowVector, Vocabulary};
 use features::matching::knn2;
 use geometry::PinholeCamera;
-use map::{KeyframeId, Map};
+use map::{Keyframe, KeyframeId, Map};
 use multiview::{PoseOptimizationSettings, sigma2_of_octave};
 
 use crate::frame::Frame;
@@ -26,7 +30,116 @@ const GUIDED_RADIUS_NARROW: f64 = 3.0;
 const GUIDED_DISTANCE_NARROW: u32 = 64;
 const MIN_INLIERS_FOR_NARROW_SEARCH: usize = 30;
 
-/// Keyframes that share most descriptors with the frame, best first: the ones worth a PnP.
+/// Candidate search (ORB-SLAM's `DetectRelocalizationCandidates`): keyframes sharing at least
+/// 80 % of the best keyframe's common words are scored, each score accumulated over its 10 best
+/// covisible keyframes, and groups above 75 % of the best accumulated score give their best
+/// keyframe.
+const MIN_COMMON_WORDS_RATIO: f32 = 0.8;
+const GROUP_NEIGHBOURS: usize = 10;
+const MIN_GROUP_SCORE_RATIO: f32 = 0.75;
+
+/// BoW vectors of the map's keyframes, each computed once, for the candidate search. The tracker
+/// keeps them (not the map) because only relocalisation reads them.
+#[derive(Debug)]
+pub struct KeyframeWords {
+    vocabulary: Arc<Vocabulary>,
+    vectors: HashMap<KeyframeId, BowVector>,
+}
+
+impl KeyframeWords {
+    pub fn new(vocabulary: Arc<Vocabulary>) -> Self {
+        Self {
+            vocabulary,
+            vectors: HashMap::new(),
+        }
+    }
+
+    pub fn clear(&mut self) {
+        self.vectors.clear();
+    }
+
+    fn words(&self, descriptors: &[features::Descriptor]) -> BowVector {
+        self.vocabulary.transform(descriptors, 0).0
+    }
+
+    /// Computes the vectors of keyframes seen for the first time, forgets culled ones.
+    fn update(&mut self, map: &Map) {
+        self.vectors.retain(|id, _| map.keyframe(*id).is_some());
+        for kf in map.keyframes() {
+            if !self.vectors.contains_key(&kf.id) {
+                let words = self.words(&kf.features.features.descriptors);
+                self.vectors.insert(kf.id, words);
+            }
+        }
+    }
+}
+
+/// Words two sparse vectors (sorted by word) share.
+fn common_words(a: &BowVector, b: &BowVector) -> usize {
+    let (mut i, mut j, mut n) = (0, 0, 0);
+    while i < a.0.len() && j < b.0.len() {
+        match a.0[i].0.cmp(&b.0[j].0) {
+            std::cmp::Ordering::Less => i += 1,
+            std::cmp::Ordering::Greater => j += 1,
+            std::cmp::Ordering::Equal => {
+                n += 1;
+                i += 1;
+                j += 1;
+            }
+        }
+    }
+    n
+}
+
+/// Keyframes that look like the frame by their words, best group first.
+pub fn bow_candidates(frame: &Frame, map: &Map, words: &mut KeyframeWords) -> Vec<KeyframeId> {
+    words.update(map);
+    let query = words.words(&frame.features.features.descriptors);
+    let shared: Vec<(KeyframeId, usize)> = words
+        .vectors
+        .iter()
+        .map(|(&id, v)| (id, common_words(&query, v)))
+        .filter(|&(_, n)| n > 0)
+        .collect();
+    let Some(max_common) = shared.iter().map(|&(_, n)| n).max() else {
+        return Vec::new();
+    };
+    let min_common = (MIN_COMMON_WORDS_RATIO * max_common as f32) as usize;
+    let scores: HashMap<KeyframeId, f32> = shared
+        .iter()
+        .filter(|&&(_, n)| n > min_common)
+        .map(|&(id, _)| (id, query.score(&words.vectors[&id])))
+        .collect();
+    let mut groups: Vec<(f32, KeyframeId)> = scores
+        .iter()
+        .map(|(&id, &score)| {
+            let (mut total, mut best, mut best_score) = (score, id, score);
+            for neighbour in map.covisible_keyframes(id, GROUP_NEIGHBOURS) {
+                if let Some(&s) = scores.get(&neighbour) {
+                    total += s;
+                    if s > best_score {
+                        (best, best_score) = (neighbour, s);
+                    }
+                }
+            }
+            (total, best)
+        })
+        .collect();
+    let best_total = groups.iter().map(|g| g.0).fold(0.0f32, f32::max);
+    groups.retain(|g| g.0 >= MIN_GROUP_SCORE_RATIO * best_total);
+    groups.sort_by(|a, b| b.0.total_cmp(&a.0).then(b.1.cmp(&a.1)));
+    let mut out: Vec<KeyframeId> = Vec::new();
+    for (_, id) in groups {
+        if !out.contains(&id) {
+            out.push(id);
+        }
+    }
+    out.truncate(MAX_CANDIDATES);
+    out
+}
+
+/// Keyframes that share most descriptors with the frame, best first (brute force over every
+/// keyframe: the search without a vocabulary).
 pub fn candidates(frame: &Frame, map: &Map) -> Vec<KeyframeId> {
     let descriptors = &frame.features.features.descriptors;
     let mut scored: Vec<(usize, KeyframeId)> = map
@@ -69,12 +182,17 @@ pub fn relocalise(
     camera: &PinholeCamera,
     bounds: &ImageBounds,
     pose_settings: &PoseOptimizationSettings,
+    words: Option<&mut KeyframeWords>,
 ) -> Option<KeyframeId> {
     if frame.is_empty() || map.n_keyframes() == 0 {
         return None;
     }
-    for candidate in candidates(frame, map) {
-        let keyframe = map.keyframe(candidate)?;
+    let candidates = match words {
+        Some(words) => bow_candidates(frame, map, words),
+        None => candidates(frame, map),
+    };
+    for candidate in candidates {
+        let keyframe: &Keyframe = map.keyframe(candidate)?;
         frame.clear_matches();
         let n = search_keyframe_by_descriptor(frame, keyframe, map, CANDIDATE_RATIO, TH_LOW);
         if n < MIN_CANDIDATE_MATCHES {

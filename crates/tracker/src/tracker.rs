@@ -101,6 +101,9 @@ pub struct TrackerSettings {
     /// latency while it runs (the second keyframe's pose is then reported a frame or two
     /// late); off: the frame that initialises waits for it (deterministic, for tests).
     pub background_init: bool,
+    /// Relocalisation candidates by bag of words (the embedded default vocabulary), as ORB-SLAM;
+    /// off: every keyframe is matched by brute force.
+    pub bow_relocalisation: bool,
 }
 
 impl TrackerSettings {
@@ -115,6 +118,7 @@ impl TrackerSettings {
             },
             pose_optimization: PoseOptimizationSettings::default(),
             background_init: false,
+            bow_relocalisation: true,
         }
     }
 }
@@ -200,6 +204,8 @@ pub enum TrackerError {
         expected_width: u32,
         expected_height: u32,
     },
+    #[error("the default vocabulary for relocalisation: {0}")]
+    Vocabulary(#[from] features::bow::VocabularyError),
     #[error("bad tracker setting `{field}`: {why}")]
     BadSetting { field: &'static str, why: String },
 }
@@ -229,6 +235,8 @@ pub struct Tracker {
     state: TrackingState,
     initializer: Initializer,
     init_job: Option<InitJob>,
+    /// Keyframe BoW vectors for relocalisation (with `bow_relocalisation`).
+    keyframe_words: Option<relocalization::KeyframeWords>,
     snapshot: MapSnapshot,
     last: Option<LastFrame>,
     /// `camera_from_last`: the motion between the last two tracked frames.
@@ -270,7 +278,15 @@ impl Tracker {
             ..settings.orb.clone()
         })?;
         let bounds = ImageBounds::of(&settings.camera);
+        let keyframe_words = if settings.bow_relocalisation {
+            Some(relocalization::KeyframeWords::new(
+                features::bow::default_vocabulary()?,
+            ))
+        } else {
+            None
+        };
         Ok(Self {
+            keyframe_words,
             initializer: Initializer::new(settings.init),
             init_job: None,
             settings,
@@ -421,6 +437,9 @@ impl Tracker {
     fn reset_map(&mut self, messages: &mut Vec<MappingInput>, _why: &str) {
         messages.push(MappingInput::Reset);
         self.init_job = None;
+        if let Some(words) = &mut self.keyframe_words {
+            words.clear();
+        }
         self.state = TrackingState::NotInitialised;
         self.initializer.reset();
         self.snapshot = MapSnapshot::empty();
@@ -872,6 +891,7 @@ impl Tracker {
             &self.settings.camera,
             &self.bounds,
             &self.settings.pose_optimization,
+            self.keyframe_words.as_mut(),
         );
         timings.pose_estimation_ms += ms_since(start);
         match found {
