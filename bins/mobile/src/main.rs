@@ -79,6 +79,10 @@ struct RunArgs {
     /// deterministic).
     #[arg(long)]
     background_init: bool,
+    /// Write every local-BA window to DIR (`ba::window` format) for
+    /// `BA_WINDOWS=DIR cargo bench -p ba --bench local_window`.
+    #[arg(long, value_name = "DIR")]
+    dump_ba_windows: Option<PathBuf>,
     /// Smallest parallax (degrees) of the two-view initialisation.
     #[arg(long)]
     init_parallax: Option<f64>,
@@ -156,7 +160,10 @@ fn run(args: RunArgs) -> Result<()> {
     }
     let settings = slam::SlamSettings {
         tracker,
-        mapping: local_ba::LocalMappingSettings::default(),
+        mapping: local_ba::LocalMappingSettings {
+            dump_windows: args.dump_ba_windows.clone(),
+            ..local_ba::LocalMappingSettings::default()
+        },
         mode,
     };
     eprintln!(

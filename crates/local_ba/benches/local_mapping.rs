@@ -104,7 +104,10 @@ fn main() {
     let exhaustive = run(
         &frames,
         &schedule,
-        LocalMapper::new(LocalMappingSettings::default()),
+        LocalMapper::new(LocalMappingSettings {
+            bow_triangulation: false,
+            ..LocalMappingSettings::default()
+        }),
         1,
     );
     let all = print_run(
