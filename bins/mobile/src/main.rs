@@ -28,7 +28,7 @@ struct Cli {
 #[derive(Subcommand)]
 enum Command {
     /// Run SLAM on a sequence and report (the default command).
-    Run(RunArgs),
+    Run(Box<RunArgs>),
     /// Render a synthetic sequence to a TUM RGB-D folder.
     Render {
         /// e.g. synthetic:warehouse-loop, synthetic:yard-figure8?frames=300
@@ -119,7 +119,7 @@ fn main() -> Result<()> {
     let cli = Cli::parse();
     match cli.command {
         None => run(cli.run),
-        Some(Command::Run(args)) => run(args),
+        Some(Command::Run(args)) => run(*args),
         Some(Command::Render { spec, out }) => render(&spec, &out),
         Some(Command::Ate {
             ground_truth,
