@@ -253,6 +253,9 @@ pub struct Tracker {
     local_keyframes: Vec<KeyframeId>,
     local_points: Vec<MapPointId>,
     diagnostics: TrackDiagnostics,
+    /// Set by [`Tracker::localise_in`]: track against a fixed map, never emit keyframes, never
+    /// give the map up.
+    localisation_only: bool,
 }
 
 impl std::fmt::Debug for Tracker {
@@ -306,6 +309,7 @@ impl Tracker {
             local_keyframes: Vec::new(),
             local_points: Vec::new(),
             diagnostics: TrackDiagnostics::default(),
+            localisation_only: false,
         })
     }
 
@@ -330,6 +334,31 @@ impl Tracker {
         if same_map && snapshot.epoch() >= self.snapshot.epoch() {
             self.snapshot = snapshot;
         }
+    }
+
+    /// Localisation only, against `snapshot` (a map built elsewhere, e.g. decoded from a
+    /// submap): the snapshot replaces whatever map the tracker had, the next frame relocalises
+    /// (RECENTLY_LOST), and from then on the tracker never creates keyframes (so it emits no
+    /// mapping messages) and never gives the map up: a lost frame relocalises again, however
+    /// long that takes.
+    pub fn localise_in(&mut self, snapshot: MapSnapshot) {
+        self.init_job = None;
+        if let Some(words) = &mut self.keyframe_words {
+            // Cached per keyframe id; the new map's keyframes may reuse ids.
+            words.clear();
+        }
+        self.initializer.reset();
+        self.snapshot = snapshot;
+        self.state = TrackingState::RecentlyLost;
+        self.last = None;
+        self.velocity = None;
+        self.reference = None;
+        self.last_relocalisation_frame = None;
+        self.statistics.clear();
+        self.lost_since = None;
+        self.local_keyframes.clear();
+        self.local_points.clear();
+        self.localisation_only = true;
     }
 
     fn max_frames(&self) -> usize {
@@ -393,7 +422,9 @@ impl Tracker {
             TrackingState::Ok => {
                 let ok = self.track_ok(&mut frame, &mut result.timings);
                 if !ok {
-                    if self.snapshot.n_keyframes() > MIN_KEYFRAMES_TO_KEEP_MAP {
+                    if self.localisation_only
+                        || self.snapshot.n_keyframes() > MIN_KEYFRAMES_TO_KEEP_MAP
+                    {
                         self.state = TrackingState::RecentlyLost;
                         self.lost_since = Some(frame_index);
                     } else {
@@ -411,6 +442,7 @@ impl Tracker {
                     self.lost_since = None;
                     result.note = Some("relocalised".into());
                 } else if self.state == TrackingState::RecentlyLost
+                    && !self.localisation_only
                     && frame_index.saturating_sub(self.lost_since.unwrap_or(frame_index)) as f64
                         > RECENTLY_LOST_SECONDS * self.settings.frame_rate_hz
                 {
@@ -958,7 +990,7 @@ impl Tracker {
         let inliers = frame.inlier_count();
         result.world_from_camera = Some(frame.camera_from_world.inverse());
         result.tracked_points = inliers;
-        if result.keyframe.is_none() {
+        if result.keyframe.is_none() && !self.localisation_only {
             let (wanted, deferred) = self.needs_keyframe(frame, inliers, mapping_idle);
             result.keyframe_deferred = deferred;
             if wanted {
