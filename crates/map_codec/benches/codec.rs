@@ -15,6 +15,8 @@ use map_codec::{
 
 mod support;
 use support::orb_submap;
+#[path = "../tests/support/localisation.rs"]
+mod localisation;
 
 /// Real sequences run through the SLAM pipeline (kind, folder under the data directory, ORB
 /// features per frame: the issue's `--features 2000`).
@@ -285,9 +287,71 @@ fn main() {
         );
         println!();
     }
+    localisation_after_trimming();
+}
+
+/// Keep fractions of the trimming sweep (0 = the default, floor only).
+const LOCALISATION_KEEP_FRACTIONS: [f64; 5] = [0.0, 0.1, 0.2, 0.3, 0.5];
+
+/// Issue 6: ATE of localising (relocalise, then track; no mapping) in a map decoded from a
+/// trimmed submap against one decoded from the untrimmed submap, on the final map of a SLAM
+/// run (the protocol of `tests/trimmed_localisation.rs`).
+fn localisation_after_trimming() {
     println!(
-        "== ATE of a map decoded from a trimmed submap vs untrimmed: PENDING (needs the SLAM core's relocalisation and tracking)"
+        "== localisation in a map decoded from a trimmed vs an untrimmed submap (whole final map of a sequential SLAM run; ATE after Sim(3) alignment)"
     );
+    let mut specs = vec![("synthetic:warehouse-loop".to_string(), None)];
+    match dataset::shared_dataset("kitti-07-first160") {
+        Some(root) => specs.push((
+            format!("kitti:{}", root.join("sequences/07").display()),
+            Some(2000),
+        )),
+        None => println!("skipping KITTI 07: shared dataset kitti-07-first160 not found"),
+    }
+    let target = localisation::MAX_TRIMMED_ATE_RATIO;
+    for (spec, features) in specs {
+        let mapped = match localisation::map_sequence(&spec, features) {
+            Ok(m) => m,
+            Err(e) => {
+                println!("skipping {spec}: {e}");
+                continue;
+            }
+        };
+        println!(
+            "{spec}: SLAM {:.1} s, ATE {:.4} m, {} keyframes, {} points",
+            mapped.slam_seconds,
+            mapped.slam_ate_m,
+            mapped.map.n_keyframes(),
+            mapped.map.n_points()
+        );
+        let untrimmed = localisation::localise_in_decoded(&mapped, None, "untrimmed");
+        println!("  {}", untrimmed.line());
+        for keep in LOCALISATION_KEEP_FRACTIONS {
+            let trim = TrimConfig {
+                keep_fraction: keep,
+                ..TrimConfig::default()
+            };
+            let label = format!(
+                "trimmed (floor {}, keep {keep})",
+                trim.min_points_per_keyframe
+            );
+            let t = localisation::localise_in_decoded(&mapped, Some(&trim), &label);
+            let verdict = match (t.ate_m, untrimmed.ate_m) {
+                (Some(a), Some(b))
+                    if t.localised_fraction
+                        >= localisation::MIN_LOCALISED_RATIO * untrimmed.localised_fraction =>
+                {
+                    let r = a / b;
+                    format!(
+                        "ATE ratio {r:.3} ≤ {target} {}",
+                        if r <= target { "met" } else { "MISSED" }
+                    )
+                }
+                _ => "MISSED (localised too few frames to compare)".to_string(),
+            };
+            println!("  {} — {verdict}", t.line());
+        }
+    }
 }
 
 fn section(st: &map_codec::Stats, name: &str) -> usize {

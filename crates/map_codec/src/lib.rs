@@ -30,6 +30,10 @@
 //! Round trip: `decode(&encode(&s, &cfg)?)? == s.streamlined()?` in lossless mode (keyframes,
 //! points and covisibility edges sorted by id, each keyframe's features sorted by point id).
 //!
+//! With the `map` feature (default), [`Submap::from_map`] cuts a submap out of a SLAM map and
+//! [`Submap::to_map`] rebuilds a trackable map from a (decoded) submap; `tests/
+//! trimmed_localisation.rs` localises in maps decoded from trimmed and untrimmed submaps.
+//!
 //! Size and speed are measured against [`to_raw_bytes`] (a documented fixed-width
 //! serialisation) and zstd level 19 of the same bytes, on submaps of real ORB features from
 //! rendered `synth` frames and on [`testing`] submaps: `cargo bench -p map_codec --bench codec`.
@@ -53,6 +57,8 @@ pub use codec::{
     Precision, QuantisationSteps, SectionKind, SectionSize, Stats, decode, encode, stats,
 };
 pub use error::{DecodeError, DecodeErrorKind, EncodeError, ModelError};
+#[cfg(feature = "map")]
+pub use from_map::{RebuiltMap, ToMapError};
 pub use keypoints::{KeypointLattice, ORB_SLAM_LATTICE};
 pub use model::{
     CovisibilityEdge, Descriptor, Feature, Keyframe, MapPoint, ObservationIndex, ObservationRef,
