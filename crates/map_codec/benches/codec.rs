@@ -290,8 +290,17 @@ fn main() {
     localisation_after_trimming();
 }
 
-/// Keep fractions of the trimming sweep (0 = the default, floor only).
-const LOCALISATION_KEEP_FRACTIONS: [f64; 5] = [0.0, 0.1, 0.2, 0.3, 0.5];
+/// Trimming sweep: (points per keyframe floor, keep fraction). (40, 0) is the default; floors
+/// above 50 show whether relocalisation's 50-inlier threshold is what a floor-only trim misses.
+const LOCALISATION_TRIMS: [(usize, f64); 7] = [
+    (40, 0.0),
+    (40, 0.1),
+    (40, 0.2),
+    (40, 0.3),
+    (40, 0.5),
+    (60, 0.0),
+    (80, 0.0),
+];
 
 /// Issue 6: ATE of localising (relocalise, then track; no mapping) in a map decoded from a
 /// trimmed submap against one decoded from the untrimmed submap, on the final map of a SLAM
@@ -326,8 +335,9 @@ fn localisation_after_trimming() {
         );
         let untrimmed = localisation::localise_in_decoded(&mapped, None, "untrimmed");
         println!("  {}", untrimmed.line());
-        for keep in LOCALISATION_KEEP_FRACTIONS {
+        for (floor, keep) in LOCALISATION_TRIMS {
             let trim = TrimConfig {
+                min_points_per_keyframe: floor,
                 keep_fraction: keep,
                 ..TrimConfig::default()
             };

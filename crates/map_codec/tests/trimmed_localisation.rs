@@ -10,8 +10,10 @@ use support::localisation::{
     map_sequence,
 };
 
-/// A keep fraction that meets the ATE bound on the synthetic loop (measured: keep 0.1 → ATE
-/// +46 %, 0.2 → +5.0 %, 0.3 → +3.6 %, 0.5 → +1.2 %; floor only → nothing localised).
+/// A keep fraction that meets the ATE bound (floor 40; `cargo bench -p map_codec --bench
+/// codec` prints the sweep). Synthetic loop: keep 0.1 → ATE +46 %, 0.2 → +5.0 %, 0.3 → +3.6 %,
+/// 0.5 → +1.2 %. KITTI 07: 0.1 → 0 % localised, 0.2 → 0.6 %, 0.3 → +0.3 %, 0.5 → +0.4 %.
+/// Floor only (keep 0, floors 40, 60 and 80) localises nothing on either.
 const MEASURED_KEEP_FRACTION: f64 = 0.3;
 
 fn trimmed_vs_untrimmed(spec: &str, features: Option<usize>, trim: TrimConfig) {
