@@ -290,9 +290,10 @@ fn main() {
     localisation_after_trimming();
 }
 
-/// Trimming sweep: (points per keyframe floor, keep fraction). (40, 0) is the default; floors
-/// above 50 show whether relocalisation's 50-inlier threshold is what a floor-only trim misses.
-const LOCALISATION_TRIMS: [(usize, f64); 7] = [
+/// Trimming sweep: (points per keyframe floor, keep fraction). (40, 0) is the default; the
+/// higher floors find what relocalisation (50 inliers among one keyframe's points) and local-map
+/// tracking (50, then 30 inliers) need of a floor-only trim.
+const LOCALISATION_TRIMS: [(usize, f64); 10] = [
     (40, 0.0),
     (40, 0.1),
     (40, 0.2),
@@ -300,6 +301,9 @@ const LOCALISATION_TRIMS: [(usize, f64); 7] = [
     (40, 0.5),
     (60, 0.0),
     (80, 0.0),
+    (100, 0.0),
+    (120, 0.0),
+    (150, 0.0),
 ];
 
 /// Issue 6: ATE of localising (relocalise, then track; no mapping) in a map decoded from a

@@ -13,7 +13,9 @@ use support::localisation::{
 /// A keep fraction that meets the ATE bound (floor 40; `cargo bench -p map_codec --bench
 /// codec` prints the sweep). Synthetic loop: keep 0.1 → ATE +46 %, 0.2 → +5.0 %, 0.3 → +3.6 %,
 /// 0.5 → +1.2 %. KITTI 07: 0.1 → 0 % localised, 0.2 → 0.6 %, 0.3 → +0.3 %, 0.5 → +0.4 %.
-/// Floor only (keep 0, floors 40, 60 and 80) localises nothing on either.
+/// Floor only (keep 0) localises nothing at floors 40–80 on either; floor 100 localises 71 %
+/// (KITTI) / 92 % (synthetic), floor 120 all frames (ATE −2.4 % / +2.4 %, fewer bytes than
+/// keep 0.3).
 const MEASURED_KEEP_FRACTION: f64 = 0.3;
 
 fn trimmed_vs_untrimmed(spec: &str, features: Option<usize>, trim: TrimConfig) {
