@@ -276,8 +276,20 @@ impl Tracker {
             });
         }
         let extractor = OrbExtractor::new(settings.orb.clone())?;
+        // At most 2 adaptive attempts for the doubled initialisation count: on ICL-NUIM the
+        // default 4 took 10 ms per initialisation frame (those frames are the p95) for 1907
+        // features; 2 attempts reach 1921 in 6 ms (same initialisation, frame 25), none 1384 in
+        // 2.4 ms (initialises 5 frames later).
         let init_extractor = OrbExtractor::new(OrbConfig {
             n_features: settings.orb.n_features * INIT_FEATURE_FACTOR,
+            adaptive: settings
+                .orb
+                .adaptive
+                .clone()
+                .map(|a| features::AdaptiveConfig {
+                    max_attempts: a.max_attempts.min(2),
+                    ..a
+                }),
             ..settings.orb.clone()
         })?;
         let bounds = ImageBounds::of(&settings.camera);
