@@ -70,6 +70,9 @@ def main():
             "first_tracked_frame": median(lambda r: r["first_tracked_frame"]),
             "latency_ms": {k: median(lambda r: r["latency_ms"][k]) for k in ("p50", "p95", "p99")},
             "runs": args.runs,
+            "per_run": [{"ate_rmse_m": r["ate_rmse_m"], "tracked_fraction": r["tracked_fraction"],
+                         "first_tracked_frame": r["first_tracked_frame"],
+                         "latency_p95_ms": r["latency_ms"]["p95"]} for r in reports],
         }
         rows[name] = {"ours": ours, "orb_slam3": {
             "ate_rmse_m": ate, "tracked_fraction": tracked, "first_tracked_frame": first,
@@ -80,6 +83,10 @@ def main():
               f"| {ours['first_tracked_frame']:g} / {first} "
               f"| {lat['p50']:.1f} / {lat['p95']:.1f} / {lat['p99']:.1f} ms "
               f"| {lat['p95'] / latency[1]:.2f} |", flush=True)
+        ates = [r["ate_rmse_m"] for r in reports]
+        p95s = [r["latency_ms"]["p95"] for r in reports]
+        print(f"  ({name}: ATE per run {min(ates):.3f}-{max(ates):.3f} m, "
+              f"p95 per run {min(p95s):.1f}-{max(p95s):.1f} ms)", flush=True)
     os.makedirs(os.path.join(ROOT, "target"), exist_ok=True)
     with open(os.path.join(ROOT, "target", "slam_vs_orbslam3.json"), "w") as f:
         json.dump(rows, f, indent=2)

@@ -228,3 +228,44 @@ fn a_pure_rotation_after_initialisation_keeps_tracking_with_the_right_rotation()
         );
     }
 }
+
+#[test]
+fn background_initialisation_places_the_frames_it_kept_waiting() {
+    let sequence = slam::open_sequence(SPEC, &SpecOptions::default()).unwrap();
+    let mut settings = settings(&sequence);
+    settings.tracker.background_init = true;
+    let (run, errors) = slam::run::run_sequence(&sequence, settings, |_| {}).unwrap();
+    assert!(errors.is_empty());
+    let late: Vec<usize> = run
+        .frames
+        .iter()
+        .filter(|f| f.late)
+        .map(|f| f.result.frame_index)
+        .collect();
+    // The second keyframe at least is placed after its own frame returned.
+    assert!(!late.is_empty());
+    let first = run.online.first().map(|o| o.0).unwrap();
+    assert!(
+        late.contains(&first),
+        "first posed frame {first}, late {late:?}"
+    );
+    // From the first posed frame on, every frame has a pose: the ones that arrived while the
+    // initialisation ran were tracked late, not dropped.
+    for record in &run.frames[first..] {
+        assert!(
+            record.result.world_from_camera.is_some(),
+            "frame {} has no pose (late: {late:?})",
+            record.result.frame_index
+        );
+    }
+    let evaluation = slam::run::evaluate(&run, &sequence, &errors, "sequential");
+    assert!(evaluation.report.ate_rmse_m.unwrap() < 0.05 * sequence_path_length(&sequence));
+}
+
+fn sequence_path_length(sequence: &dataset::Sequence) -> f64 {
+    let poses: Vec<_> = sequence.ground_truth.iter().flatten().collect();
+    poses
+        .windows(2)
+        .map(|w| (w[1].translation.vector - w[0].translation.vector).norm())
+        .sum()
+}

@@ -30,6 +30,9 @@ pub const INIT_MIN_PARALLAX_DEG: f64 = 0.5;
 /// feature count: the initialisation search only matches level-0 features (ORB-SLAM's
 /// `mpIniORBextractor` uses 2 × nFeatures for monocular).
 const INIT_FEATURE_FACTOR: usize = 2;
+/// Frames kept while a background initialisation runs, to be placed late when it succeeds; an
+/// attempt takes one or two frame periods here, so 4 is ample.
+const MAX_FRAMES_WAITING_FOR_INIT: usize = 4;
 /// Search radius (px at level 0) for the motion-model projection search (ORB-SLAM: 15 for
 /// monocular), doubled once when too few matches are found.
 const MOTION_MODEL_RADIUS: f64 = 15.0;
@@ -235,6 +238,9 @@ pub struct Tracker {
     state: TrackingState,
     initializer: Initializer,
     init_job: Option<InitJob>,
+    /// Frames that arrived while the background initialisation ran, tracked late once it
+    /// succeeds (at most [`MAX_FRAMES_WAITING_FOR_INIT`], the newest kept).
+    init_waiting: Vec<Frame>,
     /// Keyframe BoW vectors for relocalisation (with `bow_relocalisation`).
     keyframe_words: Option<relocalization::KeyframeWords>,
     snapshot: MapSnapshot,
@@ -304,6 +310,7 @@ impl Tracker {
             keyframe_words,
             initializer: Initializer::new(settings.init),
             init_job: None,
+            init_waiting: Vec::new(),
             settings,
             extractor,
             init_extractor,
@@ -355,6 +362,7 @@ impl Tracker {
     /// long that takes.
     pub fn localise_in(&mut self, snapshot: MapSnapshot) {
         self.init_job = None;
+        self.init_waiting.clear();
         if let Some(words) = &mut self.keyframe_words {
             // Cached per keyframe id; the new map's keyframes may reuse ids.
             words.clear();
@@ -508,8 +516,13 @@ impl Tracker {
         if let Some(job) = self.init_job.take() {
             if !job.handle.is_finished() {
                 self.init_job = Some(job);
+                if self.init_waiting.len() == MAX_FRAMES_WAITING_FOR_INIT {
+                    self.init_waiting.remove(0);
+                }
+                self.init_waiting.push(frame.clone());
                 return false;
             }
+            let waiting = std::mem::take(&mut self.init_waiting);
             let outcome = job.handle.join().unwrap_or_else(|_| {
                 Err(InitOutcome::Restarted {
                     reason: "the initialisation worker panicked".into(),
@@ -521,6 +534,7 @@ impl Tracker {
                     let mut second = job.second;
                     self.adopt(initial, &mut second, result, messages);
                     result.timings.pose_estimation_ms += ms_since(start);
+                    self.track_waiting(waiting, result, messages);
                     let ok = self.track_ok(frame, &mut result.timings);
                     if !ok {
                         self.reset_map(messages, "tracking lost right after initialisation");
@@ -573,6 +587,33 @@ impl Tracker {
         }
         let outcome = attempt.solve(next_id);
         self.finish_inline(frame, outcome, result, messages, start)
+    }
+
+    /// Tracks the frames that waited for a background initialisation against the new map, in
+    /// order, reporting their poses late; stops at the first that fails (the current frame
+    /// then tracks from the last one placed).
+    fn track_waiting(
+        &mut self,
+        waiting: Vec<Frame>,
+        result: &mut TrackResult,
+        messages: &mut Vec<MappingInput>,
+    ) {
+        for mut frame in waiting {
+            let mut placed = TrackResult {
+                late: Vec::new(),
+                ..result.clone()
+            };
+            if !self.track_ok(&mut frame, &mut result.timings) {
+                break;
+            }
+            // Local mapping counts as busy: a frame placed late never becomes a keyframe.
+            self.after_tracking(&mut frame, false, &mut placed, messages);
+            if let (Some(relative), Some(world_from_camera)) =
+                (placed.relative, placed.world_from_camera)
+            {
+                result.late.push((relative, world_from_camera));
+            }
+        }
     }
 
     fn finish_inline(
