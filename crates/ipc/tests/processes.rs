@@ -101,6 +101,41 @@ fn run(o: &RunOptions) -> (RunSummary, eval::Report) {
     (summary, report)
 }
 
+/// Runs of a measurement in which the camera itself published late are repeated, at most this
+/// many times in all. The camera role replays frames it read into memory before the first, at
+/// SCHED_FIFO, so a late frame means the camera process was not run at all; such a run measures
+/// neither the tracker's continuity nor, with delayed mapping, a reproducible trajectory. Seen
+/// once in about ten runs (197 ms at frame 132, 1 s after the kill, while the restarted
+/// local_ba was starting; cause not found, see the issue-5 note).
+const MAX_ATTEMPTS: usize = 3;
+
+/// The camera's largest gap between two published frames, from the supervisor's list of the
+/// largest pose gaps (a camera stall is always among them: no frame, no pose).
+fn camera_stall_ms(summary: &RunSummary) -> f64 {
+    summary.supervision["largest_pose_gaps"]
+        .as_array()
+        .into_iter()
+        .flatten()
+        .filter_map(|g| g["camera_gap_ms"].as_f64())
+        .fold(0.0, f64::max)
+}
+
+/// [`run`], repeated while the camera stalled for more than the allowed pose gap.
+fn run_with_punctual_camera(o: &RunOptions) -> (RunSummary, eval::Report) {
+    for attempt in 1..=MAX_ATTEMPTS {
+        let (summary, report) = run(o);
+        let stall = camera_stall_ms(&summary);
+        if stall <= MAX_GAP_FRAMES * FRAME_PERIOD_MS || attempt == MAX_ATTEMPTS {
+            return (summary, report);
+        }
+        println!(
+            "  the camera published a frame {stall:.1} ms after the previous one (attempt \
+             {attempt}): the input stalled, so this run measures nothing; running it again"
+        );
+    }
+    unreachable!("the last attempt returns")
+}
+
 fn get(report: &eval::Report, path: &[&str]) -> serde_json::Value {
     let mut v = serde_json::Value::Object(report.extra.clone());
     for key in path {
@@ -114,11 +149,11 @@ fn kill_local_ba_mid_run() {
     // kill and not the run-to-run spread of concurrent mapping (±50 % ATE on this sequence).
     let mut calm = options("calm");
     calm.mapping = MappingSync::Delayed;
-    let (_, calm_report) = run(&calm);
+    let (_, calm_report) = run_with_punctual_camera(&calm);
     let mut hit = options("kill");
     hit.mapping = MappingSync::Delayed;
     hit.kill = Some((Role::LocalBa, 100));
-    let (summary, report) = run(&hit);
+    let (summary, report) = run_with_punctual_camera(&hit);
     let calm_ate = calm_report.ate_rmse_m.unwrap();
     let ate = report.ate_rmse_m.unwrap();
     let gap = summary.max_recovery_gap_ms.unwrap();
