@@ -107,6 +107,58 @@ pub struct SlamRun {
     pub mapping_steps: Vec<local_ba::StepReport>,
 }
 
+impl SlamRun {
+    /// A run from its per-frame records and placements: online poses as output, frames
+    /// re-placed on their reference keyframes' final poses (falling back to retired maps),
+    /// keyframe trajectory. The in-process pipeline and the multi-process tracker both end here.
+    pub fn assemble(
+        frames: Vec<FrameRecord>,
+        relative: &[RelativePose],
+        map: Map,
+        retired_maps: Vec<Map>,
+        mapping_ms: Vec<f64>,
+        mapping_steps: Vec<local_ba::StepReport>,
+    ) -> Self {
+        let online = frames
+            .iter()
+            .filter_map(|f| {
+                f.result
+                    .world_from_camera
+                    .map(|pose| (f.result.frame_index, f.result.timestamp, pose))
+            })
+            .collect();
+        let place = |r: &RelativePose| -> Option<Isometry3<f64>> {
+            let keyframe_pose = map.keyframe_pose(r.keyframe).or_else(|| {
+                retired_maps
+                    .iter()
+                    .rev()
+                    .find_map(|m| m.keyframe_pose(r.keyframe))
+            })?;
+            Some((r.camera_from_keyframe * keyframe_pose).inverse())
+        };
+        let mut refined: Vec<(usize, f64, Isometry3<f64>)> = relative
+            .iter()
+            .filter_map(|r| place(r).map(|pose| (r.frame_index, r.timestamp, pose)))
+            .collect();
+        refined.sort_by_key(|r| r.0);
+        refined.dedup_by_key(|r| r.0);
+        let keyframes = map
+            .keyframes()
+            .map(|kf| (kf.timestamp, kf.world_from_camera()))
+            .collect();
+        Self {
+            frames,
+            online,
+            refined,
+            keyframes,
+            map,
+            retired_maps,
+            mapping_ms,
+            mapping_steps,
+        }
+    }
+}
+
 enum Mapping {
     Sequential(Box<LocalMapper>),
     Concurrent {
@@ -283,45 +335,14 @@ impl Slam {
         self.retired.append(&mut retired);
         self.mapping_ms.append(&mut mapping_ms);
         self.mapping_steps.append(&mut steps);
-        let online = self
-            .frames
-            .iter()
-            .filter_map(|f| {
-                f.result
-                    .world_from_camera
-                    .map(|pose| (f.result.frame_index, f.result.timestamp, pose))
-            })
-            .collect();
-        let place = |relative: &RelativePose| -> Option<Isometry3<f64>> {
-            let keyframe_pose = map.keyframe_pose(relative.keyframe).or_else(|| {
-                self.retired
-                    .iter()
-                    .rev()
-                    .find_map(|m| m.keyframe_pose(relative.keyframe))
-            })?;
-            Some((relative.camera_from_keyframe * keyframe_pose).inverse())
-        };
-        let mut refined: Vec<(usize, f64, Isometry3<f64>)> = self
-            .relative
-            .iter()
-            .filter_map(|r| place(r).map(|pose| (r.frame_index, r.timestamp, pose)))
-            .collect();
-        refined.sort_by_key(|r| r.0);
-        refined.dedup_by_key(|r| r.0);
-        let keyframes = map
-            .keyframes()
-            .map(|kf| (kf.timestamp, kf.world_from_camera()))
-            .collect();
-        Ok(SlamRun {
-            frames: self.frames,
-            online,
-            refined,
-            keyframes,
+        Ok(SlamRun::assemble(
+            self.frames,
+            &self.relative,
             map,
-            retired_maps: self.retired,
-            mapping_ms: self.mapping_ms,
-            mapping_steps: self.mapping_steps,
-        })
+            self.retired,
+            self.mapping_ms,
+            self.mapping_steps,
+        ))
     }
 }
 

@@ -26,7 +26,6 @@ use features::GrayView;
 use iceoryx2::prelude::Service;
 use local_ba::StepReport;
 use map::{KeyframeFeatures, KeyframeId, Map, MapSnapshot, MappingInput};
-use nalgebra::Isometry3;
 use serde_json::json;
 use slam::{FrameRecord, SlamRun};
 use tracker::{RelativePose, Tracker, TrackerError};
@@ -639,8 +638,7 @@ pub fn run<S: Service>(ctx: &RoleContext) -> Result<TrackerOutcome, IpcError> {
     })
 }
 
-/// The run as [`slam::Slam::finish`] assembles it: online poses, frames re-placed on their
-/// reference keyframes' final poses (falling back to retired maps), keyframe trajectory.
+/// The run as [`slam::Slam::finish`] assembles it.
 pub fn assemble_run(
     frames: Vec<FrameRecord>,
     relative: &[RelativePose],
@@ -648,42 +646,6 @@ pub fn assemble_run(
     retired: Vec<Map>,
     steps: Vec<(f64, StepReport)>,
 ) -> SlamRun {
-    let online = frames
-        .iter()
-        .filter_map(|f| {
-            f.result
-                .world_from_camera
-                .map(|pose| (f.result.frame_index, f.result.timestamp, pose))
-        })
-        .collect();
-    let place = |r: &RelativePose| -> Option<Isometry3<f64>> {
-        let keyframe_pose = map.keyframe_pose(r.keyframe).or_else(|| {
-            retired
-                .iter()
-                .rev()
-                .find_map(|m| m.keyframe_pose(r.keyframe))
-        })?;
-        Some((r.camera_from_keyframe * keyframe_pose).inverse())
-    };
-    let mut refined: Vec<(usize, f64, Isometry3<f64>)> = relative
-        .iter()
-        .filter_map(|r| place(r).map(|pose| (r.frame_index, r.timestamp, pose)))
-        .collect();
-    refined.sort_by_key(|r| r.0);
-    refined.dedup_by_key(|r| r.0);
-    let keyframes = map
-        .keyframes()
-        .map(|kf| (kf.timestamp, kf.world_from_camera()))
-        .collect();
     let (mapping_ms, mapping_steps) = steps.into_iter().unzip();
-    SlamRun {
-        frames,
-        online,
-        refined,
-        keyframes,
-        map,
-        retired_maps: retired,
-        mapping_ms,
-        mapping_steps,
-    }
+    SlamRun::assemble(frames, relative, map, retired, mapping_ms, mapping_steps)
 }
