@@ -15,7 +15,7 @@ use nalgebra::Point2;
 use rayon::prelude::*;
 
 use crate::FeatureError;
-use crate::blur::gaussian_blur_7x7;
+use crate::blur::{BlurMask, gaussian_blur_7x7, gaussian_blur_7x7_masked};
 use crate::describe::{
     Descriptor, HARRIS_RADIUS, PATCH_RADIUS, describe, harris_unchecked, ic_angle_unchecked,
     pattern_radius,
@@ -342,6 +342,22 @@ fn select_spread(
     if items.len() <= n {
         return items.to_vec();
     }
+    if n_cells <= 1 {
+        // No quota: the best n in the heap's order (key descending, then index), by selection
+        // and a sort of the n kept; the heap over every candidate measured ≈ 2 % of extraction.
+        let order = |a: &(f32, u32), b: &(f32, u32)| Ranked(b.0, b.1).cmp(&Ranked(a.0, a.1));
+        let mut ranked: Vec<(f32, u32)> = items
+            .iter()
+            .enumerate()
+            .map(|(i, c)| (key(c), i as u32))
+            .collect();
+        if n > 0 {
+            ranked.select_nth_unstable_by(n - 1, order);
+        }
+        ranked.truncate(n);
+        ranked.sort_unstable_by(order);
+        return ranked.iter().map(|&(_, i)| items[i as usize]).collect();
+    }
     let mut per_cell = vec![0u32; n_cells];
     let mut occupied = 0usize;
     for c in items {
@@ -481,8 +497,15 @@ fn process_level(
         |c| c.fast_score as f32,
     );
 
-    gaussian_blur_7x7(view, blurred);
-    let describe_all = |cands: &mut [Candidate], blurred: &GrayImage| {
+    let describe_all = |cands: &mut [Candidate], blurred: &mut GrayImage| {
+        // Blur only where the descriptors will read.
+        let mut mask = BlurMask::default();
+        mask.reset(w, h);
+        for c in cands.iter() {
+            mask.cover(c.x as usize, c.y as usize, pattern_radius());
+        }
+        mask.dilate_rows(pattern_radius());
+        gaussian_blur_7x7_masked(view, blurred, &mask);
         for c in cands.iter_mut() {
             let (x, y) = (c.x as usize, c.y as usize);
             c.angle = ic_angle_unchecked(view, x, y);
@@ -529,7 +552,8 @@ impl OrbExtractor {
         &self.pyramid
     }
 
-    /// Smoothed pyramid levels (what descriptors sample) of the last extraction.
+    /// Smoothed pyramid levels (what descriptors sample) of the last extraction. Only the
+    /// neighbourhoods of the described candidates are smoothed; other pixels are stale.
     pub fn blurred_pyramid(&self) -> &[GrayImage] {
         &self.blurred
     }
