@@ -104,6 +104,14 @@ fn vertical(rows: [&[u16]; 7], k: &[u32; 4], out: &mut [u8]) {
         if std::arch::is_x86_feature_detected!("avx2") {
             // SAFETY: AVX2 was detected.
             let done = unsafe { vertical_avx2(rows, k, out) };
+            let n = out.len();
+            if done < n && done >= 16 && rows.iter().all(|r| r.len() >= n) {
+                // The tail as a block overlapping the last one (same values rewritten).
+                let tail: [&[u16]; 7] = rows.map(|r| &r[n - 16..n]);
+                // SAFETY: AVX2 was detected.
+                unsafe { vertical_avx2(tail, k, &mut out[n - 16..]) };
+                return;
+            }
             let rest: [&[u16]; 7] = [
                 rows[0], rows[1], rows[2], rows[3], rows[4], rows[5], rows[6],
             ]
@@ -302,6 +310,19 @@ fn for_each_run(words: &[u64], width: usize, mut f: impl FnMut(usize, usize)) {
     }
 }
 
+/// [`horizontal`] over a multiple of 32 pixels, then the tail as 32 pixels overlapping it (the
+/// same values rewritten): keeps LLVM's scalar epilogue out (measured ≈ 2 % of extraction).
+fn horizontal_in_blocks(src: &[u8], k: &[u32; 4], out: &mut [u16]) {
+    const BLOCK: usize = 32;
+    let len = out.len();
+    let body = len / BLOCK * BLOCK;
+    if body == 0 || body == len || src.len() != len + 2 * BLUR_RADIUS {
+        return horizontal(src, k, out);
+    }
+    horizontal(&src[..body + 2 * BLUR_RADIUS], k, &mut out[..body]);
+    horizontal(&src[len - BLOCK..], k, &mut out[len - BLOCK..]);
+}
+
 /// Horizontal pass of source row `src` over columns `x0..x1` into `out[x0..x1]`, with
 /// reflect-101 borders (copied into `pad` where the halo leaves the row).
 fn horizontal_range(
@@ -314,7 +335,7 @@ fn horizontal_range(
 ) {
     let n = src.len();
     if x0 >= BLUR_RADIUS && x1 + BLUR_RADIUS <= n {
-        horizontal(
+        horizontal_in_blocks(
             &src[x0 - BLUR_RADIUS..x1 + BLUR_RADIUS],
             k,
             &mut out[x0..x1],
@@ -330,7 +351,7 @@ fn horizontal_range(
         pad.extend((a..ia).map(|i| src[reflect(i, n)]));
         pad.extend_from_slice(&src[ia as usize..ib.max(ia) as usize]);
         pad.extend((ib.max(ia)..b).map(|i| src[reflect(i, n)]));
-        horizontal(pad, k, &mut out[x0..x1]);
+        horizontal_in_blocks(pad, k, &mut out[x0..x1]);
     }
 }
 

@@ -209,6 +209,14 @@ pub(crate) fn row_scores(rows: [&[u8]; 7], xa: usize, xb: usize, t: u8, scores: 
                 unsafe { block_scores_avx2(&rows, x, t, scores.as_mut_ptr().add(x - xa)) };
                 x += LANES;
             }
+            if x < xb && xb - xa >= LANES && xb + FAST_RADIUS <= width {
+                // The tail as one AVX2 block overlapping the last full one (same scores
+                // rewritten); the portable tail measured ≈ 4 % of extraction.
+                let start = xb - LANES;
+                // SAFETY: as above, with xa <= start and start + 32 + 3 <= width.
+                unsafe { block_scores_avx2(&rows, start, t, scores.as_mut_ptr().add(start - xa)) };
+                return;
+            }
             if x < xb {
                 row_scores_generic(rows, x, xb, t, &mut scores[x - xa..]);
             }
@@ -481,6 +489,24 @@ fn nms_row(
                     });
                 }
                 i += 32;
+            }
+            if i < ib && ib - ia >= 32 {
+                // The tail as one block overlapping the last full one, its lanes below i
+                // dropped (the portable tail measured ≈ 1.6 % of extraction).
+                let start = ib - 32;
+                // SAFETY: as above, with start >= ia >= 1 and start + 32 = ib < len.
+                let mut mask =
+                    unsafe { nms_block_avx2(prev, cur, next, start) } >> (i - start) << (i - start);
+                while mask != 0 {
+                    let l = mask.trailing_zeros() as usize;
+                    mask &= mask - 1;
+                    out.push(Corner {
+                        x: (start + l + x_offset) as u32,
+                        y,
+                        score: cur[start + l],
+                    });
+                }
+                return;
             }
             nms_row_portable(prev, cur, next, i, ib, x_offset, y, out);
             return;

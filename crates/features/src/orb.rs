@@ -286,7 +286,6 @@ impl Features {
 struct Candidate {
     x: u32,
     y: u32,
-    fast_score: u8,
     cell: u32,
     harris: f32,
     angle: f32,
@@ -333,12 +332,13 @@ impl Ord for Ranked {
 /// Picks `n` of `items` by descending `key`, popping a max-heap, with at most
 /// ceil(n / occupied cells) per cell in a first round so that features spread; the best of the
 /// rest fill what is left.
-fn select_spread(
-    items: &[Candidate],
+fn select_spread<T: Copy>(
+    items: &[T],
     n: usize,
     n_cells: usize,
-    key: impl Fn(&Candidate) -> f32,
-) -> Vec<Candidate> {
+    cell: impl Fn(&T) -> u32,
+    key: impl Fn(&T) -> f32,
+) -> Vec<T> {
     if items.len() <= n {
         return items.to_vec();
     }
@@ -361,7 +361,7 @@ fn select_spread(
     let mut per_cell = vec![0u32; n_cells];
     let mut occupied = 0usize;
     for c in items {
-        let slot = &mut per_cell[c.cell as usize];
+        let slot = &mut per_cell[cell(c) as usize];
         if *slot == 0 {
             occupied += 1;
         }
@@ -378,7 +378,7 @@ fn select_spread(
     let mut overflow = Vec::new();
     while let Some(Ranked(_, i)) = heap.pop() {
         let c = items[i as usize];
-        let slot = &mut per_cell[c.cell as usize];
+        let slot = &mut per_cell[cell(&c) as usize];
         if *slot < quota {
             *slot += 1;
             kept.push(c);
@@ -478,24 +478,26 @@ fn process_level(
     } else {
         (None, 1)
     };
-    let candidates: Vec<Candidate> = corners
-        .iter()
-        .map(|c| Candidate {
-            x: c.x,
-            y: c.y,
-            fast_score: c.score,
-            cell: spread.as_ref().map_or(0, |g| g.cell_of(c.x, c.y)),
-            harris: 0.0,
-            angle: 0.0,
-            descriptor: [0; 32],
-        })
-        .collect();
-    let mut candidates = select_spread(
-        &candidates,
+    // The FAST-score cut runs on the small corner records; only the survivors become
+    // candidates (mapping every corner first measured ≈ 3 % of extraction in copies).
+    let cell_of = |c: &Corner| spread.as_ref().map_or(0, |g| g.cell_of(c.x, c.y));
+    let mut candidates: Vec<Candidate> = select_spread(
+        &corners,
         HARRIS_CANDIDATE_FACTOR * budget,
         n_spread,
-        |c| c.fast_score as f32,
-    );
+        cell_of,
+        |c| c.score as f32,
+    )
+    .iter()
+    .map(|c| Candidate {
+        x: c.x,
+        y: c.y,
+        cell: cell_of(c),
+        harris: 0.0,
+        angle: 0.0,
+        descriptor: [0; 32],
+    })
+    .collect();
 
     let describe_all = |cands: &mut [Candidate], blurred: &mut GrayImage| {
         // Blur only where the descriptors will read.
@@ -518,10 +520,10 @@ fn process_level(
     let kept = match config.describe_order {
         DescribeOrder::BeforeFilter => {
             describe_all(&mut candidates, blurred);
-            select_spread(&candidates, budget, n_spread, |c| c.harris)
+            select_spread(&candidates, budget, n_spread, |c| c.cell, |c| c.harris)
         }
         DescribeOrder::AfterFilter => {
-            let mut kept = select_spread(&candidates, budget, n_spread, |c| c.harris);
+            let mut kept = select_spread(&candidates, budget, n_spread, |c| c.cell, |c| c.harris);
             describe_all(&mut kept, blurred);
             kept
         }
@@ -745,7 +747,6 @@ mod tests {
         let mk = |cell: u32, s: f32| Candidate {
             x: 0,
             y: 0,
-            fast_score: 0,
             cell,
             harris: s,
             angle: 0.0,
@@ -760,10 +761,10 @@ mod tests {
             mk(1, 2.0),
             mk(1, 1.0),
         ];
-        let kept = select_spread(&items, 4, 2, |c| c.harris);
+        let kept = select_spread(&items, 4, 2, |c| c.cell, |c| c.harris);
         let scores: Vec<f32> = kept.iter().map(|c| c.harris).collect();
         assert_eq!(scores, vec![10.0, 9.0, 2.0, 1.0]);
-        let kept = select_spread(&items, 5, 2, |c| c.harris);
+        let kept = select_spread(&items, 5, 2, |c| c.cell, |c| c.harris);
         assert_eq!(kept.len(), 5);
         assert!(kept.iter().any(|c| c.harris == 8.0));
     }
