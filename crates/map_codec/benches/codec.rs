@@ -3,7 +3,8 @@
 //! `cargo bench -p map_codec --bench codec` prints, per submap: raw bytes, zstd-19 bytes, ours
 //! with trimming off / greedy / LP, the ratios, the share of bytes per section, and encode /
 //! decode throughput in MB/s of raw submap (one thread, median and p90 of several runs).
-//! `MAP_CODEC_BENCH_RUNS` sets the number of timed runs (default 15).
+//! `MAP_CODEC_BENCH_RUNS` sets the number of timed runs (default 15);
+//! `MAP_CODEC_BENCH_LOCALISATION=0` skips the (slow) localisation-after-trimming sweep.
 
 use std::time::Instant;
 
@@ -287,7 +288,11 @@ fn main() {
         );
         println!();
     }
-    localisation_after_trimming();
+    if std::env::var("MAP_CODEC_BENCH_LOCALISATION").as_deref() == Ok("0") {
+        println!("localisation sweep skipped (MAP_CODEC_BENCH_LOCALISATION=0)");
+    } else {
+        localisation_after_trimming();
+    }
 }
 
 /// Trimming sweep: (points per keyframe floor, keep fraction). (40, 0) is the default; the

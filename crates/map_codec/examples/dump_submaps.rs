@@ -1,5 +1,7 @@
-//! Writes the benchmark's submaps (lossless containers) into a folder, for profiling and
-//! analysis without re-running SLAM: `dump_submaps DIR`.
+//! Writes the benchmark's submaps into a folder, for profiling and analysis without re-running
+//! SLAM: `dump_submaps DIR`. Each as a lossless container (`.es2m`, this format version) and
+//! as `to_raw_bytes` (`.raw`, which stays readable across format versions; see
+//! `examples/analyse.rs`).
 #[path = "../benches/support/mod.rs"]
 mod support;
 
@@ -34,6 +36,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     for (name, s) in &out {
         let bytes = encode(s, &CodecConfig::default())?;
         std::fs::write(dir.join(format!("{name}.es2m")), &bytes)?;
+        std::fs::write(dir.join(format!("{name}.raw")), map_codec::to_raw_bytes(s)?)?;
         println!("{name}: {} bytes", bytes.len());
     }
     Ok(())

@@ -4,7 +4,7 @@
 //!
 //! ```text
 //! 0   magic "ES2M"
-//! 4   format version (u16) = 3
+//! 4   format version (u16) = 4
 //! 6   flags (u16): bit 0 quantised, bit 1 trimmed
 //! 8   CRC-32 (u32) of every byte of the container except these four
 //! 12  section count (u16), reserved (u16) = 0
@@ -37,8 +37,9 @@ use crate::model::{
 };
 
 pub const MAGIC: [u8; 4] = *b"ES2M";
-/// 3: root descriptors coded against an earlier point's root (2: 32 plain bytes each).
-pub const FORMAT_VERSION: u16 = 3;
+/// 4: outside-history residual positions coded as ranks among the non-history bits (3: as
+/// positions among all 256; 2: root descriptors as 32 plain bytes each).
+pub const FORMAT_VERSION: u16 = 4;
 const HEADER_BYTES: usize = 16;
 const TABLE_ENTRY_BYTES: usize = 8;
 const MAX_SECTIONS: usize = 16;

@@ -3,9 +3,9 @@
 //! Every symbol is a binary decision with an adaptive probability (a "context", as in CABAC) or
 //! an equiprobable ("bypass") bit. Integers are binarised as (number of significant bits,
 //! through a binary tree of contexts) + (the bit below the leading one, adaptive) + (the rest,
-//! bypass). Descriptor residuals are binarised as Rice-coded run lengths between set bits (see
-//! `descriptors.rs`), so a residual with `d` set bits costs about `2.5 d` decisions instead of
-//! 256.
+//! bypass). Descriptor residuals are coded as Golomb-coded run lengths between set bits in the
+//! plain bit stream (see `descriptors.rs`), so a residual with `d` set bits costs `d` short
+//! plain codes instead of 256 decisions.
 //!
 //! The coder itself is a carry-less-cache binary range coder in the style of LZMA's (32-bit
 //! range, byte output, multiply-and-compare per decision). Hand-written because it is the hot
@@ -166,6 +166,36 @@ impl Writer {
         }
     }
 
+    /// `value` in the Golomb code `g` (see [`Golomb`]), whose quotient is known to be at most
+    /// `q_max` (then the closing zero is left out); one write when it fits in 32 bits.
+    #[inline(always)]
+    pub(crate) fn golomb(&mut self, value: u32, g: Golomb, q_max: u32) {
+        let q = value / g.m;
+        let r = value % g.m;
+        let (code, code_bits) = if r < g.t {
+            (r, g.short_bits)
+        } else {
+            let d = r - g.t;
+            (
+                (g.t + (d >> 1)) | ((d & 1) << g.short_bits),
+                g.short_bits + 1,
+            )
+        };
+        let stop = (q < q_max) as u32;
+        let len = q + stop + code_bits;
+        if len <= 32 {
+            // q ones, the closing zero (if any), the remainder code.
+            let ones = ((1u64 << q) - 1) as u32;
+            self.bypass_32(ones | ((code as u64) << (q + stop)) as u32, len);
+            if let Some(cost) = &mut self.cost_bits {
+                *cost += len as f64;
+            }
+        } else {
+            self.unary(q, q_max);
+            self.bypass(code as u64, code_bits);
+        }
+    }
+
     #[inline(always)]
     fn bypass_32(&mut self, value: u32, bits: u32) {
         let v = (value as u64) & ((1u64 << bits) - 1);
@@ -208,15 +238,22 @@ pub(crate) struct Reader<'a> {
     pos: usize,
     code: u32,
     range: u32,
-    /// The plain bit stream (see [`Writer::bypass`]).
+    /// The plain bit stream (see [`Writer::bypass`]); public to the crate so that hot loops
+    /// can work on a local copy ([`PlainBits`] is `Copy`), which keeps its state in registers.
+    pub(crate) plain: PlainBits<'a>,
+    section: &'static str,
+    offset: usize,
+}
+
+/// Reader of the plain bit stream after a section's range-coded bytes (LSB first).
+#[derive(Clone, Copy)]
+pub(crate) struct PlainBits<'a> {
     raw: &'a [u8],
     raw_pos: usize,
     bit_buffer: u64,
     bits_in_buffer: u32,
     /// Plain bits consumed so far.
     raw_bits_read: u64,
-    section: &'static str,
-    offset: usize,
 }
 
 impl<'a> Reader<'a> {
@@ -231,11 +268,13 @@ impl<'a> Reader<'a> {
             pos: 0,
             code: 0,
             range: u32::MAX,
-            raw: &[],
-            raw_pos: 0,
-            bit_buffer: 0,
-            bits_in_buffer: 0,
-            raw_bits_read: 0,
+            plain: PlainBits {
+                raw: &[],
+                raw_pos: 0,
+                bit_buffer: 0,
+                bits_in_buffer: 0,
+                raw_bits_read: 0,
+            },
             section,
             offset,
         };
@@ -248,7 +287,7 @@ impl<'a> Reader<'a> {
             return Err(r.error(DecodeErrorKind::InvalidEntropyData));
         }
         r.data = &rest[..split];
-        r.raw = &rest[split..];
+        r.plain.raw = &rest[split..];
         r.offset = offset + 4;
         for _ in 0..5 {
             r.code = (r.code << 8) | r.next_byte() as u32;
@@ -301,6 +340,98 @@ impl<'a> Reader<'a> {
     /// [`Reader::overran`]).
     #[inline(always)]
     pub(crate) fn bypass(&mut self, bits: u32) -> u64 {
+        self.plain.bypass(bits)
+    }
+
+    /// Checks that the section was consumed exactly: a valid stream is read to its last byte,
+    /// never past it, and leaves the code inside the range.
+    pub(crate) fn finish(&self) -> Result<(), DecodeError> {
+        if self.pos != self.data.len()
+            || self.code >= self.range
+            || self.plain.raw_bits_read.div_ceil(8) != self.plain.raw.len() as u64
+        {
+            return Err(self.error(DecodeErrorKind::InvalidEntropyData));
+        }
+        Ok(())
+    }
+
+    /// True once the decoder has read past the end of its section (garbage input).
+    #[inline(always)]
+    pub(crate) fn overran(&self) -> bool {
+        self.pos > self.data.len() || self.plain.raw_bits_read > 8 * self.plain.raw.len() as u64
+    }
+}
+
+/// Longest unary quotient [`PlainBits::golomb`] reads in one go (with its closing zero and an
+/// 8-bit remainder code it stays within the 57 bits a refill guarantees).
+const GOLOMB_FAST_QUOTIENT: u32 = 40;
+/// Longest remainder code (m ≤ 256).
+const GOLOMB_MAX_CODE_BITS: u32 = 8;
+/// Largest Golomb parameter.
+pub(crate) const GOLOMB_MAX_M: u32 = 256;
+/// Largest value [`Golomb::quotient`] divides (exactly, by a multiplication).
+pub(crate) const GOLOMB_MAX_DIVIDEND: u32 = 256;
+/// Shift of the reciprocal: with 2^23 / m + 1, the rounding error stays below 1 / 256 for
+/// dividends ≤ 256, so the quotient is exact, and the product fits in 32 bits.
+const RECIPROCAL_SHIFT: u32 = 23;
+
+/// A Golomb code with parameter `m` (1..=256): the quotient `value / m` in unary (ones closed
+/// by a zero), the remainder `r` in truncated binary, LSB first — the `t` smallest remainders
+/// in `short_bits` bits, the others as `v = t + (r − t) / 2` in `short_bits` bits then the
+/// lowest bit of `r − t`. Optimal for geometric run lengths, which is what the set bits of a
+/// residual give at a fixed density.
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct Golomb {
+    m: u32,
+    short_bits: u32,
+    short_mask: u32,
+    t: u32,
+    /// ⌊2^23 / m⌋ + 1 (see [`Golomb::quotient`]).
+    reciprocal: u32,
+}
+
+impl Golomb {
+    /// `m` is clamped to 1..=[`GOLOMB_MAX_M`].
+    #[inline(always)]
+    pub(crate) fn new(m: u32) -> Golomb {
+        let m = m.clamp(1, GOLOMB_MAX_M);
+        let reciprocal = (1 << RECIPROCAL_SHIFT) / m + 1;
+        if m == 1 {
+            return Golomb {
+                m,
+                short_bits: 0,
+                short_mask: 0,
+                t: 1,
+                reciprocal,
+            };
+        }
+        // b = ceil(log2 m): short codes have b − 1 bits, t = 2^b − m of them.
+        let b = 32 - (m - 1).leading_zeros();
+        Golomb {
+            m,
+            short_bits: b - 1,
+            short_mask: (1 << (b - 1)) - 1,
+            t: (1 << b) - m,
+            reciprocal,
+        }
+    }
+
+    #[cfg(test)]
+    pub(crate) fn m(&self) -> u32 {
+        self.m
+    }
+
+    /// ⌊x / m⌋ for x ≤ [`GOLOMB_MAX_DIVIDEND`], by a multiplication (the decoder needs it per
+    /// run length, on its serial chain).
+    #[inline(always)]
+    pub(crate) fn quotient(&self, x: u32) -> u32 {
+        (x.min(GOLOMB_MAX_DIVIDEND) * self.reciprocal) >> RECIPROCAL_SHIFT
+    }
+}
+
+impl PlainBits<'_> {
+    #[inline(always)]
+    pub(crate) fn bypass(&mut self, bits: u32) -> u64 {
         if bits > 32 {
             let lo = self.bypass_32(32) as u64;
             lo | ((self.bypass_32(bits - 32) as u64) << 32)
@@ -321,7 +452,6 @@ impl<'a> Reader<'a> {
         v
     }
 
-    /// Inverse of [`Writer::unary`]: at most `max`.
     #[inline(always)]
     pub(crate) fn unary(&mut self, max: u32) -> u32 {
         let mut q = 0u32;
@@ -341,6 +471,38 @@ impl<'a> Reader<'a> {
             }
             self.consume(32);
             q += 32;
+        }
+    }
+
+    /// A value in the Golomb code `g` with quotient at most `q_max`, as [`Writer::golomb`]
+    /// writes it. One refill check and no branch on the data for the usual short quotient (the
+    /// residual coder's hot loop).
+    #[inline(always)]
+    pub(crate) fn golomb(&mut self, g: Golomb, q_max: u32) -> u32 {
+        if self.bits_in_buffer < GOLOMB_FAST_QUOTIENT + 1 + GOLOMB_MAX_CODE_BITS {
+            self.refill();
+        }
+        // The buffer is zero above its valid bits, so this never counts past them.
+        let q = (!self.bit_buffer).trailing_zeros();
+        // The usual case, a closed unary: tested by a (well predicted) branch so that the
+        // bound stays off the data path.
+        if q < q_max && q < GOLOMB_FAST_QUOTIENT {
+            let skip = q + 1;
+            let v = (self.bit_buffer >> skip) as u32 & g.short_mask;
+            let long = (v >= g.t) as u32;
+            let e = (self.bit_buffer >> (skip + g.short_bits)) as u32 & long;
+            self.consume(skip + g.short_bits + long);
+            // Long codes: r = t + 2 (v − t) + e; the wrapping never acts when long = 1.
+            let r = v.wrapping_add(long.wrapping_mul(v.wrapping_sub(g.t).wrapping_add(e)));
+            return q * g.m + r;
+        }
+        let q = self.unary(q_max);
+        let v = self.bypass_32(g.short_bits);
+        if v < g.t {
+            q * g.m + v
+        } else {
+            let e = self.bypass_32(1);
+            q * g.m + 2 * v - g.t + e
         }
     }
 
@@ -368,24 +530,6 @@ impl<'a> Reader<'a> {
                 self.bits_in_buffer += 8;
             }
         }
-    }
-
-    /// Checks that the section was consumed exactly: a valid stream is read to its last byte,
-    /// never past it, and leaves the code inside the range.
-    pub(crate) fn finish(&self) -> Result<(), DecodeError> {
-        if self.pos != self.data.len()
-            || self.code >= self.range
-            || self.raw_bits_read.div_ceil(8) != self.raw.len() as u64
-        {
-            return Err(self.error(DecodeErrorKind::InvalidEntropyData));
-        }
-        Ok(())
-    }
-
-    /// True once the decoder has read past the end of its section (garbage input).
-    #[inline(always)]
-    pub(crate) fn overran(&self) -> bool {
-        self.pos > self.data.len() || self.raw_bits_read > 8 * self.raw.len() as u64
     }
 }
 
@@ -561,7 +705,7 @@ mod tests {
         let mut ctx = Bin::default();
         for &(q, max) in &values {
             let q = q.min(max);
-            assert_eq!(r.unary(max), q);
+            assert_eq!(r.plain.unary(max), q);
             assert_eq!(r.bit(&mut ctx), q % 2 == 0);
             assert_eq!(r.bypass(40), (q as u64 * 0x1_0000_0001) & ((1 << 40) - 1));
         }
@@ -572,12 +716,40 @@ mod tests {
         let mut r = Reader::new(truncated, "test", 0).unwrap();
         let mut ctx = Bin::default();
         for &(_, max) in &values {
-            r.unary(max);
+            r.plain.unary(max);
             r.bit(&mut ctx);
             r.bypass(40);
         }
         assert!(r.overran());
         assert!(r.finish().is_err());
+    }
+
+    #[test]
+    fn golomb_codes_round_trip_for_every_parameter() {
+        // Every m, values up to the dividend limit, quotient bounds from exact to loose
+        // (exact bounds leave the closing zero out).
+        let mut cases = Vec::new();
+        for m in 1..=GOLOMB_MAX_M {
+            let g = Golomb::new(m);
+            for value in (0..=GOLOMB_MAX_DIVIDEND).step_by(1 + (m as usize % 7)) {
+                assert_eq!(g.quotient(value), value / m);
+                for slack in [0u32, 1, 37] {
+                    let max = (value + slack).min(GOLOMB_MAX_DIVIDEND);
+                    cases.push((g, value, g.quotient(max)));
+                }
+            }
+        }
+        let mut w = Writer::new("test", false);
+        for &(g, value, q_max) in &cases {
+            w.golomb(value, g, q_max);
+        }
+        let bytes = w.finish().unwrap();
+        let mut r = Reader::new(&bytes, "test", 0).unwrap();
+        for &(g, value, q_max) in &cases {
+            assert_eq!(r.plain.golomb(g, q_max), value, "m {} q_max {q_max}", g.m);
+        }
+        assert!(!r.overran());
+        r.finish().unwrap();
     }
 
     #[test]

@@ -7,11 +7,12 @@
 //! 2. Per map point, a minimum spanning tree over its observation descriptors (Hamming
 //!    distances, Prim), rooted at the point's representative descriptor; each observation
 //!    descriptor is coded as the XOR residual to its tree parent, in breadth-first order. The
-//!    residual bits are entropy-coded with an adaptive binary range coder: run lengths between
-//!    set bits, Rice-binarised, split by the point's flip history (bits that already flipped on
-//!    this point's tree flip again far more often). A point's own descriptor is coded as the
-//!    XOR residual to an earlier point's descriptor when a near one exists (found by
-//!    multi-index hashing over 16-bit chunks), else as 256 plain bits.
+//!    residual is split by the point's flip history (bits that already flipped on this point's
+//!    tree flip again far more often): set-bit counts inside and outside the history with an
+//!    adaptive binary range coder, positions as ranks among the history bits and among the
+//!    other bits, Golomb-coded run lengths with one parameter per residual. A point's own
+//!    descriptor is coded as the XOR residual to an earlier point's descriptor when a near one
+//!    exists (found by multi-index hashing over byte chunks), else as 256 plain bits.
 //! 3. Keypoints, positions and poses are lossless by default (f32 / f32 / f64). Keypoints that
 //!    lie on the ORB pyramid lattice (integer position × level scale) are coded as level and
 //!    integer, predicted along the point's track; [`Precision::Quantised`] trades a stated error
