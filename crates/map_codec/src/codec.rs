@@ -12,7 +12,9 @@
 //! ..  section payloads, in table order
 //! ```
 //!
-//! Sections, in this order: `meta`, `keyframes` (plain varints and raw fields), `point_ids`,
+//! Sections, in this order: `meta` (agent, map, epoch, counts, precision mode and steps, the
+//! keypoint lattice's scales, the pinhole intrinsics keypoints are predicted with, if any),
+//! `keyframes` (plain varints and raw fields), `point_ids`,
 //! `positions`, `observations` (range-coded), `root_descriptors` (per point a plain flag bit,
 //! then 256 plain bits or the gap back to an earlier point's root and the XOR residual to it),
 //! `residuals`, `keypoints` (range-coded), then an optional `padding` section (see
@@ -35,10 +37,12 @@ use crate::keypoints::{
 use crate::model::{
     CovisibilityEdge, Descriptor, Feature, Keyframe, MapPoint, ObservationIndex, Submap, xor,
 };
+use crate::projection::Pinhole;
 
 pub const MAGIC: [u8; 4] = *b"ES2M";
-/// 4: outside-history residual positions coded as ranks among the non-history bits (3: as
-/// positions among all 256; 2: root descriptors as 32 plain bytes each).
+/// 4: outside-history residual positions coded as ranks among the non-history bits, Golomb
+/// run lengths, keypoints predicted by projection (intrinsics in `meta`) (3: positions among
+/// all 256, Rice run lengths, keypoints along the track; 2: root descriptors as 32 plain bytes).
 pub const FORMAT_VERSION: u16 = 4;
 const HEADER_BYTES: usize = 16;
 const TABLE_ENTRY_BYTES: usize = 8;
@@ -237,8 +241,10 @@ pub(crate) fn encode_canonical(
                 .flat_map(|k| k.features.iter().map(|f| f.keypoint)),
         )
     });
-    let meta = encode_meta(s, index, steps, lattice.as_deref());
-    let keyframes = encode_keyframes(s, steps)?;
+    // Keypoints are predicted by projection, with the poses and positions the decoder has.
+    let camera = Pinhole::fit(s, index);
+    let meta = encode_meta(s, index, steps, lattice.as_deref(), camera);
+    let (keyframes, decoded_poses) = encode_keyframes(s, steps)?;
 
     let mut point_ids = Writer::new("point_ids", metered);
     let mut roots = Writer::new("root_descriptors", metered);
@@ -278,8 +284,9 @@ pub(crate) fn encode_canonical(
             references[p].map(|q| (q, &root_descriptors[q as usize])),
         )?;
 
-        // Position.
-        for a in 0..3 {
+        // Position (and as the decoder rebuilds it).
+        let mut decoded_position = point.position;
+        for (a, decoded) in decoded_position.iter_mut().enumerate() {
             match steps {
                 None => models.position_f[a].encode(
                     &mut positions,
@@ -290,6 +297,7 @@ pub(crate) fn encode_canonical(
                     let v = quantise(point.position[a] as f64, q.position_m, "position")?;
                     models.position_q[a].encode(&mut positions, v, prev.position_q[a])?;
                     prev.position_q[a] = v;
+                    *decoded = (v as f64 * q.position_m) as f32;
                 }
             }
         }
@@ -355,21 +363,22 @@ pub(crate) fn encode_canonical(
                 .encode(&mut residuals, &residual, parent == 0, &mut history)?;
         }
 
-        // Keypoints, predicted from the point's previous observations.
+        // Keypoints, predicted from the point's projection or its previous observations.
         scratch.decoded.clear();
         for j in 0..n {
-            let pred = keypoint_prediction(
+            let (pred, stream) = keypoint_prediction(
                 &scratch.decoded,
                 |i| refs[i].keyframe,
                 j,
                 prev.first_keypoint,
+                camera.and_then(|c| {
+                    c.project(&decoded_poses[refs[j].keyframe as usize], decoded_position)
+                }),
             );
-            let coded = models.keypoints.encode(
-                &mut keypoints,
-                scratch.keypoints[j],
-                pred,
-                keypoint_stream(j),
-            )?;
+            let coded =
+                models
+                    .keypoints
+                    .encode(&mut keypoints, scratch.keypoints[j], pred, stream)?;
             if j == 0 {
                 prev.first_keypoint = coded;
             }
@@ -424,22 +433,31 @@ struct PointScratch {
     next_sibling: Vec<u32>,
 }
 
-/// Keypoint context: a point's first observation, its second, the later ones.
-#[inline]
-fn keypoint_stream(j: usize) -> usize {
-    j.min(2)
-}
+/// Keypoint context of observations predicted by projection (the others: a point's first
+/// observation, its second, the later ones, see [`keypoint_prediction`]).
+const PROJECTED_STREAM: usize = 3;
 
-/// Prediction of observation `j` of a point from its earlier ones (`decoded`): the previous
-/// point's first keypoint for `j = 0`, the previous observation for `j = 1`, and a linear
-/// extrapolation in keyframe index from the last two after that (camera motion is smooth).
+/// Prediction of observation `j` of a point and the keypoint context to code it in. With a
+/// `projected` keypoint (the point's projection into the keyframe): that, in its own context,
+/// with the lattice level of the previous observation (of the previous point's first for
+/// `j = 0`). Without: from its earlier observations (`decoded`): the previous point's first
+/// keypoint for `j = 0`, the previous observation for `j = 1`, and a linear extrapolation in
+/// keyframe index from the last two after that (camera motion is smooth).
 fn keypoint_prediction(
     decoded: &[KeypointPrediction],
     keyframe: impl Fn(usize) -> u32,
     j: usize,
     first: KeypointPrediction,
-) -> KeypointPrediction {
-    match j {
+    projected: Option<[f32; 2]>,
+) -> (KeypointPrediction, usize) {
+    if let Some(keypoint) = projected {
+        let mode = match j {
+            0 => first.mode,
+            _ => decoded[j - 1].mode,
+        };
+        return (KeypointPrediction { keypoint, mode }, PROJECTED_STREAM);
+    }
+    let pred = match j {
         0 => first,
         1 => decoded[0],
         _ => {
@@ -463,7 +481,8 @@ fn keypoint_prediction(
                 mode: b.mode,
             }
         }
-    }
+    };
+    (pred, j.min(2))
 }
 
 /// Largest step between two observations that is extrapolated (beyond it the two keypoints are
@@ -603,6 +622,7 @@ fn encode_meta(
     index: &ObservationIndex,
     steps: Option<QuantisationSteps>,
     lattice: Option<&[f32]>,
+    camera: Option<Pinhole>,
 ) -> Vec<u8> {
     let c = Counts::of(s, index);
     let mut w = ByteWriter::default();
@@ -633,7 +653,33 @@ fn encode_meta(
             }
         }
     }
+    // Keypoint projection: 0 = none, 1 = pinhole fx, fy, cx, cy (f64).
+    match camera {
+        None => w.u8(0),
+        Some(c) => {
+            w.u8(1);
+            for v in [c.fx, c.fy, c.cx, c.cy] {
+                w.f64(v);
+            }
+        }
+    }
     w.buf
+}
+
+/// The pose the decoder rebuilds from quantised grid indices (translation, quaternion i j k w),
+/// `None` for a quaternion too short to normalise. The encoder calls it too, so that keypoint
+/// predictions project with the poses the decoder will have.
+fn pose_from_quantised(q: &[i64; 7], st: &QuantisationSteps) -> Option<Isometry3<f64>> {
+    let t = |i: usize| q[i] as f64 * st.translation_m;
+    let c = |i: usize| q[i] as f64 * st.quaternion;
+    let quaternion = Quaternion::from(Vector4::new(c(3), c(4), c(5), c(6)));
+    if quaternion.norm() < 0.5 {
+        return None;
+    }
+    Some(Isometry3::from_parts(
+        Translation3::new(t(0), t(1), t(2)),
+        UnitQuaternion::new_normalize(quaternion),
+    ))
 }
 
 /// Smallest possible encoding of one keyframe in the `keyframes` section: id (1 byte), pose
@@ -642,8 +688,13 @@ const MIN_KEYFRAME_BYTES: u64 = 9;
 /// Smallest encoding of a covisibility edge: id delta and weight, one byte each.
 const MIN_EDGE_BYTES: u64 = 2;
 
-fn encode_keyframes(s: &Submap, steps: Option<QuantisationSteps>) -> Result<Vec<u8>, EncodeError> {
+/// The `keyframes` section and the poses the decoder will rebuild from it.
+fn encode_keyframes(
+    s: &Submap,
+    steps: Option<QuantisationSteps>,
+) -> Result<(Vec<u8>, Vec<Isometry3<f64>>), EncodeError> {
     let mut w = ByteWriter::default();
+    let mut decoded = Vec::with_capacity(s.keyframes.len());
     let mut prev_id: Option<u64> = None;
     let mut prev_q = [0i64; 7];
     for kf in &s.keyframes {
@@ -659,6 +710,7 @@ fn encode_keyframes(s: &Submap, steps: Option<QuantisationSteps>) -> Result<Vec<
                 for v in [q[0], q[1], q[2], q[3], t[0], t[1], t[2]] {
                     w.f64(v);
                 }
+                decoded.push(kf.camera_from_world);
             }
             Some(st) => {
                 // q and −q are the same rotation: keep w ≥ 0 so consecutive poses stay close.
@@ -683,6 +735,12 @@ fn encode_keyframes(s: &Submap, steps: Option<QuantisationSteps>) -> Result<Vec<
                     w.svarint(qi - prev_q[i]);
                     prev_q[i] = qi;
                 }
+                decoded.push(pose_from_quantised(&prev_q, &st).ok_or(
+                    EncodeError::InvalidStep {
+                        field: "quaternion",
+                        step: st.quaternion,
+                    },
+                )?);
             }
         }
         w.varint(kf.covisibility.len() as u64);
@@ -696,7 +754,7 @@ fn encode_keyframes(s: &Submap, steps: Option<QuantisationSteps>) -> Result<Vec<
             w.varint(e.weight as u64);
         }
     }
-    Ok(w.buf)
+    Ok((w.buf, decoded))
 }
 
 // ---------------------------------------------------------------------------------------------
@@ -820,6 +878,7 @@ struct Meta {
     counts: Counts,
     steps: Option<QuantisationSteps>,
     lattice: Option<Vec<f32>>,
+    camera: Option<Pinhole>,
 }
 
 fn parse_meta(c: &Container<'_>) -> Result<Meta, DecodeError> {
@@ -883,6 +942,30 @@ fn parse_meta(c: &Container<'_>) -> Result<Meta, DecodeError> {
         }
         Some(scales)
     };
+    let camera = match r.u8()? {
+        0 => None,
+        1 => {
+            let c = Pinhole {
+                fx: r.f64()?,
+                fy: r.f64()?,
+                cx: r.f64()?,
+                cy: r.f64()?,
+            };
+            if !c.is_valid() {
+                return Err(r.error(DecodeErrorKind::OutOfRange {
+                    field: "keypoint projection intrinsics",
+                    value: 0,
+                }));
+            }
+            Some(c)
+        }
+        other => {
+            return Err(r.error(DecodeErrorKind::OutOfRange {
+                field: "keypoint projection mode",
+                value: other as u64,
+            }));
+        }
+    };
     r.finish()?;
     if steps.is_some() != (c.flags & FLAG_QUANTISED != 0) {
         return Err(r.error(DecodeErrorKind::Inconsistent(
@@ -896,6 +979,7 @@ fn parse_meta(c: &Container<'_>) -> Result<Meta, DecodeError> {
         counts,
         steps,
         lattice,
+        camera,
     })
 }
 
@@ -1090,15 +1174,19 @@ pub fn decode(bytes: &[u8]) -> Result<Submap, DecodeError> {
         // Keypoints.
         scratch.decoded.clear();
         for j in 0..n {
-            let pred = keypoint_prediction(
+            let (pred, stream) = keypoint_prediction(
                 &scratch.decoded,
                 |i| obs_keyframe[start + i],
                 j,
                 prev.first_keypoint,
+                meta.camera.and_then(|c| {
+                    c.project(
+                        &keyframes[obs_keyframe[start + j] as usize].camera_from_world,
+                        position,
+                    )
+                }),
             );
-            let (kp, mode) = models
-                .keypoints
-                .decode(&mut keypoints, pred, keypoint_stream(j))?;
+            let (kp, mode) = models.keypoints.decode(&mut keypoints, pred, stream)?;
             let decoded = KeypointPrediction { keypoint: kp, mode };
             if j == 0 {
                 prev.first_keypoint = decoded;
@@ -1192,19 +1280,10 @@ fn decode_keyframes(c: &Container<'_>, meta: &Meta) -> Result<Vec<Keyframe>, Dec
                         }))?;
                     prev_q[i] = q[i];
                 }
-                let t = |i: usize| q[i] as f64 * st.translation_m;
-                let c = |i: usize| q[i] as f64 * st.quaternion;
-                let quaternion = Quaternion::from(Vector4::new(c(3), c(4), c(5), c(6)));
-                if quaternion.norm() < 0.5 {
-                    return Err(r.error(DecodeErrorKind::OutOfRange {
-                        field: "quaternion norm",
-                        value: 0,
-                    }));
-                }
-                Isometry3::from_parts(
-                    Translation3::new(t(0), t(1), t(2)),
-                    UnitQuaternion::new_normalize(quaternion),
-                )
+                pose_from_quantised(&q, &st).ok_or(r.error(DecodeErrorKind::OutOfRange {
+                    field: "quaternion norm",
+                    value: 0,
+                }))?
             }
         };
         let n_edges = r.varint()?;

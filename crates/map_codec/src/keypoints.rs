@@ -144,11 +144,11 @@ pub(crate) struct KeypointPrediction {
     pub(crate) mode: u32,
 }
 
-const STREAMS: usize = 3;
+const STREAMS: usize = 4;
 const MODE_CONTEXTS: usize = MAX_LATTICE_LEVELS as usize + 1;
 
 /// Contexts and settings of the keypoint stream. `stream` 0 codes a point's first observation,
-/// 1 its second, 2 the later ones.
+/// 1 its second, 2 the later ones, 3 those predicted by projection (whatever their index).
 pub(crate) struct KeypointCoder {
     scales: Vec<f32>,
     step: Option<f64>,
@@ -170,6 +170,7 @@ impl KeypointCoder {
             // A point's first keypoint is predicted from another point's: large differences.
             lattice: [
                 std::array::from_fn(|_| UIntModel::wide()),
+                std::array::from_fn(|_| UIntModel::default()),
                 std::array::from_fn(|_| UIntModel::default()),
                 std::array::from_fn(|_| UIntModel::default()),
             ],
@@ -347,14 +348,14 @@ mod tests {
             let mut w = Writer::new("t", false);
             let mut pred = KeypointPrediction::default();
             for (i, &kp) in kps.iter().enumerate() {
-                pred = c.encode(&mut w, kp, pred, i % 3).unwrap();
+                pred = c.encode(&mut w, kp, pred, i % 4).unwrap();
             }
             let bytes = w.finish().unwrap();
             let mut c = KeypointCoder::new(Some(ORB_SLAM_LATTICE.scales()), step);
             let mut r = Reader::new(&bytes, "t", 0).unwrap();
             let mut pred = KeypointPrediction::default();
             for (i, &kp) in kps.iter().enumerate() {
-                let (got, mode) = c.decode(&mut r, pred, i % 3).unwrap();
+                let (got, mode) = c.decode(&mut r, pred, i % 4).unwrap();
                 if i < 500 || step.is_none() {
                     assert_eq!(got.map(f32::to_bits), kp.map(f32::to_bits), "keypoint {i}");
                 } else {

@@ -15,7 +15,8 @@
 //!    exists (found by multi-index hashing over byte chunks), else as 256 plain bits.
 //! 3. Keypoints, positions and poses are lossless by default (f32 / f32 / f64). Keypoints that
 //!    lie on the ORB pyramid lattice (integer position × level scale) are coded as level and
-//!    integer, predicted along the point's track; [`Precision::Quantised`] trades a stated error
+//!    integer, predicted by projecting their point with pinhole intrinsics the encoder fits to
+//!    the submap (else along the point's track); [`Precision::Quantised`] trades a stated error
 //!    bound for size.
 //! 4. Map point trimming ([`trim`]): weight `W_p = (N_max − N_p)·L_p`, keep low weights,
 //!    restore until every keyframe keeps ≥ 40 points; the paper's greedy and an LP relaxation
@@ -49,6 +50,7 @@ pub mod error;
 mod from_map;
 pub mod keypoints;
 pub mod model;
+mod projection;
 pub mod raw;
 pub mod testing;
 pub mod trim;
