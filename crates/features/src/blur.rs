@@ -66,14 +66,14 @@ fn horizontal_generic(src: &[u8], k: &[u32; 4], out: &mut [u16]) {
     }
 }
 
-/// Vertical-pass weights as 16-bit multiply-high factors: `[2·w3, 2·w2, 2·w1, w0] << 8`. Each
-/// symmetric pair of rows is averaged first (`(a + b + 1) >> 1`, vpavgw) and multiplied by
-/// twice its weight: 4 multiplies per pixel instead of 7. Every term is (h · w) >> 8 in 16
-/// bits: it drops < 1/256 grey level per term, 3x cheaper than 32-bit accumulation. Outer
-/// weights are < 128, so 2·w << 8 fits 16 bits.
+/// Vertical-pass weights as 16-bit multiply-high factors `[w3, w2, w1, w0] << 8`: each term is
+/// (h · w) >> 8 in 16 bits (vpmulhuw), which drops < 1/256 grey level per tap and is 3x cheaper
+/// than 32-bit accumulation; weights <= 2^8, so w << 8 fits 16 bits. (Averaging the symmetric
+/// row pairs first saves 3 multiplies per pixel, but its different rounding moved a fraction of
+/// a percent of descriptor bits and with them the KITTI 06 ATE from 0.054 to 0.101 m.)
 fn vertical_weights(k: &[u32; 4]) -> [u16; 4] {
     let f = |v: u32| (v << 8).min(u16::MAX as u32) as u16;
-    [f(2 * k[0]), f(2 * k[1]), f(2 * k[2]), f(k[3])]
+    [f(k[0]), f(k[1]), f(k[2]), f(k[3])]
 }
 
 #[inline]
@@ -85,11 +85,13 @@ fn vertical_generic(rows: [&[u16]; 7], k: &[u32; 4], out: &mut [u8]) {
     ]
     .map(|r| &r[..n]);
     let mulhi = |a: u16, w: u16| ((a as u32 * w as u32) >> 16) as u16;
-    let avg = |a: u16, b: u16| ((a as u32 + b as u32 + 1) >> 1) as u16;
     for i in 0..n {
-        let s = mulhi(avg(r0[i], r6[i]), w3)
-            + mulhi(avg(r1[i], r5[i]), w2)
-            + mulhi(avg(r2[i], r4[i]), w1)
+        let s = mulhi(r0[i], w3)
+            + mulhi(r6[i], w3)
+            + mulhi(r1[i], w2)
+            + mulhi(r5[i], w2)
+            + mulhi(r2[i], w1)
+            + mulhi(r4[i], w1)
             + mulhi(r3[i], w0);
         out[i] = ((s + (1 << (WEIGHT_BITS - 1))) >> WEIGHT_BITS) as u8;
     }
@@ -146,12 +148,14 @@ unsafe fn vertical_avx2(rows: [&[u16]; 7], k: &[u32; 4], out: &mut [u8]) -> usiz
         // SAFETY: i + 16 <= n <= every row's and out's length.
         unsafe {
             let ld = |r: &[u16]| _mm256_loadu_si256(r.as_ptr().add(i) as *const __m256i);
-            let pair =
-                |a: &[u16], b: &[u16], w| _mm256_mulhi_epu16(_mm256_avg_epu16(ld(a), ld(b)), w);
-            let mut s = pair(rows[0], rows[6], w3);
-            s = _mm256_add_epi16(s, pair(rows[1], rows[5], w2));
-            s = _mm256_add_epi16(s, pair(rows[2], rows[4], w1));
-            s = _mm256_add_epi16(s, _mm256_mulhi_epu16(ld(rows[3]), w0));
+            let term = |r: &[u16], w| _mm256_mulhi_epu16(ld(r), w);
+            let mut s = term(rows[0], w3);
+            s = _mm256_add_epi16(s, term(rows[6], w3));
+            s = _mm256_add_epi16(s, term(rows[1], w2));
+            s = _mm256_add_epi16(s, term(rows[5], w2));
+            s = _mm256_add_epi16(s, term(rows[2], w1));
+            s = _mm256_add_epi16(s, term(rows[4], w1));
+            s = _mm256_add_epi16(s, term(rows[3], w0));
             let r = _mm256_srli_epi16(_mm256_add_epi16(s, half), WEIGHT_BITS as i32);
             let packed = _mm256_packus_epi16(r, r);
             let ordered = _mm256_permute4x64_epi64(packed, 0b11_01_10_00);
