@@ -189,6 +189,37 @@ mod tests {
         PinholeCamera::ideal(640, 480, 500.0, 500.0, 320.0, 240.0).unwrap()
     }
 
+    /// Two-view initialisation triangulates (R, t) and (R, −t) once: the second is the
+    /// negation of the first.
+    #[test]
+    fn negated_translation_negates_the_point() {
+        let mut rng = ChaCha8Rng::seed_from_u64(5);
+        for _ in 0..200 {
+            let r = Vector3::new(
+                rng.random_range(-0.3..0.3),
+                rng.random_range(-0.3..0.3),
+                rng.random_range(-0.3..0.3),
+            );
+            let t = Vector3::new(
+                rng.random_range(-1.0..1.0),
+                rng.random_range(-1.0..1.0),
+                rng.random_range(-1.0..1.0),
+            );
+            let a = Vector2::new(rng.random_range(-0.5..0.5), rng.random_range(-0.5..0.5));
+            let b = Vector2::new(rng.random_range(-0.5..0.5), rng.random_range(-0.5..0.5));
+            let id = Isometry3::identity();
+            let plus = triangulate_normalised(&id, &a, &pose(r, t), &b);
+            let minus = triangulate_normalised(&id, &a, &pose(r, -t), &b);
+            match (plus, minus) {
+                (Some(p), Some(m)) => {
+                    assert!((p.coords + m.coords).norm() <= 1e-9 * p.coords.norm().max(1.0))
+                }
+                (None, None) => {}
+                other => panic!("{other:?}"),
+            }
+        }
+    }
+
     fn pose(rotation: Vector3<f64>, translation: Vector3<f64>) -> Isometry3<f64> {
         Isometry3::from_parts(
             Translation3::from(translation),

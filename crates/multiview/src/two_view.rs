@@ -384,10 +384,32 @@ fn reconstruct_motion(
             motions_from_essential(&(k.transpose() * found.matrix * k)).ok_or(InitError::NoModel)?
         }
     };
-    let checked: Vec<CheckedMotion> = candidates
-        .iter()
-        .map(|(rotation, translation)| check_motion(camera, data, inliers, rotation, translation))
-        .collect();
+    // Candidates come in pairs (R, t), (R, −t) (both decompositions). Under (R, −t) every match
+    // triangulates to the negated point of (R, t) — camera b's DLT rows are unchanged by
+    // t → −t, W → −W — so each pair is triangulated once (triangulation was most of an
+    // attempt: 2.6 of 4.5 ms per ICL-NUIM initialisation attempt).
+    let mut triangulated: Vec<Vec<Option<Point3<f64>>>> = Vec::with_capacity(candidates.len());
+    let mut checked: Vec<CheckedMotion> = Vec::with_capacity(candidates.len());
+    for (k, (rotation, translation)) in candidates.iter().enumerate() {
+        let twin =
+            (0..k).find(|&j| candidates[j].0 == *rotation && candidates[j].1 == -translation);
+        let points = match twin {
+            Some(j) => triangulated[j]
+                .iter()
+                .map(|p| p.map(|p| Point3::from(-p.coords)))
+                .collect(),
+            None => triangulate_inliers(data, inliers, rotation, translation),
+        };
+        checked.push(check_triangulated(
+            camera,
+            data,
+            inliers,
+            rotation,
+            translation,
+            &points,
+        ));
+        triangulated.push(points);
+    }
     let n_inliers = inliers.iter().filter(|&&b| b).count();
     let winner = select_motion(model, &checked, n_inliers, settings)?;
     let (mut rotation, mut translation) = candidates[winner];
@@ -1039,15 +1061,50 @@ fn check_motion(
     rotation: &Matrix3<f64>,
     translation: &Vector3<f64>,
 ) -> CheckedMotion {
-    let n = inliers.len();
-    let mut points = vec![None; n];
-    let mut good = vec![false; n];
-    let mut cosines = Vec::with_capacity(n);
+    let triangulated = triangulate_inliers(data, inliers, rotation, translation);
+    check_triangulated(camera, data, inliers, rotation, translation, &triangulated)
+}
+
+/// The DLT triangulation of every inlier under (R, t) (b from a), in view a.
+fn triangulate_inliers(
+    data: &Prepared,
+    inliers: &[bool],
+    rotation: &Matrix3<f64>,
+    translation: &Vector3<f64>,
+) -> Vec<Option<Point3<f64>>> {
     let camera_b_from_a = Isometry3::from_parts(
         Translation3::from(*translation),
         UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix_unchecked(*rotation)),
     );
     let identity = Isometry3::identity();
+    (0..inliers.len())
+        .map(|i| {
+            if !inliers[i] {
+                return None;
+            }
+            triangulate_normalised(
+                &identity,
+                &data.normalised_a[i],
+                &camera_b_from_a,
+                &data.normalised_b[i],
+            )
+        })
+        .collect()
+}
+
+/// [`check_motion`] on points already triangulated under (R, t).
+fn check_triangulated(
+    camera: &PinholeCamera,
+    data: &Prepared,
+    inliers: &[bool],
+    rotation: &Matrix3<f64>,
+    translation: &Vector3<f64>,
+    triangulated: &[Option<Point3<f64>>],
+) -> CheckedMotion {
+    let n = inliers.len();
+    let mut points = vec![None; n];
+    let mut good = vec![false; n];
+    let mut cosines = Vec::with_capacity(n);
     let center_b = -(rotation.transpose() * translation);
     // Projection by plain division, also for negative depths, as ORB-SLAM: a low-parallax point
     // behind both cameras still projects where it was seen.
@@ -1058,12 +1115,7 @@ fn check_motion(
         du * du + dv * dv
     };
     for i in (0..n).filter(|&i| inliers[i]) {
-        let Some(point) = triangulate_normalised(
-            &identity,
-            &data.normalised_a[i],
-            &camera_b_from_a,
-            &data.normalised_b[i],
-        ) else {
+        let Some(point) = triangulated.get(i).copied().flatten() else {
             continue;
         };
         let in_a = point.coords;
