@@ -352,6 +352,13 @@ fn time_files(runs: usize, paths: &[String]) {
             println!("{path}: decode {:.0} MB/s", raw / 1e6 / d);
             continue;
         }
+        if std::env::var("ANALYSE_ENCODE_ONLY").is_ok() {
+            let e = med(&mut || {
+                std::hint::black_box(encode(&s, &CodecConfig::default()).unwrap());
+            });
+            println!("{path}: encode {:.0} MB/s", raw / 1e6 / e);
+            continue;
+        }
         let e = med(&mut || {
             std::hint::black_box(encode(&s, &CodecConfig::default()).unwrap());
         });
@@ -693,6 +700,9 @@ fn main() {
             cond_entropy(&with_level) / 8.0
         );
         geometry_analysis(&s, &index);
+        if std::env::var("ANALYSE_ROOTS").is_ok() {
+            root_reference_analysis(&s, &index);
+        }
         // Roots: per-position bias.
         let mut ones = [0u64; 256];
         for p in &s.points {
@@ -841,5 +851,41 @@ fn geometry_analysis(s: &Submap, index: &map_codec::ObservationIndex) {
         "  position bits (≈, 3 coords): delta to previous point {:.1} per point; triangulated prediction {:.1} per point ({tri_n} triangulated, {fallback} fallback)",
         prev_bits / s.points.len() as f64,
         tri_bits / s.points.len() as f64
+    );
+}
+
+/// Nearest earlier root vs nearest earlier observation descriptor (exhaustive), as the ideal
+/// cost of a reference: log2 C(256, d) + log2(candidates).
+fn root_reference_analysis(s: &Submap, index: &map_codec::ObservationIndex) {
+    let mut obs_so_far: Vec<Descriptor> = Vec::new();
+    let (mut cost_roots, mut cost_obs, mut cost_plain) = (0.0, 0.0, 0.0);
+    let mut hist = [0usize; 9];
+    for (p, point) in s.points.iter().enumerate() {
+        let d_root = s.points[..p]
+            .iter()
+            .map(|q| hamming(&q.descriptor, &point.descriptor))
+            .min()
+            .unwrap_or(256);
+        let d_obs = obs_so_far
+            .iter()
+            .map(|o| hamming(o, &point.descriptor))
+            .min()
+            .unwrap_or(256);
+        let c = |d: u32, n: usize| (log2_binom(256, d) + (n.max(1) as f64).log2() + 5.0).min(257.0);
+        cost_roots += c(d_root, p);
+        cost_obs += c(d_root.min(d_obs), p + obs_so_far.len());
+        cost_plain += 257.0;
+        hist[(d_root / 16).min(8) as usize] += 1;
+        for r in index.of_point(p) {
+            obs_so_far
+                .push(s.keyframes[r.keyframe as usize].features[r.feature as usize].descriptor);
+        }
+    }
+    println!(
+        "  roots (ideal reference cost): earlier roots {:.0} B, earlier roots or observations {:.0} B, plain {:.0} B; nearest earlier root distance histogram (16-bit bins) {:?}",
+        cost_roots / 8.0,
+        cost_obs / 8.0,
+        cost_plain / 8.0,
+        hist
     );
 }

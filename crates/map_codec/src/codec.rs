@@ -16,7 +16,8 @@
 //! keypoint lattice's scales, the pinhole intrinsics keypoints are predicted with, if any),
 //! `keyframes` (plain varints and raw fields), `point_ids`,
 //! `positions`, `observations` (range-coded), `root_descriptors` (per point a plain flag bit,
-//! then 256 plain bits or the gap back to an earlier point's root and the XOR residual to it),
+//! then 256 plain bits or the gap back to an earlier descriptor — a root or an observation, in
+//! decoding order: per point its root, then its observations — and the XOR residual to it),
 //! `residuals`, `keypoints` (range-coded), then an optional `padding` section (see
 //! [`MAX_DECODED_BYTES_PER_INPUT_BYTE`]).
 
@@ -41,8 +42,9 @@ use crate::projection::Pinhole;
 
 pub const MAGIC: [u8; 4] = *b"ES2M";
 /// 4: outside-history residual positions coded as ranks among the non-history bits, Golomb
-/// run lengths, keypoints predicted by projection (intrinsics in `meta`) (3: positions among
-/// all 256, Rice run lengths, keypoints along the track; 2: root descriptors as 32 plain bytes).
+/// run lengths, keypoints predicted by projection (intrinsics in `meta`), roots referencing
+/// observations too (3: positions among all 256, Rice run lengths, keypoints along the track,
+/// roots referencing roots; 2: root descriptors as 32 plain bytes).
 pub const FORMAT_VERSION: u16 = 4;
 const HEADER_BYTES: usize = 16;
 const TABLE_ENTRY_BYTES: usize = 8;
@@ -248,8 +250,27 @@ pub(crate) fn encode_canonical(
 
     let mut point_ids = Writer::new("point_ids", metered);
     let mut roots = Writer::new("root_descriptors", metered);
-    let root_descriptors: Vec<Descriptor> = s.points.iter().map(|p| p.descriptor).collect();
-    let references = root_references(&root_descriptors);
+    // Every descriptor in decoding order (per point: root, then observations); roots are coded
+    // against earlier ones.
+    let mut sequence: Vec<Descriptor> = Vec::with_capacity(s.points.len() + index.refs.len());
+    let mut root_slots: Vec<u32> = Vec::with_capacity(s.points.len());
+    let mut sequence_is_copy: Vec<bool> = Vec::with_capacity(sequence.capacity());
+    for (p, point) in s.points.iter().enumerate() {
+        root_slots.push(sequence.len() as u32);
+        sequence.push(point.descriptor);
+        sequence.extend(
+            index
+                .of_point(p)
+                .iter()
+                .map(|r| s.keyframes[r.keyframe as usize].features[r.feature as usize].descriptor),
+        );
+        sequence_is_copy.push(false);
+        sequence_is_copy.extend(index.of_point(p).iter().map(|r| {
+            s.keyframes[r.keyframe as usize].features[r.feature as usize].descriptor
+                == point.descriptor
+        }));
+    }
+    let references = root_references(&sequence, &root_slots, &sequence_is_copy);
     let mut positions = Writer::new("positions", metered);
     let mut observations = Writer::new("observations", metered);
     let mut residuals = Writer::new("residuals", metered);
@@ -279,9 +300,9 @@ pub(crate) fn encode_canonical(
         prev.id = Some(point.id);
         models.roots.encode(
             &mut roots,
-            p,
+            root_slots[p] as usize,
             &point.descriptor,
-            references[p].map(|q| (q, &root_descriptors[q as usize])),
+            references[p].map(|q| (q, &sequence[q as usize])),
         )?;
 
         // Position (and as the decoder rebuilds it).
@@ -557,8 +578,8 @@ impl Counts {
     fn decoded_bytes(&self) -> u64 {
         use std::mem::size_of;
         // Per observation: the feature plus the decoder's working arrays (keyframe index,
-        // parent, descriptor, keypoint).
-        let per_observation = (size_of::<Feature>() + 4 + 4 + 32 + 8) as u64;
+        // parent, descriptor, the descriptor sequence roots reference, keypoint).
+        let per_observation = (size_of::<Feature>() + 4 + 4 + 32 + 32 + 8) as u64;
         let per_point = (size_of::<MapPoint>() + 4 + 16 + 32) as u64;
         let per_keyframe = (size_of::<Keyframe>() + 8) as u64;
         let per_edge = size_of::<CovisibilityEdge>() as u64;
@@ -1061,7 +1082,8 @@ pub fn decode(bytes: &[u8]) -> Result<Submap, DecodeError> {
     ids.finish()?;
 
     let mut roots = section_reader(&c, SectionKind::RootDescriptors)?;
-    let mut root_descriptors: Vec<Descriptor> = Vec::with_capacity(n_points);
+    // Every descriptor decoded so far, in decoding order (what roots reference).
+    let mut sequence: Vec<Descriptor> = Vec::with_capacity(n_points + n_obs);
     let mut positions = section_reader(&c, SectionKind::Positions)?;
     let mut observations = section_reader(&c, SectionKind::Observations)?;
     let mut residuals = section_reader(&c, SectionKind::Residuals)?;
@@ -1079,8 +1101,8 @@ pub fn decode(bytes: &[u8]) -> Result<Submap, DecodeError> {
     obs_offsets.push(0);
 
     for &id in &point_ids {
-        let descriptor = models.roots.decode(&mut roots, &root_descriptors)?;
-        root_descriptors.push(descriptor);
+        let descriptor = models.roots.decode(&mut roots, &sequence)?;
+        sequence.push(descriptor);
         let mut position = [0f32; 3];
         for (a, coordinate) in position.iter_mut().enumerate() {
             *coordinate = match meta.steps {
@@ -1170,6 +1192,7 @@ pub fn decode(bytes: &[u8]) -> Result<Submap, DecodeError> {
             };
             obs_descriptor[start + node as usize - 1] = xor(&residual, &parent_descriptor);
         }
+        sequence.extend_from_slice(&obs_descriptor[start..start + n]);
 
         // Keypoints.
         scratch.decoded.clear();

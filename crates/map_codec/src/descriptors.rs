@@ -329,24 +329,21 @@ impl ResidualModels {
         let (mut n_in, mut n_out) = (0usize, 0usize);
         let mut rank = 0u32;
         for i in 0..4 {
-            // Walk the union of history and residual bits in ascending order.
+            // Walk the union of history and residual bits in ascending order; the stores are
+            // unconditional (the slot is overwritten unless its count advances), as the
+            // branches on the two bits mispredict half the time.
             let mut m = h[i] | bits[i];
             while m != 0 {
                 let b = m.trailing_zeros();
                 m &= m - 1;
-                let in_history = (h[i] >> b) & 1 == 1;
-                let set = (bits[i] >> b) & 1 == 1;
-                if in_history {
-                    if set {
-                        inside[n_in] = rank as u8;
-                        n_in += 1;
-                    }
-                    rank += 1;
-                } else {
-                    // Rank among the bits outside the history: `rank` history bits lie below.
-                    outside[n_out] = (64 * i as u32 + b - rank) as u8;
-                    n_out += 1;
-                }
+                let in_history = ((h[i] >> b) & 1) as u32;
+                let set = ((bits[i] >> b) & 1) as u32;
+                inside[n_in] = rank as u8;
+                n_in += (in_history & set) as usize;
+                // Rank among the bits outside the history: `rank` history bits lie below.
+                outside[n_out] = (64 * i as u32 + b - rank) as u8;
+                n_out += (in_history ^ 1) as usize;
+                rank += in_history;
             }
         }
         let ctx = !parent_is_root as usize + 2 * (history_size > 0) as usize;
@@ -428,6 +425,8 @@ const ROOT_CHUNKS: usize = 32;
 /// duplicated descriptors would otherwise make it quadratic). Measured on the same submaps: 8
 /// costs 0.07 % more bytes than 16 with half the distances, 4 costs 0.15 % more than 8.
 const ROOT_CANDIDATES_PER_CHUNK: usize = 8;
+/// Chunk tables filled per pass over the descriptor sequence (4 × 8 KiB).
+const CHUNKS_PER_PASS: usize = 4;
 /// A reference is used only if its estimated cost is below the 256 plain bits by this margin.
 const ROOT_REFERENCE_MARGIN_BITS: f64 = 4.0;
 
@@ -443,45 +442,75 @@ fn log2_binomial_256() -> Vec<f64> {
     t
 }
 
-/// For each root descriptor (map point order), an earlier one to code it against, if that
-/// looks cheaper than 256 plain bits. ORB descriptors of different points are far from
-/// random, so a near earlier root often costs well under 256 bits. Candidates are the
-/// most recent earlier points with the same byte at some position (multi-index hashing, one
-/// streaming pass per byte with a small table of recent points per byte value); an exhaustive
-/// scan would be O(n²) (≈ 7 M distances for a 24-keyframe KITTI submap, 3× the encoder's time).
-pub(crate) fn root_references(roots: &[Descriptor]) -> Vec<Option<u32>> {
+/// For each root descriptor, an earlier descriptor to code it against, if that looks cheaper
+/// than 256 plain bits. `sequence` holds every descriptor in decoding order (per map point: its
+/// root, then its observations), `roots[p]` the index of point `p`'s root in it; descriptors
+/// marked in `skip` (observations equal to their root) are never candidates, which leaves their
+/// table slots to others. The result is, per point, the index of its reference in `sequence`. ORB descriptors of different points
+/// are far from random, so a near earlier descriptor often costs well under 256 bits; letting
+/// references be observations too, not only roots, measured −5 % root bytes on KITTI 07
+/// windows. Candidates are the most recent earlier descriptors with the same byte at some
+/// position (multi-index hashing, one streaming pass per byte with a small table of recent
+/// descriptors per byte value); an exhaustive scan would be O(n²) (≈ 60 M distances for a
+/// 24-keyframe KITTI submap).
+pub(crate) fn root_references(
+    sequence: &[Descriptor],
+    roots: &[u32],
+    skip: &[bool],
+) -> Vec<Option<u32>> {
     const EMPTY: u32 = u32::MAX;
     let n = roots.len();
     // (distance, reference); ties go to the later reference (a smaller gap codes cheaper).
     let mut best: Vec<(u32, u32)> = vec![(u32::MAX, 0); n];
-    let mut recent = vec![[EMPTY; ROOT_CANDIDATES_PER_CHUNK]; 256];
-    let mut next_slot = vec![0usize; 256];
-    for c in 0..ROOT_CHUNKS {
-        recent.fill([EMPTY; ROOT_CANDIDATES_PER_CHUNK]);
-        next_slot.fill(0);
-        for (p, d) in roots.iter().enumerate() {
-            let v = d[c] as usize;
-            for &q in &recent[v] {
-                if q != EMPTY {
-                    let dist = hamming(d, &roots[q as usize]);
-                    let (bd, bq) = best[p];
-                    if dist < bd || (dist == bd && q > bq) {
-                        best[p] = (dist, q);
+    // The root (+ 1) a descriptor was last compared with: a near one shares many bytes and
+    // would otherwise be compared once per shared byte.
+    let mut compared = vec![0u32; sequence.len()];
+    let mut recent = vec![[[EMPTY; ROOT_CANDIDATES_PER_CHUNK]; 256]; CHUNKS_PER_PASS];
+    let mut next_slot = vec![[0u8; 256]; CHUNKS_PER_PASS];
+    // Several chunks per pass over the sequence (their tables stay in L1): measured 2× faster
+    // than one pass per chunk on KITTI windows, where reading the sequence dominated.
+    for pass in 0..ROOT_CHUNKS / CHUNKS_PER_PASS {
+        for t in &mut recent {
+            t.fill([EMPTY; ROOT_CANDIDATES_PER_CHUNK]);
+        }
+        for t in &mut next_slot {
+            t.fill(0);
+        }
+        let mut point = 0usize;
+        for (i, d) in sequence.iter().enumerate() {
+            let is_root = roots.get(point) == Some(&(i as u32));
+            for k in 0..CHUNKS_PER_PASS {
+                let v = d[pass * CHUNKS_PER_PASS + k] as usize;
+                if is_root {
+                    for &q in &recent[k][v] {
+                        if q != EMPTY && compared[q as usize] != point as u32 + 1 {
+                            compared[q as usize] = point as u32 + 1;
+                            let dist = hamming(d, &sequence[q as usize]);
+                            let (bd, bq) = best[point];
+                            if dist < bd || (dist == bd && q > bq) {
+                                best[point] = (dist, q);
+                            }
+                        }
                     }
                 }
+                if skip.get(i) == Some(&true) {
+                    continue;
+                }
+                let slot = &mut next_slot[k][v];
+                recent[k][v][*slot as usize] = i as u32;
+                *slot = ((*slot as usize + 1) % ROOT_CANDIDATES_PER_CHUNK) as u8;
             }
-            recent[v][next_slot[v]] = p as u32;
-            next_slot[v] = (next_slot[v] + 1) % ROOT_CANDIDATES_PER_CHUNK;
+            point += is_root as usize;
         }
     }
     let table = log2_binomial_256();
     best.iter()
-        .enumerate()
-        .map(|(p, &(dist, q))| {
+        .zip(roots)
+        .map(|(&(dist, q), &slot)| {
             if dist == u32::MAX {
                 return None;
             }
-            let gap = (p as u32 - q - 1) as f64;
+            let gap = (slot - q - 1) as f64;
             // Flag, reference gap (≈ 2 log2 bits as an Elias-gamma-like integer), count (≈ 5),
             // positions (≈ log2 C(256, d)).
             let estimate = 1.0 + 2.0 * (gap + 1.0).log2() + 5.0 + table[dist as usize];
@@ -516,7 +545,8 @@ impl Default for RootModels {
 }
 
 impl RootModels {
-    /// Codes root `p`; `reference` is an earlier root index and its descriptor.
+    /// Codes the root at index `p` of the decoding sequence (see [`root_references`]);
+    /// `reference` is an earlier index and its descriptor.
     pub(crate) fn encode(
         &mut self,
         w: &mut Writer,
@@ -551,7 +581,8 @@ impl RootModels {
         Ok(())
     }
 
-    /// Decodes root `p`; `earlier` are the roots `0..p`.
+    /// Decodes the next root; `earlier` are the descriptors decoded so far, in decoding order
+    /// (roots and observations).
     pub(crate) fn decode(
         &mut self,
         r: &mut Reader<'_>,
@@ -715,11 +746,29 @@ mod tests {
         // Blank descriptors: every root matches every earlier one (the capped search stays
         // linear), and the tie goes to the nearest, which codes the smallest gap.
         let roots = vec![[0u8; 32]; 20_000];
-        let refs = root_references(&roots);
+        let slots: Vec<u32> = (0..roots.len() as u32).collect();
+        let refs = root_references(&roots, &slots, &vec![false; roots.len()]);
         assert_eq!(refs[0], None);
         for (p, r) in refs.iter().enumerate().skip(1) {
             assert_eq!(*r, Some(p as u32 - 1));
         }
+    }
+
+    #[test]
+    fn roots_reference_earlier_observations_but_not_skipped_ones() {
+        // Point 0: root a, observations b (skipped) and c; point 1's root is c with one bit
+        // flipped, point 2's root is b.
+        let (a, b, c) = (descriptor(1), descriptor(2), descriptor(3));
+        let mut c1 = c;
+        c1[5] ^= 4;
+        let sequence = [a, b, c, c1, b];
+        let roots = [0, 3, 4];
+        let skip = [false, true, false, false, false];
+        let refs = root_references(&sequence, &roots, &skip);
+        assert_eq!(refs[0], None);
+        assert_eq!(refs[1], Some(2));
+        // b itself is skipped, so point 2 finds nothing near (random descriptors).
+        assert_eq!(refs[2], None);
     }
 
     #[test]
@@ -758,7 +807,8 @@ mod tests {
                 d
             })
             .collect();
-        let refs = root_references(&roots);
+        let slots: Vec<u32> = (0..roots.len() as u32).collect();
+        let refs = root_references(&roots, &slots, &vec![false; roots.len()]);
         let used = refs.iter().filter(|r| r.is_some()).count();
         assert!(used > 300, "only {used} of 400 roots use a reference");
         for (p, r) in refs.iter().enumerate() {

@@ -170,8 +170,13 @@ impl Writer {
     /// `q_max` (then the closing zero is left out); one write when it fits in 32 bits.
     #[inline(always)]
     pub(crate) fn golomb(&mut self, value: u32, g: Golomb, q_max: u32) {
-        let q = value / g.m;
-        let r = value % g.m;
+        // Run lengths stay below 256 (a division costs ≈ 25 cycles, the multiply 3).
+        let q = if value <= GOLOMB_MAX_DIVIDEND {
+            g.quotient(value)
+        } else {
+            value / g.m
+        };
+        let r = value - q * g.m;
         let (code, code_bits) = if r < g.t {
             (r, g.short_bits)
         } else {
