@@ -74,11 +74,11 @@ struct RunArgs {
     /// ORB features per frame.
     #[arg(long)]
     features: Option<usize>,
-    /// Run the two-view initialisation on a background thread, so that a slow attempt does
-    /// not delay the frames after it (the default runs it on the tracking thread:
-    /// deterministic).
+    /// Run each two-view initialisation attempt on the tracking thread instead of a
+    /// background thread (the default overlaps it with the next frame's extraction; both give
+    /// the same trajectory, bit for bit).
     #[arg(long)]
-    background_init: bool,
+    inline_init: bool,
     /// Write every local-BA window to DIR (`ba::window` format) for
     /// `BA_WINDOWS=DIR cargo bench -p ba --bench local_window`.
     #[arg(long, value_name = "DIR")]
@@ -154,7 +154,9 @@ fn run(args: RunArgs) -> Result<()> {
     if let Some(n) = args.features {
         tracker.orb.n_features = n;
     }
-    tracker.background_init = args.background_init;
+    // The attempt overlaps the next frame's extraction; the pipeline places the second
+    // keyframe's pose, reported a frame late. Same trajectory as inline.
+    tracker.background_init = !args.inline_init;
     if let Some(p) = args.init_parallax {
         tracker.init.min_parallax_deg = p;
     }

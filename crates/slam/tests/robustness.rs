@@ -230,7 +230,7 @@ fn a_pure_rotation_after_initialisation_keeps_tracking_with_the_right_rotation()
 }
 
 #[test]
-fn background_initialisation_places_the_frames_it_kept_waiting() {
+fn background_initialisation_places_the_second_keyframe_late() {
     let sequence = slam::open_sequence(SPEC, &SpecOptions::default()).unwrap();
     let mut settings = settings(&sequence);
     settings.tracker.background_init = true;
@@ -249,8 +249,8 @@ fn background_initialisation_places_the_frames_it_kept_waiting() {
         late.contains(&first),
         "first posed frame {first}, late {late:?}"
     );
-    // From the first posed frame on, every frame has a pose: the ones that arrived while the
-    // initialisation ran were tracked late, not dropped.
+    // From the first posed frame on, every frame has a pose: none is left without one while
+    // the attempt that initialised ran.
     for record in &run.frames[first..] {
         assert!(
             record.result.world_from_camera.is_some(),
@@ -260,6 +260,27 @@ fn background_initialisation_places_the_frames_it_kept_waiting() {
     }
     let evaluation = slam::run::evaluate(&run, &sequence, &errors, "sequential");
     assert!(evaluation.report.ate_rmse_m.unwrap() < 0.05 * sequence_path_length(&sequence));
+}
+
+#[test]
+fn background_initialisation_gives_the_inline_trajectory() {
+    // Each attempt is joined by the next frame, so the decisions are the inline ones: the same
+    // poses, bit for bit, only the second keyframe's reported a frame late.
+    let sequence = slam::open_sequence(SPEC, &SpecOptions::default()).unwrap();
+    let poses = |background: bool| {
+        let mut settings = settings(&sequence);
+        settings.tracker.background_init = background;
+        let (run, errors) = slam::run::run_sequence(&sequence, settings, |_| {}).unwrap();
+        assert!(errors.is_empty());
+        run.frames
+            .iter()
+            .map(|f| f.result.world_from_camera.map(|p| p.to_homogeneous()))
+            .collect::<Vec<_>>()
+    };
+    let inline = poses(false);
+    let background = poses(true);
+    assert!(inline.iter().filter(|p| p.is_some()).count() > inline.len() / 2);
+    assert_eq!(inline, background);
 }
 
 fn sequence_path_length(sequence: &dataset::Sequence) -> f64 {

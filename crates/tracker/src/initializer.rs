@@ -154,6 +154,13 @@ pub struct InitAttempt {
 }
 
 impl InitAttempt {
+    /// The same attempt with the homography and fundamental-matrix searches run one after the
+    /// other (the result does not depend on it: each search has its own random sets).
+    pub fn sequential(mut self) -> Self {
+        self.settings.parallel = false;
+        self
+    }
+
     /// The frame that would become the second keyframe.
     pub fn second(&self) -> &Frame {
         &self.second

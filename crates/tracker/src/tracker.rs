@@ -30,9 +30,6 @@ pub const INIT_MIN_PARALLAX_DEG: f64 = 0.5;
 /// feature count: the initialisation search only matches level-0 features (ORB-SLAM's
 /// `mpIniORBextractor` uses 2 × nFeatures for monocular).
 const INIT_FEATURE_FACTOR: usize = 2;
-/// Frames kept while a background initialisation runs, to be placed late when it succeeds; an
-/// attempt takes one or two frame periods here, so 4 is ample.
-const MAX_FRAMES_WAITING_FOR_INIT: usize = 4;
 /// Search radius (px at level 0) for the motion-model projection search (ORB-SLAM: 15 for
 /// monocular), doubled once when too few matches are found.
 const MOTION_MODEL_RADIUS: f64 = 15.0;
@@ -100,9 +97,11 @@ pub struct TrackerSettings {
     pub frame_rate_hz: f64,
     pub init: InitSettings,
     pub pose_optimization: PoseOptimizationSettings,
-    /// Run the two-view initialisation on another thread so that frames keep their tracking
-    /// latency while it runs (the second keyframe's pose is then reported a frame or two
-    /// late); off: the frame that initialises waits for it (deterministic, for tests).
+    /// Run each two-view initialisation attempt on another thread while the next frame is
+    /// extracted; that frame joins it before matching, so every decision is the one inline
+    /// initialisation makes (deterministic, same map) and only the attempt's cost leaves the
+    /// tracking thread. The second keyframe's pose is then reported one frame late (in
+    /// [`TrackResult::late`]). Off: the frame that initialises waits for its own attempt.
     pub background_init: bool,
     /// Relocalisation candidates by bag of words (the embedded default vocabulary), as ORB-SLAM;
     /// off: every keyframe is matched by brute force.
@@ -238,9 +237,6 @@ pub struct Tracker {
     state: TrackingState,
     initializer: Initializer,
     init_job: Option<InitJob>,
-    /// Frames that arrived while the background initialisation ran, tracked late once it
-    /// succeeds (at most [`MAX_FRAMES_WAITING_FOR_INIT`], the newest kept).
-    init_waiting: Vec<Frame>,
     /// Keyframe BoW vectors for relocalisation (with `bow_relocalisation`).
     keyframe_words: Option<relocalization::KeyframeWords>,
     snapshot: MapSnapshot,
@@ -310,7 +306,6 @@ impl Tracker {
             keyframe_words,
             initializer: Initializer::new(settings.init),
             init_job: None,
-            init_waiting: Vec::new(),
             settings,
             extractor,
             init_extractor,
@@ -362,7 +357,6 @@ impl Tracker {
     /// long that takes.
     pub fn localise_in(&mut self, snapshot: MapSnapshot) {
         self.init_job = None;
-        self.init_waiting.clear();
         if let Some(words) = &mut self.keyframe_words {
             // Cached per keyframe id; the new map's keyframes may reuse ids.
             words.clear();
@@ -437,7 +431,7 @@ impl Tracker {
 
         let tracked = match self.state {
             TrackingState::NotInitialised => {
-                self.initialise(&mut frame, &mut result, &mut messages)
+                self.initialise(&mut frame, image, &mut result, &mut messages)?
             }
             TrackingState::Ok => {
                 let ok = self.track_ok(&mut frame, &mut result.timings);
@@ -509,20 +503,17 @@ impl Tracker {
     fn initialise(
         &mut self,
         frame: &mut Frame,
+        image: GrayView<'_>,
         result: &mut TrackResult,
         messages: &mut Vec<MappingInput>,
-    ) -> bool {
+    ) -> Result<bool, TrackerError> {
         let start = Instant::now();
         if let Some(job) = self.init_job.take() {
-            if !job.handle.is_finished() {
-                self.init_job = Some(job);
-                if self.init_waiting.len() == MAX_FRAMES_WAITING_FOR_INIT {
-                    self.init_waiting.remove(0);
-                }
-                self.init_waiting.push(frame.clone());
-                return false;
-            }
-            let waiting = std::mem::take(&mut self.init_waiting);
+            // The attempt started at the previous frame is always settled here, finished or
+            // not (joined): every frame then sees the initialiser exactly as inline
+            // initialisation leaves it, so the run is deterministic and identical to inline;
+            // only the attempt's cost has moved off the tracking thread, overlapping this
+            // frame's extraction.
             let outcome = job.handle.join().unwrap_or_else(|_| {
                 Err(InitOutcome::Restarted {
                     reason: "the initialisation worker panicked".into(),
@@ -533,14 +524,28 @@ impl Tracker {
                 Ok(initial) => {
                     let mut second = job.second;
                     self.adopt(initial, &mut second, result, messages);
+                    // The second keyframe is the previous frame (placed late); this frame
+                    // gets its own keyframe decision, as after an inline initialisation.
+                    result.keyframe = None;
                     result.timings.pose_estimation_ms += ms_since(start);
-                    self.track_waiting(waiting, result, messages);
+                    // Tracked as after an inline initialisation: with the tracking extractor's
+                    // features, not the initialisation extractor's it was extracted with.
+                    let extraction = Instant::now();
+                    let camera = self.settings.camera;
+                    let features = self.extractor.extract(image, Some(&camera))?;
+                    *frame = Frame::new(
+                        frame.index,
+                        frame.timestamp,
+                        Arc::new(KeyframeFeatures::new(camera, features)),
+                    );
+                    result.features = frame.len();
+                    result.timings.extraction_ms += ms_since(extraction);
                     let ok = self.track_ok(frame, &mut result.timings);
                     if !ok {
                         self.reset_map(messages, "tracking lost right after initialisation");
                         result.note = Some("lost right after initialisation: starting over".into());
                     }
-                    return ok;
+                    return Ok(ok);
                 }
                 Err(InitOutcome::Restarted { reason } | InitOutcome::Refused { reason }) => {
                     result.note = Some(format!(
@@ -559,13 +564,16 @@ impl Tracker {
                     result.note = Some(format!("initialisation: {reason}"));
                 }
                 result.timings.pose_estimation_ms += ms_since(start);
-                return false;
+                return Ok(false);
             }
-            Err(InitOutcome::Started) => return false,
+            Err(InitOutcome::Started) => return Ok(false),
         };
         let next_id = self.next_keyframe_id;
         if self.settings.background_init {
             let second = frame.clone();
+            // H and F one after the other: the tracking thread is busy extracting meanwhile,
+            // and a third thread on two cores slowed that extraction (same result either way).
+            let attempt = attempt.sequential();
             let spawned = std::thread::Builder::new()
                 .name("initialisation".into())
                 .spawn(move || attempt.solve(next_id));
@@ -573,7 +581,7 @@ impl Tracker {
                 Ok(handle) => {
                     self.init_job = Some(InitJob { second, handle });
                     result.timings.pose_estimation_ms += ms_since(start);
-                    return false;
+                    return Ok(false);
                 }
                 Err(_) => {
                     // No thread to be had: the attempt went with the failed spawn; the next
@@ -581,39 +589,12 @@ impl Tracker {
                     self.settings.background_init = false;
                     result.note =
                         Some("no thread for background initialisation: inline from now on".into());
-                    return false;
+                    return Ok(false);
                 }
             }
         }
         let outcome = attempt.solve(next_id);
-        self.finish_inline(frame, outcome, result, messages, start)
-    }
-
-    /// Tracks the frames that waited for a background initialisation against the new map, in
-    /// order, reporting their poses late; stops at the first that fails (the current frame
-    /// then tracks from the last one placed).
-    fn track_waiting(
-        &mut self,
-        waiting: Vec<Frame>,
-        result: &mut TrackResult,
-        messages: &mut Vec<MappingInput>,
-    ) {
-        for mut frame in waiting {
-            let mut placed = TrackResult {
-                late: Vec::new(),
-                ..result.clone()
-            };
-            if !self.track_ok(&mut frame, &mut result.timings) {
-                break;
-            }
-            // Local mapping counts as busy: a frame placed late never becomes a keyframe.
-            self.after_tracking(&mut frame, false, &mut placed, messages);
-            if let (Some(relative), Some(world_from_camera)) =
-                (placed.relative, placed.world_from_camera)
-            {
-                result.late.push((relative, world_from_camera));
-            }
-        }
+        Ok(self.finish_inline(frame, outcome, result, messages, start))
     }
 
     fn finish_inline(
