@@ -22,7 +22,7 @@ use crate::describe::{
 };
 use crate::fast::{self, Corner, Rect};
 use crate::image::{GrayImage, GrayView};
-use crate::pyramid::build_pyramid;
+use crate::pyramid::{build_pyramid, extend_pyramid};
 
 /// OpenCV's and ORB-SLAM's default number of features.
 pub const DEFAULT_FEATURES: usize = 1000;
@@ -582,7 +582,7 @@ impl OrbExtractor {
     ) -> Result<(Features, AdaptiveOutcome), FeatureError> {
         let mut config = self.config.clone();
         let per_level = std::mem::take(&mut self.per_level);
-        let mut best = self.extract_with(&config, &per_level, image, camera);
+        let mut best = self.extract_with(&config, &per_level, image, camera, 0);
         self.per_level = per_level;
         let mut outcome = AdaptiveOutcome {
             attempts: 1,
@@ -606,7 +606,9 @@ impl OrbExtractor {
                 break;
             }
             let per_level = config.features_per_level();
-            let f = self.extract_with(&config, &per_level, image, camera);
+            // Same image and scale factor: the levels built by the last attempt are reused.
+            let valid = self.pyramid.len().min(config.n_levels);
+            let f = self.extract_with(&config, &per_level, image, camera, valid);
             outcome.attempts += 1;
             if f.len() > best.len() {
                 best = f;
@@ -622,11 +624,12 @@ impl OrbExtractor {
         per_level: &[usize],
         image: GrayView<'_>,
         camera: Option<&PinholeCamera>,
+        valid_levels: usize,
     ) -> Features {
         let n = config.n_levels;
         self.pyramid.resize_with(n, GrayImage::default);
         self.blurred.resize_with(n, GrayImage::default);
-        build_pyramid(image, config.scale_factor, &mut self.pyramid);
+        extend_pyramid(image, config.scale_factor, &mut self.pyramid, valid_levels);
         let jobs: Vec<(&GrayImage, &mut GrayImage, usize)> = self
             .pyramid
             .iter()

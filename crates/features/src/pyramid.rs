@@ -176,8 +176,19 @@ pub fn resize_bilinear(src: GrayView<'_>, dst: &mut GrayImage) {
 
 /// Builds `levels.len()` levels: level 0 is a copy of `image`, level i is level i-1 shrunk.
 pub fn build_pyramid(image: GrayView<'_>, scale_factor: f32, levels: &mut [GrayImage]) {
+    extend_pyramid(image, scale_factor, levels, 0);
+}
+
+/// [`build_pyramid`] when `levels[..valid]` already hold the pyramid of `image` at
+/// `scale_factor` (an adaptive re-extraction of the same frame): builds only the rest.
+pub fn extend_pyramid(
+    image: GrayView<'_>,
+    scale_factor: f32,
+    levels: &mut [GrayImage],
+    valid: usize,
+) {
     let (w, h) = (image.width(), image.height());
-    for level in 0..levels.len() {
+    for level in valid.min(levels.len())..levels.len() {
         let (lw, lh) = level_size(w, h, scale_factor, level);
         let (done, rest) = levels.split_at_mut(level);
         let dst = &mut rest[0];
