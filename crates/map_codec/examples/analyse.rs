@@ -1,7 +1,10 @@
 //! Entropy measurements behind the codec's models: `analyse FILE.raw...` (files from
 //! `dump_submaps`). Prints, per submap, the ideal cost of candidate residual and root models
-//! next to the bytes the codec spends now; `analyse --time RUNS FILE.raw...` times encode and
-//! decode (CPU medians; `ANALYSE_DECODE_ONLY=1` for decode alone).
+//! next to the bytes the codec spends now (residual position codes and contexts, count and
+//! parent entropies, root references incl. to observations with `ANALYSE_ROOTS=1`, keypoint
+//! reprojection errors, position predictors, covisibility); `analyse --time RUNS FILE.raw...`
+//! times encode and decode (CPU medians; `ANALYSE_DECODE_ONLY=1` / `ANALYSE_ENCODE_ONLY=1`
+//! for one of them). The figures behind format 4 are in the crate's commit messages.
 // Per-bit and per-axis loops index several parallel arrays.
 #![allow(clippy::needless_range_loop)]
 use map_codec::{
@@ -397,8 +400,62 @@ fn main() {
             sec("positions"),
             sec("keypoints")
         );
+        println!(
+            "  sections: {}",
+            st.sections
+                .iter()
+                .map(|x| format!("{} {}", x.name, x.bytes))
+                .collect::<Vec<_>>()
+                .join(", ")
+        );
+        {
+            // Covisibility edges vs points shared inside the submap.
+            use std::collections::HashMap;
+            let mut shared: HashMap<(u64, u64), u32> = HashMap::new();
+            for p in 0..s.points.len() {
+                let kfs: Vec<u64> = index
+                    .of_point(p)
+                    .iter()
+                    .map(|r| s.keyframes[r.keyframe as usize].id)
+                    .collect();
+                for &a in &kfs {
+                    for &b in &kfs {
+                        if a != b {
+                            *shared.entry((a, b)).or_default() += 1;
+                        }
+                    }
+                }
+            }
+            let ids: std::collections::HashSet<u64> = s.keyframes.iter().map(|k| k.id).collect();
+            let (mut edges, mut inside, mut equal, mut absdiff) = (0, 0, 0, 0u64);
+            let mut pairs_over_15 = 0;
+            for kf in &s.keyframes {
+                for e in &kf.covisibility {
+                    edges += 1;
+                    if ids.contains(&e.keyframe_id) {
+                        inside += 1;
+                        let sh = shared.get(&(kf.id, e.keyframe_id)).copied().unwrap_or(0);
+                        if sh == e.weight {
+                            equal += 1;
+                        }
+                        absdiff += sh.abs_diff(e.weight) as u64;
+                    }
+                }
+            }
+            for &v in shared.values() {
+                if v >= 15 {
+                    pairs_over_15 += 1;
+                }
+            }
+            println!(
+                "  covisibility: {edges} edges, {inside} to keyframes in the submap, {equal} with weight = points shared in the submap, mean |diff| {:.1}; ordered pairs sharing >= 15: {pairs_over_15}",
+                absdiff as f64 / inside.max(1) as f64
+            );
+        }
         let mut res: Vec<Residual> = Vec::new();
         let mut root_equals_obs = 0;
+        let (mut parent_syms, mut kf_gaps, mut obs_counts): (Vec<(u32, u32)>, Vec<u32>, Vec<u32>) =
+            (Vec::new(), Vec::new(), Vec::new());
         for (p, point) in s.points.iter().enumerate() {
             let obs: Vec<Descriptor> = index
                 .of_point(p)
@@ -415,6 +472,25 @@ fn main() {
                 .collect();
             let levels: Vec<u32> = kps.iter().map(|&k| level_of(k)).collect();
             let parent = mst(&point.descriptor, &obs);
+            obs_counts.push(obs.len() as u32);
+            for w in refs.windows(2) {
+                kf_gaps.push(w[1].keyframe - w[0].keyframe - 1);
+            }
+            if obs.len() >= 2 {
+                for j in 1..=obs.len() {
+                    let sym = if parent[j] == 0 {
+                        0
+                    } else {
+                        let off = parent[j] as i64 - j as i64;
+                        if off > 0 {
+                            (2 * off - 1) as u32
+                        } else {
+                            (-2 * off) as u32
+                        }
+                    };
+                    parent_syms.push(((j.min(3) * 8 + obs.len().min(7)) as u32, sym));
+                }
+            }
             let mut decoded: Vec<[u64; 4]> = vec![words(&point.descriptor)];
             let mut flips = [0u8; 256];
             let mut history = [0u64; 4];
@@ -465,6 +541,15 @@ fn main() {
                 }
             }
         }
+        println!(
+            "  parent symbols: {} (static entropy {:.0} B; given j and n buckets {:.0} B); keyframe gaps: {} (entropy {:.0} B); counts entropy {:.0} B",
+            parent_syms.len(),
+            cond_entropy(&parent_syms.iter().map(|&(_, v)| (0, v)).collect::<Vec<_>>()) / 8.0,
+            cond_entropy(&parent_syms) / 8.0,
+            kf_gaps.len(),
+            cond_entropy(&kf_gaps.iter().map(|&v| (0, v)).collect::<Vec<_>>()) / 8.0,
+            cond_entropy(&obs_counts.iter().map(|&v| (0, v)).collect::<Vec<_>>()) / 8.0,
+        );
         println!(
             "roots equal to one of their observations: {root_equals_obs} of {}",
             s.points.len()
@@ -593,6 +678,36 @@ fn main() {
                 let bucket = (31 - hs.max(1).leading_zeros()).saturating_sub(2).min(5);
                 in_counts.push((bucket, in_rank.len() as u32));
             }
+        }
+        {
+            // Inside count given the outside count (bucketed) and the history bucket.
+            let mut a: Vec<(u32, u32)> = Vec::new();
+            let mut b: Vec<(u32, u32)> = Vec::new();
+            let mut c: Vec<(u32, u32)> = Vec::new();
+            for r in &res {
+                let hs: u32 = r.history.iter().map(|w| w.count_ones()).sum();
+                if hs == 0 {
+                    continue;
+                }
+                let n_in: u32 = (0..4)
+                    .map(|i| (r.bits[i] & r.history[i]).count_ones())
+                    .sum();
+                let n_out: u32 = (0..4)
+                    .map(|i| (r.bits[i] & !r.history[i]).count_ones())
+                    .sum();
+                let hb = (31 - hs.max(1).leading_zeros()).saturating_sub(2).min(5);
+                let ob = (32 - n_out.leading_zeros()).min(6);
+                a.push((hb, n_in));
+                b.push((hb * 8 + ob, n_in));
+                // finer history: hs/4 buckets
+                c.push(((hs / 4).min(40) * 8 + ob, n_in));
+            }
+            println!(
+                "  inside count entropy: by history bucket {:.0} B, + outside-count bucket {:.0} B, finer history + outside {:.0} B",
+                cond_entropy(&a) / 8.0,
+                cond_entropy(&b) / 8.0,
+                cond_entropy(&c) / 8.0
+            );
         }
         println!(
             "  positions outside: rice {:.0} B (ideal {:.0}), as ranks among non-history bits: rice {:.0} B (ideal {:.0}); inside: rice {:.0} B (ideal {:.0}); inside count entropy {:.0} B",
@@ -838,6 +953,41 @@ fn geometry_analysis(s: &Submap, index: &map_codec::ObservationIndex) {
             }
         }
         prev = point.position;
+    }
+    {
+        // Position predictors: previous point, the previous point with the same first
+        // keyframe, the mean of the last 4 points.
+        let (mut same_kf_bits, mut mean_bits) = (0.0, 0.0);
+        let mut last_by_kf: std::collections::HashMap<u32, [f32; 3]> = Default::default();
+        let mut prev = [0f32; 3];
+        let mut window: Vec<[f32; 3]> = Vec::new();
+        for (p, point) in s.points.iter().enumerate() {
+            let first = index.of_point(p).first().map(|r| r.keyframe).unwrap_or(0);
+            let pred = last_by_kf.get(&first).copied().unwrap_or(prev);
+            let mut mean = [0f32; 3];
+            if !window.is_empty() {
+                for ax in 0..3 {
+                    let mut v: Vec<f32> = window.iter().map(|w| w[ax]).collect();
+                    v.sort_by(f32::total_cmp);
+                    mean[ax] = v[v.len() / 2];
+                }
+            }
+            for ax in 0..3 {
+                same_kf_bits += float_bits(point.position[ax], pred[ax]);
+                mean_bits += float_bits(point.position[ax], mean[ax]);
+            }
+            last_by_kf.insert(first, point.position);
+            prev = point.position;
+            window.push(point.position);
+            if window.len() > 5 {
+                window.remove(0);
+            }
+        }
+        println!(
+            "  position bits per point: same first keyframe's previous point {:.1}, median of last 5 {:.1}",
+            same_kf_bits / s.points.len() as f64,
+            mean_bits / s.points.len() as f64
+        );
     }
     errs.sort_by(f64::total_cmp);
     let q = |v: &Vec<f64>, f: f64| v[((v.len() as f64 * f) as usize).min(v.len() - 1)];
