@@ -63,6 +63,85 @@ fn harris_generic(image: GrayView<'_>, x: usize, y: usize) -> f32 {
             c[i] += dx * dy;
         }
     }
+    harris_from_sums(&a[..7], &b[..7], &c[..7])
+}
+
+dispatch!(
+    fn harris_portable(image: GrayView<'_>, x: usize, y: usize) -> f32 => harris_generic
+);
+
+/// Harris response at an integer position with at least `HARRIS_RADIUS` pixels of margin.
+/// AVX2 on x86-64 (the 7 columns of a block row in one register; the auto-vectorised form was
+/// 6.4 % of an ICL-NUIM extraction), bit-identical to the portable form: the same integer
+/// sums, added as f32 in the same order.
+pub(crate) fn harris_unchecked(image: GrayView<'_>, x: usize, y: usize) -> f32 {
+    #[cfg(target_arch = "x86_64")]
+    {
+        // 8-byte loads from x - 4 reach x + 5 (past the 9 columns the block needs).
+        let fits = x >= HARRIS_RADIUS
+            && y >= HARRIS_RADIUS
+            && x + 6 <= image.width()
+            && y + HARRIS_RADIUS < image.height();
+        if fits && std::arch::is_x86_feature_detected!("avx2") {
+            // SAFETY: AVX2 detected; rows y - 4 ..= y + 4 and columns x - 4 .. x + 6 are inside
+            // the image (checked above).
+            return unsafe { harris_avx2(image, x, y) };
+        }
+    }
+    harris_portable(image, x, y)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn harris_avx2(image: GrayView<'_>, x: usize, y: usize) -> f32 {
+    use std::arch::x86_64::*;
+    // SAFETY (whole body): the caller keeps every 8-byte load (rows y - 4 ..= y + 4, columns
+    // x - 4 .. x + 6) inside the image.
+    unsafe {
+        let data = image.data().as_ptr();
+        let stride = image.stride();
+        // Lanes i = 0..8 hold columns x - 4 + offset + i (lane 7 is computed and dropped).
+        let load = |row: usize, offset: usize| {
+            _mm_cvtepu8_epi16(_mm_loadl_epi64(
+                data.add(row * stride + x - 4 + offset) as *const __m128i
+            ))
+        };
+        let (mut a, mut b, mut c) = (
+            _mm256_setzero_si256(),
+            _mm256_setzero_si256(),
+            _mm256_setzero_si256(),
+        );
+        for r in 0..7 {
+            let yy = y + r - 3;
+            let (u0, u1, u2) = (load(yy - 1, 0), load(yy - 1, 1), load(yy - 1, 2));
+            let (m0, m2) = (load(yy, 0), load(yy, 2));
+            let (d0, d1, d2) = (load(yy + 1, 0), load(yy + 1, 1), load(yy + 1, 2));
+            let dx = _mm_add_epi16(
+                _mm_add_epi16(_mm_sub_epi16(u2, u0), _mm_sub_epi16(d2, d0)),
+                _mm_slli_epi16(_mm_sub_epi16(m2, m0), 1),
+            );
+            let dy = _mm_sub_epi16(
+                _mm_add_epi16(_mm_add_epi16(d0, d2), _mm_slli_epi16(d1, 1)),
+                _mm_add_epi16(_mm_add_epi16(u0, u2), _mm_slli_epi16(u1, 1)),
+            );
+            let (dx, dy) = (_mm256_cvtepi16_epi32(dx), _mm256_cvtepi16_epi32(dy));
+            a = _mm256_add_epi32(a, _mm256_mullo_epi32(dx, dx));
+            b = _mm256_add_epi32(b, _mm256_mullo_epi32(dy, dy));
+            c = _mm256_add_epi32(c, _mm256_mullo_epi32(dx, dy));
+        }
+        let lanes = |v: __m256i| {
+            let mut out = [0i32; 8];
+            _mm256_storeu_si256(out.as_mut_ptr() as *mut __m256i, v);
+            out
+        };
+        harris_from_sums(&lanes(a)[..7], &lanes(b)[..7], &lanes(c)[..7])
+    }
+}
+
+/// The response from the per-column sums of dx², dy² and dx·dy (columns added as f32 in
+/// order, as OpenCV's ORB scales them).
+#[inline(always)]
+fn harris_from_sums(a: &[i32], b: &[i32], c: &[i32]) -> f32 {
     let (a, b, c) = (
         a.iter().map(|&v| v as f32).sum::<f32>(),
         b.iter().map(|&v| v as f32).sum::<f32>(),
@@ -73,11 +152,6 @@ fn harris_generic(image: GrayView<'_>, x: usize, y: usize) -> f32 {
     let s2 = scale * scale;
     (a * b - c * c) * s2 * s2 - HARRIS_K * (a + b) * (a + b) * s2 * s2
 }
-
-dispatch!(
-    /// Harris response at an integer position with at least `HARRIS_RADIUS` pixels of margin.
-    pub(crate) fn harris_unchecked(image: GrayView<'_>, x: usize, y: usize) -> f32 => harris_generic
-);
 
 /// Harris response at (x, y), `None` within `HARRIS_RADIUS` of the border.
 pub fn harris_response(image: GrayView<'_>, x: usize, y: usize) -> Option<f32> {
@@ -446,6 +520,28 @@ mod tests {
                 assert_eq!(
                     ic_angle_unchecked(img.view(), x, y),
                     ic_angle_with(img.view(), x, y, &umax),
+                    "({x},{y})"
+                );
+            }
+        }
+    }
+
+    #[test]
+    fn vectorised_harris_equals_portable() {
+        let (w, h) = (61usize, 40usize);
+        let mut state = 23u64;
+        let data: Vec<u8> = (0..w * h)
+            .map(|_| {
+                state = state.wrapping_mul(6364136223846793005).wrapping_add(1);
+                (state >> 56) as u8
+            })
+            .collect();
+        let img = GrayImage::from_vec(data, w, h).unwrap();
+        for y in HARRIS_RADIUS..h - HARRIS_RADIUS {
+            for x in HARRIS_RADIUS..w - HARRIS_RADIUS {
+                assert_eq!(
+                    harris_unchecked(img.view(), x, y).to_bits(),
+                    harris_generic(img.view(), x, y).to_bits(),
                     "({x},{y})"
                 );
             }
