@@ -21,6 +21,16 @@ use crate::model::{ObservationIndex, Submap};
 
 /// The paper's per-keyframe floor: "every keyframe has at least 40 effective observations".
 pub const DEFAULT_MIN_POINTS_PER_KEYFRAME: usize = 40;
+/// Share of points (lowest `W_p` first) kept before the floors are restored; the paper leaves
+/// it open. The floors alone leave ~40 points per keyframe, and a map decoded from that
+/// localises no frame at all: relocalisation needs 50 inliers among one keyframe's points
+/// (ORB-SLAM's threshold). Measured (`cargo test --release -p map_codec --test
+/// trimmed_localisation`, ATE of the decoded trimmed map against the decoded untrimmed one):
+/// synthetic loop keep 0.1 → +46 %, 0.2 → +5.0 %, 0.3 → +3.6 %, 0.5 → +1.2 %; KITTI 07 keep 0.1
+/// → 0 % of frames localised, 0.2 → +0.6 %, 0.3 → +0.3 %, 0.5 → +0.4 %. 0.3 is the smallest
+/// that keeps both within the 5 % bound with a margin. (A floor of 120 with nothing kept also
+/// localises every frame, ATE −2.4 % / +2.4 %, in fewer bytes, but moves the paper's floor.)
+pub const DEFAULT_KEEP_FRACTION: f64 = 0.3;
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum TrimMethod {
@@ -34,7 +44,8 @@ pub enum TrimMethod {
 pub struct TrimConfig {
     pub min_points_per_keyframe: usize,
     /// Fraction of points (smallest `W_p` first) kept before restoring; 0 keeps only what the
-    /// floors need. The paper does not give one; the benchmark reports several.
+    /// floors need. The paper does not give one ([`DEFAULT_KEEP_FRACTION`] says why 0.3); the
+    /// benchmark reports several.
     pub keep_fraction: f64,
     pub method: TrimMethod,
 }
@@ -43,7 +54,7 @@ impl Default for TrimConfig {
     fn default() -> Self {
         TrimConfig {
             min_points_per_keyframe: DEFAULT_MIN_POINTS_PER_KEYFRAME,
-            keep_fraction: 0.0,
+            keep_fraction: DEFAULT_KEEP_FRACTION,
             method: TrimMethod::Best,
         }
     }

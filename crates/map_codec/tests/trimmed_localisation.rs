@@ -10,14 +10,6 @@ use support::localisation::{
     map_sequence,
 };
 
-/// A keep fraction that meets the ATE bound (floor 40; `cargo bench -p map_codec --bench
-/// codec` prints the sweep). Synthetic loop: keep 0.1 → ATE +46 %, 0.2 → +5.0 %, 0.3 → +3.6 %,
-/// 0.5 → +1.2 %. KITTI 07: 0.1 → 0 % localised, 0.2 → 0.6 %, 0.3 → +0.3 %, 0.5 → +0.4 %.
-/// Floor only (keep 0) localises nothing at floors 40–80 on either; floor 100 localises 71 %
-/// (KITTI) / 92 % (synthetic), floor 120 all frames (ATE −2.4 % / +2.4 %, fewer bytes than
-/// keep 0.3).
-const MEASURED_KEEP_FRACTION: f64 = 0.3;
-
 fn trimmed_vs_untrimmed(spec: &str, features: Option<usize>, trim: TrimConfig) {
     let mapped = map_sequence(spec, features).unwrap();
     eprintln!(
@@ -68,25 +60,11 @@ fn check(spec: &str, trim: &TrimConfig, untrimmed: &Localisation, trimmed: &Loca
     );
 }
 
+/// The default trim (the paper's floor of 40 points per keyframe, 30 % of the points kept:
+/// see `map_codec::trim::DEFAULT_KEEP_FRACTION` for the measured sweep).
 #[test]
-#[ignore = "fails (measured 2026-12-14, synthetic loop: 96 keyframes, 7272 points): the floor-only \
-            trim keeps 332 points, about 40 per keyframe, and localises 0 % of frames, since \
-            relocalisation needs 50 inliers among one candidate keyframe's points (ORB-SLAM's \
-            threshold); untrimmed: 100 % localised, ATE 0.0139 m"]
 fn synthetic_loop_default_trim_localises_as_well() {
     trimmed_vs_untrimmed("synthetic:warehouse-loop", None, TrimConfig::default());
-}
-
-#[test]
-fn synthetic_loop_trim_keeping_a_share_localises_as_well() {
-    trimmed_vs_untrimmed(
-        "synthetic:warehouse-loop",
-        None,
-        TrimConfig {
-            keep_fraction: MEASURED_KEEP_FRACTION,
-            ..TrimConfig::default()
-        },
-    );
 }
 
 /// KITTI 07 (first 160 frames) with the feature count of slam/tests/accuracy.rs.
@@ -99,18 +77,6 @@ fn kitti_07(trim: TrimConfig) {
 }
 
 #[test]
-fn kitti_07_trim_keeping_a_share_localises_as_well() {
-    kitti_07(TrimConfig {
-        keep_fraction: MEASURED_KEEP_FRACTION,
-        ..TrimConfig::default()
-    });
-}
-
-#[test]
-#[ignore = "fails (measured 2026-12-14, KITTI 07 first 160 frames, 2000 features: 98 keyframes, \
-            10253 points): the floor-only trim keeps 247 points and localises 0 % of frames \
-            (relocalisation needs 50 inliers among one keyframe's ~40 points); untrimmed: 100 %, \
-            ATE 0.2647 m"]
 fn kitti_07_default_trim_localises_as_well() {
     kitti_07(TrimConfig::default());
 }
