@@ -2,6 +2,7 @@
 //! Hamming distance and orientation filter.
 
 use features::matching::{Match, filter_by_orientation, hamming};
+use features::{Descriptor, KeyPoint};
 use geometry::PinholeCamera;
 use map::{Keyframe, Map, MapPoint, MapPointId};
 use nalgebra::{Isometry3, Point2, Point3};
@@ -285,21 +286,14 @@ pub fn search_last_frame(
         let octave = last_features.keypoints[last_index].octave;
         let radius = th * scale_factor.powi(i32::from(octave));
         let (lo, hi) = octave_window(octave, 1, 1, n_levels);
-        current.features.grid.features_in_area_into(
-            pixel.x as f32,
-            pixel.y as f32,
-            radius as f32,
-            lo,
-            hi,
+        let best = best_free_in_window(
+            current,
+            &point.descriptor,
+            &pixel,
+            radius,
+            (lo, hi),
             &mut candidates,
         );
-        let mut best = Best2::new();
-        for &i in &candidates {
-            if taken(current, i) {
-                continue;
-            }
-            best.offer(i, hamming(&point.descriptor, &features.descriptors[i]), 0);
-        }
         if let Some(i) = best.best
             && best.best_distance <= TH_HIGH
             && best.best_distance < best_for_feature[i].0
@@ -307,23 +301,8 @@ pub fn search_last_frame(
             best_for_feature[i] = (best.best_distance, Some(point.id), last_index);
         }
     }
-    let list: Vec<Match> = best_for_feature
-        .iter()
-        .enumerate()
-        .filter(|(_, (_, p, _))| p.is_some())
-        .map(|(i, &(d, _, last_index))| Match {
-            query: i as u32,
-            train: last_index as u32,
-            distance: d,
-        })
-        .collect();
-    let kept = filter_by_orientation(&list, &features.keypoints, &last_features.keypoints);
-    for m in &kept {
-        let i = m.query as usize;
-        current.points[i] = best_for_feature[i].1;
-        current.outliers[i] = false;
-    }
-    kept.len()
+    let other = &last_features.keypoints;
+    assign_orientation_consistent(current, &best_for_feature, other)
 }
 
 /// A local map point predicted in view, prepared for [`search_local_points`].
@@ -510,21 +489,14 @@ pub fn search_keyframe_by_projection(
         let octave = point.predict_octave(distance, scale_factor, n_levels);
         let radius = th * scale_factor.powi(i32::from(octave));
         let (lo, hi) = octave_window(octave, 1, 1, n_levels);
-        frame.features.grid.features_in_area_into(
-            pixel.x as f32,
-            pixel.y as f32,
-            radius as f32,
-            lo,
-            hi,
+        let best = best_free_in_window(
+            frame,
+            &point.descriptor,
+            &pixel,
+            radius,
+            (lo, hi),
             &mut candidates,
         );
-        let mut best = Best2::new();
-        for &i in &candidates {
-            if taken(frame, i) {
-                continue;
-            }
-            best.offer(i, hamming(&point.descriptor, &features.descriptors[i]), 0);
-        }
         if let Some(i) = best.best
             && best.best_distance <= max_distance
             && best.best_distance < best_for_feature[i].0
@@ -532,6 +504,48 @@ pub fn search_keyframe_by_projection(
             best_for_feature[i] = (best.best_distance, Some(point.id), kf_index);
         }
     }
+    let other = &keyframe.features.features.keypoints;
+    assign_orientation_consistent(frame, &best_for_feature, other)
+}
+
+/// Best and second-best (ratio-test input) of the features of `frame` inside the `radius` window
+/// around `pixel` at octaves `lo..=hi` that hold no match yet, by Hamming distance to
+/// `descriptor`.
+fn best_free_in_window(
+    frame: &Frame,
+    descriptor: &Descriptor,
+    pixel: &Point2<f64>,
+    radius: f64,
+    (lo, hi): (u8, u8),
+    candidates: &mut Vec<usize>,
+) -> Best2 {
+    frame.features.grid.features_in_area_into(
+        pixel.x as f32,
+        pixel.y as f32,
+        radius as f32,
+        lo,
+        hi,
+        candidates,
+    );
+    let descriptors = &frame.features.features.descriptors;
+    let mut best = Best2::new();
+    for &i in candidates.iter() {
+        if taken(frame, i) {
+            continue;
+        }
+        best.offer(i, hamming(descriptor, &descriptors[i]), 0);
+    }
+    best
+}
+
+/// Keeps the orientation-consistent (30-bin histogram) part of the per-feature best matches
+/// `(distance, point, index in the other view)` and assigns their points to `frame`; returns
+/// how many.
+fn assign_orientation_consistent(
+    frame: &mut Frame,
+    best_for_feature: &[(u32, Option<MapPointId>, usize)],
+    other_keypoints: &[KeyPoint],
+) -> usize {
     let list: Vec<Match> = best_for_feature
         .iter()
         .enumerate()
@@ -542,11 +556,7 @@ pub fn search_keyframe_by_projection(
             distance: d,
         })
         .collect();
-    let kept = filter_by_orientation(
-        &list,
-        &features.keypoints,
-        &keyframe.features.features.keypoints,
-    );
+    let kept = filter_by_orientation(&list, &frame.features.features.keypoints, other_keypoints);
     for m in &kept {
         let i = m.query as usize;
         frame.points[i] = best_for_feature[i].1;
