@@ -24,12 +24,14 @@ pub const DEFAULT_MIN_POINTS_PER_KEYFRAME: usize = 40;
 /// Share of points (lowest `W_p` first) kept before the floors are restored; the paper leaves
 /// it open. The floors alone leave ~40 points per keyframe, and a map decoded from that
 /// localises no frame at all: relocalisation needs 50 inliers among one keyframe's points
-/// (ORB-SLAM's threshold). Measured (`cargo test --release -p map_codec --test
-/// trimmed_localisation`, ATE of the decoded trimmed map against the decoded untrimmed one):
+/// (ORB-SLAM's threshold). Measured with format 3 (the sweep in `cargo bench -p map_codec
+/// --bench codec`; ATE of the decoded trimmed map against the decoded untrimmed one):
 /// synthetic loop keep 0.1 → +46 %, 0.2 → +5.0 %, 0.3 → +3.6 %, 0.5 → +1.2 %; KITTI 07 keep 0.1
 /// → 0 % of frames localised, 0.2 → +0.6 %, 0.3 → +0.3 %, 0.5 → +0.4 %. 0.3 is the smallest
-/// that keeps both within the 5 % bound with a margin. (A floor of 120 with nothing kept also
-/// localises every frame, ATE −2.4 % / +2.4 %, in fewer bytes, but moves the paper's floor.)
+/// that keeps both within the 5 % bound with a margin; with format 4 it gives +2.2 % and
+/// +0.2 % (`cargo test --release -p map_codec --test trimmed_localisation`). (A floor of 120
+/// with nothing kept also localised every frame, ATE −2.4 % / +2.4 %, in fewer bytes, but
+/// moves the paper's floor.)
 pub const DEFAULT_KEEP_FRACTION: f64 = 0.3;
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
