@@ -455,18 +455,7 @@ mod tests {
         }
     }
 
-    fn noise(w: usize, h: usize, seed: u64) -> GrayImage {
-        let mut state = seed;
-        let data = (0..w * h)
-            .map(|_| {
-                state = state
-                    .wrapping_mul(6364136223846793005)
-                    .wrapping_add(1442695040888963407);
-                (state >> 56) as u8
-            })
-            .collect();
-        GrayImage::from_vec(data, w, h).unwrap()
-    }
+    use crate::fast::tests::noise_image as noise;
 
     #[test]
     fn dilated_rows_are_the_or_over_the_window() {

@@ -474,29 +474,8 @@ fn nms_row(
             && ib < len
             && std::arch::is_x86_feature_detected!("avx2")
         {
-            let mut i = ia;
-            while i + 32 <= ib {
-                // SAFETY: AVX2 detected; lanes i-1 ..= i+32 lie inside all three rows
-                // (i >= ia >= 1 and i + 32 <= ib < len).
-                let mut mask = unsafe { nms_block_avx2(prev, cur, next, i) };
-                while mask != 0 {
-                    let l = mask.trailing_zeros() as usize;
-                    mask &= mask - 1;
-                    out.push(Corner {
-                        x: (i + l + x_offset) as u32,
-                        y,
-                        score: cur[i + l],
-                    });
-                }
-                i += 32;
-            }
-            if i < ib && ib - ia >= 32 {
-                // The tail as one block overlapping the last full one, its lanes below i
-                // dropped (the portable tail measured ≈ 1.6 % of extraction).
-                let start = ib - 32;
-                // SAFETY: as above, with start >= ia >= 1 and start + 32 = ib < len.
-                let mut mask =
-                    unsafe { nms_block_avx2(prev, cur, next, start) } >> (i - start) << (i - start);
+            // Survivors of the block at `start` (bit l: lane start + l), in lane order.
+            let mut push = |start: usize, mut mask: u32| {
                 while mask != 0 {
                     let l = mask.trailing_zeros() as usize;
                     mask &= mask - 1;
@@ -506,6 +485,21 @@ fn nms_row(
                         score: cur[start + l],
                     });
                 }
+            };
+            let mut i = ia;
+            while i + 32 <= ib {
+                // SAFETY: AVX2 detected; lanes i-1 ..= i+32 lie inside all three rows
+                // (i >= ia >= 1 and i + 32 <= ib < len).
+                push(i, unsafe { nms_block_avx2(prev, cur, next, i) });
+                i += 32;
+            }
+            if i < ib && ib - ia >= 32 {
+                // The tail as one block overlapping the last full one, its lanes below i
+                // dropped (the portable tail measured ≈ 1.6 % of extraction).
+                let start = ib - 32;
+                // SAFETY: as above, with start >= ia >= 1 and start + 32 = ib < len.
+                let mask = unsafe { nms_block_avx2(prev, cur, next, start) };
+                push(start, mask >> (i - start) << (i - start));
                 return;
             }
             nms_row_portable(prev, cur, next, i, ib, x_offset, y, out);
@@ -550,7 +544,7 @@ dispatch!(
 );
 
 #[cfg(test)]
-mod tests {
+pub(crate) mod tests {
     use super::*;
     use crate::image::GrayImage;
 
@@ -568,7 +562,7 @@ mod tests {
         })
     }
 
-    fn noise_image(w: usize, h: usize, seed: u64) -> GrayImage {
+    pub(crate) fn noise_image(w: usize, h: usize, seed: u64) -> GrayImage {
         let mut state = seed;
         let data = (0..w * h)
             .map(|_| {
