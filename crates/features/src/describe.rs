@@ -529,14 +529,7 @@ mod tests {
     #[test]
     fn vectorised_harris_equals_portable() {
         let (w, h) = (61usize, 40usize);
-        let mut state = 23u64;
-        let data: Vec<u8> = (0..w * h)
-            .map(|_| {
-                state = state.wrapping_mul(6364136223846793005).wrapping_add(1);
-                (state >> 56) as u8
-            })
-            .collect();
-        let img = GrayImage::from_vec(data, w, h).unwrap();
+        let img = crate::fast::tests::noise_image(w, h, 23);
         for y in HARRIS_RADIUS..h - HARRIS_RADIUS {
             for x in HARRIS_RADIUS..w - HARRIS_RADIUS {
                 assert_eq!(

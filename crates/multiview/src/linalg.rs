@@ -204,6 +204,17 @@ mod tests {
         assert!(null_vector_4(&Matrix4::from_element(f64::INFINITY)).is_none());
     }
 
+    /// Deterministic uniform numbers in [-1, 1) (a 64-bit LCG).
+    fn uniform(seed: u64) -> impl FnMut() -> f64 {
+        let mut state = seed;
+        move || {
+            state = state
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            (state >> 11) as f64 / (1u64 << 53) as f64 * 2.0 - 1.0
+        }
+    }
+
     /// nalgebra's SVD, the reference for the Jacobi null vector.
     fn reference_null_vector(a: &Matrix4<f64>) -> Vector4<f64> {
         let svd = a.svd(false, true);
@@ -213,13 +224,7 @@ mod tests {
 
     #[test]
     fn jacobi_null_vector_matches_nalgebra_svd() {
-        let mut state = 7u64;
-        let mut next = || {
-            state = state
-                .wrapping_mul(6364136223846793005)
-                .wrapping_add(1442695040888963407);
-            (state >> 11) as f64 / (1u64 << 53) as f64 * 2.0 - 1.0
-        };
+        let mut next = uniform(7);
         for trial in 0..2000 {
             let mut a = Matrix4::from_fn(|_, _| next());
             if trial % 2 == 1 {
@@ -248,13 +253,7 @@ mod tests {
 
     #[test]
     fn inverse_iteration_matches_the_full_eigendecomposition() {
-        let mut state = 11u64;
-        let mut next = || {
-            state = state
-                .wrapping_mul(6364136223846793005)
-                .wrapping_add(1442695040888963407);
-            (state >> 11) as f64 / (1u64 << 53) as f64 * 2.0 - 1.0
-        };
+        let mut next = uniform(11);
         for trial in 0..500 {
             // AᵀA of 8 rows (rank 8: an exact null vector) or 16 rows (noisy least squares).
             let rows = if trial % 2 == 0 { 8 } else { 16 };
