@@ -159,6 +159,12 @@ fn main() {
         ..CodecConfig::default()
     };
 
+    // Roots as 256 plain bits: the format-4 trade (faster decode, more bytes).
+    let plain_roots = CodecConfig {
+        root_bit_contexts: false,
+        ..CodecConfig::default()
+    };
+
     println!("map_codec benchmark: {runs} timed runs per figure, one thread");
     println!(
         "raw = map_codec::to_raw_bytes (fixed-width, 60 B per observation); zstd = level {ZSTD_LEVEL} of raw"
@@ -171,11 +177,14 @@ fn main() {
         let zstd = zstd::bulk::compress(&raw, ZSTD_LEVEL).expect("zstd");
         let ours = encode(&s, &lossless).expect("encode");
         let ours_q = encode(&s, &quantised).expect("encode quantised");
-        assert_eq!(
-            decode(&ours).expect("decode"),
-            s,
-            "round trip must be exact"
-        );
+        let ours_plain = encode(&s, &plain_roots).expect("encode plain roots");
+        for bytes in [&ours, &ours_plain] {
+            assert_eq!(
+                decode(bytes).expect("decode"),
+                s,
+                "round trip must be exact"
+            );
+        }
 
         println!(
             "== {name}: {} keyframes, {} points, {} observations ({:.2} per point, {:.0} per keyframe), descriptor distance to point {:.1} bits, between observations {:.1} bits",
@@ -204,6 +213,7 @@ fn main() {
         row(&format!("zstd-{ZSTD_LEVEL}"), zstd.len());
         row("ours, trim off (lossless)", ours.len());
         row("ours, trim off (quantised)", ours_q.len());
+        row("ours, trim off, plain roots", ours_plain.len());
         for (label, keep_fraction) in [("floor only", 0.0), ("keep 50 %", 0.5)] {
             for method in [TrimMethod::Greedy, TrimMethod::Lp] {
                 let cfg = TrimConfig {
@@ -248,44 +258,49 @@ fn main() {
             per_obs(section(&st, "root_descriptors")),
         );
 
-        let enc = time(runs, || {
-            std::hint::black_box(encode(std::hint::black_box(&s), &lossless).expect("encode"));
-        });
-        let dec = time(runs, || {
-            std::hint::black_box(decode(std::hint::black_box(&ours)).expect("decode"));
-        });
         let zenc = time(runs.min(5), || {
             std::hint::black_box(zstd::bulk::compress(&raw, ZSTD_LEVEL).expect("zstd"));
         });
         let zdec = time(runs, || {
             std::hint::black_box(zstd::bulk::decompress(&zstd, raw.len()).expect("zstd"));
         });
-        println!(
-            "speed, MB/s of raw (wall median / p90-slowest / CPU median): encode {:.0} / {:.0} / {:.0} (target {TARGET_ENCODE_MBPS}), decode {:.0} / {:.0} / {:.0} (target {TARGET_DECODE_MBPS}); zstd-{ZSTD_LEVEL} compress {:.1}, decompress {:.0} (CPU); load average {}",
-            mbps(raw.len(), enc.median_s),
-            mbps(raw.len(), enc.p90_s),
-            mbps(raw.len(), enc.cpu_median_s),
-            mbps(raw.len(), dec.median_s),
-            mbps(raw.len(), dec.p90_s),
-            mbps(raw.len(), dec.cpu_median_s),
-            mbps(raw.len(), zenc.cpu_median_s),
-            mbps(raw.len(), zdec.cpu_median_s),
-            load_average(),
-        );
-        let r_raw = raw.len() as f64 / ours.len() as f64;
-        let r_zstd = zstd.len() as f64 / ours.len() as f64;
-        let verdict = |ok: bool| if ok { "met" } else { "MISSED" };
-        let (enc_cpu, dec_cpu) = (
-            mbps(raw.len(), enc.cpu_median_s),
-            mbps(raw.len(), dec.cpu_median_s),
-        );
-        println!(
-            "targets (trim off, lossless): raw/ours {r_raw:.2} ≥ {TARGET_RATIO_RAW} {}, zstd/ours {r_zstd:.2} ≥ {TARGET_RATIO_ZSTD} {}, encode {enc_cpu:.0} MB/s CPU ≥ {TARGET_ENCODE_MBPS} {}, decode {dec_cpu:.0} MB/s CPU ≥ {TARGET_DECODE_MBPS} {}",
-            verdict(r_raw >= TARGET_RATIO_RAW),
-            verdict(r_zstd >= TARGET_RATIO_ZSTD),
-            verdict(enc_cpu >= TARGET_ENCODE_MBPS),
-            verdict(dec_cpu >= TARGET_DECODE_MBPS),
-        );
+        for (label, cfg, bytes) in [
+            ("default", &lossless, &ours),
+            ("plain roots", &plain_roots, &ours_plain),
+        ] {
+            let enc = time(runs, || {
+                std::hint::black_box(encode(std::hint::black_box(&s), cfg).expect("encode"));
+            });
+            let dec = time(runs, || {
+                std::hint::black_box(decode(std::hint::black_box(bytes)).expect("decode"));
+            });
+            println!(
+                "speed ({label}), MB/s of raw (wall median / p90-slowest / CPU median): encode {:.0} / {:.0} / {:.0} (target {TARGET_ENCODE_MBPS}), decode {:.0} / {:.0} / {:.0} (target {TARGET_DECODE_MBPS}); zstd-{ZSTD_LEVEL} compress {:.1}, decompress {:.0} (CPU); load average {}",
+                mbps(raw.len(), enc.median_s),
+                mbps(raw.len(), enc.p90_s),
+                mbps(raw.len(), enc.cpu_median_s),
+                mbps(raw.len(), dec.median_s),
+                mbps(raw.len(), dec.p90_s),
+                mbps(raw.len(), dec.cpu_median_s),
+                mbps(raw.len(), zenc.cpu_median_s),
+                mbps(raw.len(), zdec.cpu_median_s),
+                load_average(),
+            );
+            let r_raw = raw.len() as f64 / bytes.len() as f64;
+            let r_zstd = zstd.len() as f64 / bytes.len() as f64;
+            let verdict = |ok: bool| if ok { "met" } else { "MISSED" };
+            let (enc_cpu, dec_cpu) = (
+                mbps(raw.len(), enc.cpu_median_s),
+                mbps(raw.len(), dec.cpu_median_s),
+            );
+            println!(
+                "targets ({label}, trim off, lossless): raw/ours {r_raw:.2} ≥ {TARGET_RATIO_RAW} {}, zstd/ours {r_zstd:.2} ≥ {TARGET_RATIO_ZSTD} {}, encode {enc_cpu:.0} MB/s CPU ≥ {TARGET_ENCODE_MBPS} {}, decode {dec_cpu:.0} MB/s CPU ≥ {TARGET_DECODE_MBPS} {}",
+                verdict(r_raw >= TARGET_RATIO_RAW),
+                verdict(r_zstd >= TARGET_RATIO_ZSTD),
+                verdict(enc_cpu >= TARGET_ENCODE_MBPS),
+                verdict(dec_cpu >= TARGET_DECODE_MBPS),
+            );
+        }
         println!();
     }
     if std::env::var("MAP_CODEC_BENCH_LOCALISATION").as_deref() == Ok("0") {

@@ -15,9 +15,9 @@
 //! Sections, in this order: `meta` (agent, map, epoch, counts, precision mode and steps, the
 //! keypoint lattice's scales, the pinhole intrinsics keypoints are predicted with, if any),
 //! `keyframes` (plain varints and raw fields), `point_ids`,
-//! `positions`, `observations` (range-coded), `root_descriptors` (per point a plain flag bit,
-//! then 256 plain bits or the gap back to an earlier descriptor — a root or an observation, in
-//! decoding order: per point its root, then its observations — and the XOR residual to it),
+//! `positions`, `observations` (range-coded), `root_descriptors` (the bit structure of the
+//! root model — per bit, the lower bits that are its context — then per point its bits, the
+//! plain ones first, the others range-coded in their contexts; see `root_bits`),
 //! `residuals`, `keypoints` (range-coded), then an optional `padding` section (see
 //! [`MAX_DECODED_BYTES_PER_INPUT_BYTE`]).
 
@@ -26,8 +26,7 @@ use nalgebra::{Isometry3, Quaternion, Translation3, UnitQuaternion, Vector4};
 use crate::bytes::{ByteReader, ByteWriter};
 use crate::coords::{FloatModel, QuantModel, quantise};
 use crate::descriptors::{
-    MIN_ROOT_BITS, ResidualModels, RootModels, breadth_first, parent_from_symbol, parent_symbol,
-    root_references, spanning_tree,
+    ResidualModels, breadth_first, parent_from_symbol, parent_symbol, spanning_tree,
 };
 use crate::entropy::{Reader, UIntModel, Writer, unzigzag, zigzag};
 use crate::error::{DecodeError, DecodeErrorKind, EncodeError};
@@ -39,13 +38,16 @@ use crate::model::{
     CovisibilityEdge, Descriptor, Feature, Keyframe, MapPoint, ObservationIndex, Submap, xor,
 };
 use crate::projection::Pinhole;
+use crate::root_bits::{BitStructure, RootBitModel};
 
 pub const MAGIC: [u8; 4] = *b"ES2M";
-/// 4: outside-history residual positions coded as ranks among the non-history bits, Golomb
-/// run lengths, keypoints predicted by projection (intrinsics in `meta`), roots referencing
-/// observations too (3: positions among all 256, Rice run lengths, keypoints along the track,
-/// roots referencing roots; 2: root descriptors as 32 plain bytes).
-pub const FORMAT_VERSION: u16 = 4;
+/// 5: root descriptor bits coded in the context of their most correlated lower bits (the
+/// structure at the head of `root_descriptors`), no root references (4: outside-history
+/// residual positions coded as ranks among the non-history bits, Golomb run lengths,
+/// keypoints predicted by projection (intrinsics in `meta`), roots referencing observations
+/// too; 3: positions among all 256, Rice run lengths, keypoints along the track, roots
+/// referencing roots; 2: root descriptors as 32 plain bytes).
+pub const FORMAT_VERSION: u16 = 5;
 const HEADER_BYTES: usize = 16;
 const TABLE_ENTRY_BYTES: usize = 8;
 const MAX_SECTIONS: usize = 16;
@@ -179,6 +181,10 @@ pub struct CodecConfig {
     /// Pyramid lattice tried first for every keypoint (lossless whether or not keypoints lie
     /// on it; `None` skips the check). Default: ORB-SLAM's 8 levels × 1.2.
     pub keypoint_lattice: Option<KeypointLattice>,
+    /// Code each bit of a root descriptor in the context of the lower bits most correlated
+    /// with it in this submap (default; see `root_bits`): −18 % root bytes on the KITTI 07
+    /// windows, but ≈ 4 ns of decoding per bit. `false` codes roots as 256 plain bits.
+    pub root_bit_contexts: bool,
 }
 
 impl Default for CodecConfig {
@@ -186,6 +192,7 @@ impl Default for CodecConfig {
         CodecConfig {
             precision: Precision::Lossless,
             keypoint_lattice: Some(ORB_SLAM_LATTICE),
+            root_bit_contexts: true,
         }
     }
 }
@@ -250,32 +257,18 @@ pub(crate) fn encode_canonical(
 
     let mut point_ids = Writer::new("point_ids", metered);
     let mut roots = Writer::new("root_descriptors", metered);
-    // Every descriptor in decoding order (per point: root, then observations); roots are coded
-    // against earlier ones.
-    let mut sequence: Vec<Descriptor> = Vec::with_capacity(s.points.len() + index.refs.len());
-    let mut root_slots: Vec<u32> = Vec::with_capacity(s.points.len());
-    let mut sequence_is_copy: Vec<bool> = Vec::with_capacity(sequence.capacity());
-    for (p, point) in s.points.iter().enumerate() {
-        root_slots.push(sequence.len() as u32);
-        sequence.push(point.descriptor);
-        sequence.extend(
-            index
-                .of_point(p)
-                .iter()
-                .map(|r| s.keyframes[r.keyframe as usize].features[r.feature as usize].descriptor),
-        );
-        sequence_is_copy.push(false);
-        sequence_is_copy.extend(index.of_point(p).iter().map(|r| {
-            s.keyframes[r.keyframe as usize].features[r.feature as usize].descriptor
-                == point.descriptor
-        }));
-    }
-    let references = root_references(&sequence, &root_slots, &sequence_is_copy);
     let mut positions = Writer::new("positions", metered);
     let mut observations = Writer::new("observations", metered);
     let mut residuals = Writer::new("residuals", metered);
     let mut keypoints = Writer::new("keypoints", metered);
-    let mut models = PointModels::new(lattice, steps);
+    // Which bits of a root are each bit's context, learnt from these roots (see root_bits).
+    let structure = if config.root_bit_contexts {
+        BitStructure::learn(&s.points.iter().map(|p| &p.descriptor).collect::<Vec<_>>())
+    } else {
+        BitStructure::independent()
+    };
+    structure.write(&mut roots);
+    let mut models = PointModels::new(lattice, steps, RootBitModel::new(structure));
     let mut costs = Vec::with_capacity(if metered { s.points.len() } else { 0 });
     let mut scratch = PointScratch::default();
     let mut prev = PointState::default();
@@ -298,12 +291,7 @@ pub(crate) fn encode_canonical(
             }
         }
         prev.id = Some(point.id);
-        models.roots.encode(
-            &mut roots,
-            root_slots[p] as usize,
-            &point.descriptor,
-            references[p].map(|q| (q, &sequence[q as usize])),
-        )?;
+        models.roots.encode(&mut roots, &point.descriptor)?;
 
         // Position (and as the decoder rebuilds it).
         let mut decoded_position = point.position;
@@ -529,13 +517,17 @@ struct PointModels {
     first_keyframe: UIntModel,
     keyframe_gap: UIntModel,
     parent: UIntModel,
-    roots: RootModels,
+    roots: RootBitModel,
     residual: ResidualModels,
     keypoints: KeypointCoder,
 }
 
 impl PointModels {
-    fn new(lattice: Option<Vec<f32>>, steps: Option<QuantisationSteps>) -> Self {
+    fn new(
+        lattice: Option<Vec<f32>>,
+        steps: Option<QuantisationSteps>,
+        roots: RootBitModel,
+    ) -> Self {
         PointModels {
             id_gap: [UIntModel::default(), UIntModel::default()],
             position_f: Default::default(),
@@ -544,7 +536,7 @@ impl PointModels {
             first_keyframe: UIntModel::default(),
             keyframe_gap: UIntModel::default(),
             parent: UIntModel::default(),
-            roots: RootModels::default(),
+            roots,
             residual: ResidualModels::default(),
             keypoints: KeypointCoder::new(lattice, steps.map(|q| q.keypoint_px)),
         }
@@ -578,8 +570,8 @@ impl Counts {
     fn decoded_bytes(&self) -> u64 {
         use std::mem::size_of;
         // Per observation: the feature plus the decoder's working arrays (keyframe index,
-        // parent, descriptor, the descriptor sequence roots reference, keypoint).
-        let per_observation = (size_of::<Feature>() + 4 + 4 + 32 + 32 + 8) as u64;
+        // parent, descriptor, keypoint).
+        let per_observation = (size_of::<Feature>() + 4 + 4 + 32 + 8) as u64;
         let per_point = (size_of::<MapPoint>() + 4 + 16 + 32) as u64;
         let per_keyframe = (size_of::<Keyframe>() + 8) as u64;
         let per_edge = size_of::<CovisibilityEdge>() as u64;
@@ -1008,7 +1000,6 @@ fn parse_meta(c: &Container<'_>) -> Result<Meta, DecodeError> {
 /// justifies, before anything is allocated from them.
 fn check_counts(c: &Container<'_>, input_len: usize, counts: &Counts) -> Result<(), DecodeError> {
     let kf = c.section(SectionKind::Keyframes)?;
-    let roots = c.section(SectionKind::RootDescriptors)?;
     let bad = |section: &Section<'_>, field: &'static str, value: u64| DecodeError {
         section: section.kind.name(),
         offset: section.offset,
@@ -1023,10 +1014,6 @@ fn check_counts(c: &Container<'_>, input_len: usize, counts: &Counts) -> Result<
             "covisibility edge count",
             counts.covisibility_edges,
         ));
-    }
-    // Every root takes at least MIN_ROOT_BITS of its section.
-    if counts.points.saturating_mul(MIN_ROOT_BITS) > 8 * roots.bytes.len() as u64 {
-        return Err(bad(roots, "map point count", counts.points));
     }
     if counts.observations > counts.keyframes.saturating_mul(counts.points) {
         let obs = c.section(SectionKind::Observations)?;
@@ -1082,13 +1069,16 @@ pub fn decode(bytes: &[u8]) -> Result<Submap, DecodeError> {
     ids.finish()?;
 
     let mut roots = section_reader(&c, SectionKind::RootDescriptors)?;
-    // Every descriptor decoded so far, in decoding order (what roots reference).
-    let mut sequence: Vec<Descriptor> = Vec::with_capacity(n_points + n_obs);
     let mut positions = section_reader(&c, SectionKind::Positions)?;
     let mut observations = section_reader(&c, SectionKind::Observations)?;
     let mut residuals = section_reader(&c, SectionKind::Residuals)?;
     let mut keypoints = section_reader(&c, SectionKind::Keypoints)?;
-    let mut models = PointModels::new(meta.lattice.clone(), meta.steps);
+    let structure = BitStructure::read(&mut roots)?;
+    let mut models = PointModels::new(
+        meta.lattice.clone(),
+        meta.steps,
+        RootBitModel::new(structure),
+    );
     let mut prev = PointState::default();
     let mut scratch = PointScratch::default();
     let mut points = Vec::with_capacity(n_points);
@@ -1101,8 +1091,7 @@ pub fn decode(bytes: &[u8]) -> Result<Submap, DecodeError> {
     obs_offsets.push(0);
 
     for &id in &point_ids {
-        let descriptor = models.roots.decode(&mut roots, &sequence)?;
-        sequence.push(descriptor);
+        let descriptor = models.roots.decode(&mut roots);
         let mut position = [0f32; 3];
         for (a, coordinate) in position.iter_mut().enumerate() {
             *coordinate = match meta.steps {
@@ -1192,7 +1181,6 @@ pub fn decode(bytes: &[u8]) -> Result<Submap, DecodeError> {
             };
             obs_descriptor[start + node as usize - 1] = xor(&residual, &parent_descriptor);
         }
-        sequence.extend_from_slice(&obs_descriptor[start..start + n]);
 
         // Keypoints.
         scratch.decoded.clear();
@@ -1433,7 +1421,7 @@ mod tests {
     }
 
     #[test]
-    fn point_counts_beyond_the_root_section_are_refused_before_allocation() {
+    fn point_counts_the_input_cannot_justify_are_refused_before_allocation() {
         let s = synthetic_submap(&SyntheticConfig {
             keyframes: 3,
             ..SyntheticConfig::default()
@@ -1442,18 +1430,12 @@ mod tests {
         let n = s.streamlined().unwrap().points.len() as u64;
         // Unchanged count: still decodes (the rebuilt container is valid).
         assert!(decode(&with_point_count(&bytes, n)).is_ok());
-        let c = parse_container(&bytes).unwrap();
-        let root_bits = 8 * c.section(SectionKind::RootDescriptors).unwrap().bytes.len() as u64;
-        let err = decode(&with_point_count(&bytes, root_bits / MIN_ROOT_BITS + 1)).unwrap_err();
-        assert_eq!(err.section, "root_descriptors");
+        // A few more points than coded: the sections run dry, an error and no panic.
+        assert!(decode(&with_point_count(&bytes, n + 3)).is_err());
+        // Far more than the input can hold: refused by the memory bound, before allocating.
+        let err = decode(&with_point_count(&bytes, u32::MAX as u64)).unwrap_err();
         assert!(
-            matches!(
-                err.kind,
-                DecodeErrorKind::OutOfRange {
-                    field: "map point count",
-                    ..
-                }
-            ),
+            matches!(err.kind, DecodeErrorKind::TooLarge { .. }),
             "{err:?}"
         );
     }

@@ -53,6 +53,56 @@ impl Bin {
     }
 }
 
+/// An adaptive probability that starts fast and settles: the `n`-th update moves it
+/// 1/(n + 2) of the way to the observed decision (the running frequency, as a Laplace
+/// estimate), down to 1/([`COUNTING_LIMIT`] + 2) per update. For models with many contexts and
+/// stationary statistics (root descriptor bits), where each context sees only tens of
+/// decisions: [`Bin`]'s fixed 1/32 step measured 11 % more root bytes on KITTI 07 window 1
+/// (75.7 against 68.1 kB); the limit hardly matters (30: +0.4 %, 62: +0.1 % against 254).
+/// Probability of 0 in the low 16 bits (in 1/2^16), updates seen in the high 16.
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct CountingBin(u32);
+
+/// Updates after which a [`CountingBin`] stops slowing down.
+const COUNTING_LIMIT: u32 = 254;
+
+/// `RATE[n]` = 2^16 / (n + 2).
+const RATE: [i32; COUNTING_LIMIT as usize + 1] = {
+    let mut t = [0i32; COUNTING_LIMIT as usize + 1];
+    let mut n = 0;
+    while n <= COUNTING_LIMIT as usize {
+        t[n] = (ONE / (n as u32 + 2)) as i32;
+        n += 1;
+    }
+    t
+};
+
+impl Default for CountingBin {
+    fn default() -> Self {
+        CountingBin(ONE / 2)
+    }
+}
+
+impl CountingBin {
+    /// Probability of 0, in 1/2^16.
+    #[inline(always)]
+    pub(crate) fn p0(self) -> u32 {
+        self.0 & 0xFFFF
+    }
+
+    /// Never leaves [P_MIN, ONE − P_MIN]: the step is at most half the distance to a target
+    /// inside it, and the shift rounds towards the target's side. The product fits in i32:
+    /// |target − p| < 2^16 and the rate is at most 2^15.
+    #[inline(always)]
+    pub(crate) fn update(&mut self, bit: bool) {
+        let target = if bit { P_MIN } else { ONE - P_MIN } as i32;
+        let p = (self.0 & 0xFFFF) as i32;
+        let seen = self.0 >> 16;
+        let step = ((target - p) * RATE[seen.min(COUNTING_LIMIT) as usize]) >> PRECISION;
+        self.0 = (p + step) as u32 | ((seen + (seen < COUNTING_LIMIT) as u32) << 16);
+    }
+}
+
 /// Range encoder of one section.
 pub(crate) struct Writer {
     low: u64,
@@ -129,6 +179,24 @@ impl Writer {
             self.range = bound;
         }
         ctx.update(bit);
+        self.normalise();
+    }
+
+    /// A decision whose probability of 0 is `p0` (in 1/2^16, within [P_MIN, ONE − P_MIN]),
+    /// for models that keep their own state (see [`CountingBin`]).
+    #[inline(always)]
+    pub(crate) fn bit_prob(&mut self, p0: u32, bit: bool) {
+        if let Some(cost) = &mut self.cost_bits {
+            let p = if bit { ONE - p0 } else { p0 };
+            *cost += PRECISION as f64 - (p as f64).log2();
+        }
+        let bound = (self.range >> PRECISION) * p0;
+        if bit {
+            self.low += bound as u64;
+            self.range -= bound;
+        } else {
+            self.range = bound;
+        }
         self.normalise();
     }
 
@@ -337,6 +405,22 @@ impl<'a> Reader<'a> {
         self.code = code;
         self.range = range;
         ctx.update(bit);
+        self.normalise();
+        bit
+    }
+
+    /// Inverse of [`Writer::bit_prob`].
+    #[inline(always)]
+    pub(crate) fn bit_prob(&mut self, p0: u32) -> bool {
+        let bound = (self.range >> PRECISION) * p0;
+        let bit = self.code >= bound;
+        let (code, range) = if bit {
+            (self.code - bound, self.range - bound)
+        } else {
+            (self.code, bound)
+        };
+        self.code = code;
+        self.range = range;
         self.normalise();
         bit
     }

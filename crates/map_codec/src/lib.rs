@@ -11,9 +11,10 @@
 //!    tree flip again far more often): set-bit counts inside and outside the history with an
 //!    adaptive binary range coder, positions as ranks among the history bits and among the
 //!    other bits, Golomb-coded run lengths with one parameter per residual. A point's own
-//!    descriptor is coded as the XOR residual to an earlier descriptor (an earlier point's own
-//!    or one of its observations) when a near one exists (found by multi-index hashing over
-//!    byte chunks), else as 256 plain bits.
+//!    descriptor (the tree's root) is coded bit by bit, each bit in the context of the lower
+//!    bits most correlated with it over this submap's roots (ORB tests whose point pairs
+//!    point the same way agree on smooth patches); the encoder learns which bits those are and
+//!    sends them with the section.
 //! 3. Keypoints, positions and poses are lossless by default (f32 / f32 / f64). Keypoints that
 //!    lie on the ORB pyramid lattice (integer position × level scale) are coded as level and
 //!    integer, predicted by projecting their point with pinhole intrinsics the encoder fits to
@@ -53,6 +54,7 @@ pub mod keypoints;
 pub mod model;
 mod projection;
 pub mod raw;
+mod root_bits;
 pub mod testing;
 pub mod trim;
 
