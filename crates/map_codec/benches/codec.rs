@@ -10,8 +10,8 @@ use std::time::Instant;
 
 use map_codec::testing::{SyntheticConfig, summarise, synthetic_submap};
 use map_codec::{
-    CodecConfig, Precision, QuantisationSteps, Submap, TrimConfig, TrimMethod, decode, encode,
-    encode_trimmed, stats, to_raw_bytes,
+    CodecConfig, DescriptorContexts, Precision, QuantisationSteps, Submap, TrimConfig, TrimMethod,
+    decode, encode, encode_trimmed, stats, to_raw_bytes,
 };
 
 mod support;
@@ -159,11 +159,23 @@ fn main() {
         ..CodecConfig::default()
     };
 
-    // Roots as 256 plain bits: the format-4 trade (faster decode, more bytes).
-    let plain_roots = CodecConfig {
-        root_bit_contexts: false,
-        ..CodecConfig::default()
-    };
+    // The descriptor modes, smallest (the default) to fastest.
+    let modes: Vec<(&str, CodecConfig)> = [
+        ("default", DescriptorContexts::RootsAndObservations),
+        ("roots in context", DescriptorContexts::Roots),
+        ("no contexts", DescriptorContexts::None),
+    ]
+    .into_iter()
+    .map(|(label, descriptor_contexts)| {
+        (
+            label,
+            CodecConfig {
+                descriptor_contexts,
+                ..CodecConfig::default()
+            },
+        )
+    })
+    .collect();
 
     println!("map_codec benchmark: {runs} timed runs per figure, one thread");
     println!(
@@ -177,8 +189,11 @@ fn main() {
         let zstd = zstd::bulk::compress(&raw, ZSTD_LEVEL).expect("zstd");
         let ours = encode(&s, &lossless).expect("encode");
         let ours_q = encode(&s, &quantised).expect("encode quantised");
-        let ours_plain = encode(&s, &plain_roots).expect("encode plain roots");
-        for bytes in [&ours, &ours_plain] {
+        let by_mode: Vec<Vec<u8>> = modes
+            .iter()
+            .map(|(_, cfg)| encode(&s, cfg).expect("encode"))
+            .collect();
+        for bytes in &by_mode {
             assert_eq!(
                 decode(bytes).expect("decode"),
                 s,
@@ -213,7 +228,9 @@ fn main() {
         row(&format!("zstd-{ZSTD_LEVEL}"), zstd.len());
         row("ours, trim off (lossless)", ours.len());
         row("ours, trim off (quantised)", ours_q.len());
-        row("ours, trim off, plain roots", ours_plain.len());
+        for ((label, _), bytes) in modes.iter().zip(&by_mode).skip(1) {
+            row(&format!("ours, trim off, {label}"), bytes.len());
+        }
         for (label, keep_fraction) in [("floor only", 0.0), ("keep 50 %", 0.5)] {
             for method in [TrimMethod::Greedy, TrimMethod::Lp] {
                 let cfg = TrimConfig {
@@ -264,10 +281,7 @@ fn main() {
         let zdec = time(runs, || {
             std::hint::black_box(zstd::bulk::decompress(&zstd, raw.len()).expect("zstd"));
         });
-        for (label, cfg, bytes) in [
-            ("default", &lossless, &ours),
-            ("plain roots", &plain_roots, &ours_plain),
-        ] {
+        for ((label, cfg), bytes) in modes.iter().zip(&by_mode) {
             let enc = time(runs, || {
                 std::hint::black_box(encode(std::hint::black_box(&s), cfg).expect("encode"));
             });

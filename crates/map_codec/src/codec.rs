@@ -17,7 +17,7 @@
 //! `keyframes` (plain varints and raw fields), `point_ids`,
 //! `positions`, `observations` (range-coded), `root_descriptors` (the bit structure of the
 //! root model — per bit, the lower bits that are its context — then per point its bits, the
-//! plain ones first, the others range-coded in their contexts; see `root_bits`),
+//! plain ones first, the others range-coded in their contexts; see `descriptor_bits`),
 //! `residuals`, `keypoints` (range-coded), then an optional `padding` section (see
 //! [`MAX_DECODED_BYTES_PER_INPUT_BYTE`]).
 
@@ -25,8 +25,9 @@ use nalgebra::{Isometry3, Quaternion, Translation3, UnitQuaternion, Vector4};
 
 use crate::bytes::{ByteReader, ByteWriter};
 use crate::coords::{FloatModel, QuantModel, quantise};
+use crate::descriptor_bits::{BitStructure, DescriptorBitModel};
 use crate::descriptors::{
-    ResidualModels, breadth_first, parent_from_symbol, parent_symbol, spanning_tree,
+    ResidualModels, add_to_history, breadth_first, parent_from_symbol, parent_symbol, spanning_tree,
 };
 use crate::entropy::{Reader, UIntModel, Writer, unzigzag, zigzag};
 use crate::error::{DecodeError, DecodeErrorKind, EncodeError};
@@ -38,7 +39,6 @@ use crate::model::{
     CovisibilityEdge, Descriptor, Feature, Keyframe, MapPoint, ObservationIndex, Submap, xor,
 };
 use crate::projection::Pinhole;
-use crate::root_bits::{BitStructure, RootBitModel};
 
 pub const MAGIC: [u8; 4] = *b"ES2M";
 /// 5: root descriptor bits coded in the context of their most correlated lower bits (the
@@ -181,18 +181,38 @@ pub struct CodecConfig {
     /// Pyramid lattice tried first for every keypoint (lossless whether or not keypoints lie
     /// on it; `None` skips the check). Default: ORB-SLAM's 8 levels × 1.2.
     pub keypoint_lattice: Option<KeypointLattice>,
-    /// Code each bit of a root descriptor in the context of the lower bits most correlated
-    /// with it in this submap (default; see `root_bits`): −18 % root bytes on the KITTI 07
-    /// windows, but ≈ 4 ns of decoding per bit. `false` codes roots as 256 plain bits.
-    pub root_bit_contexts: bool,
+    /// Which descriptors are coded bit by bit in context (see `descriptor_bits`).
+    pub descriptor_contexts: DescriptorContexts,
 }
+
+/// Descriptors coded bit by bit, each bit in the context of the lower bits most correlated
+/// with it in the submap's roots: smaller, but ≈ 4–5 ns of decoding per bit, where a residual
+/// costs ≈ 11 ns per set bit.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum DescriptorContexts {
+    /// Roots as 256 plain bits, observations as residuals (fastest).
+    None,
+    /// Roots in context, observations as residuals.
+    Roots,
+    /// Roots in context, and each observation whichever is clearly cheaper: its residual, or
+    /// its bits in context together with its tree parent's bits (default; smallest).
+    #[default]
+    RootsAndObservations,
+}
+
+/// Observations whose residual is estimated below this are always coded as residuals (coding
+/// them bit by bit costs more than ≈ 100 bits on every map measured).
+const MIN_FRESH_ESTIMATE_BITS: f32 = 90.0;
+/// An observation is coded bit by bit only if that saves at least this many bits against its
+/// residual: each such observation costs ≈ 256 decisions to decode.
+const FRESH_MARGIN_BITS: f32 = 24.0;
 
 impl Default for CodecConfig {
     fn default() -> Self {
         CodecConfig {
             precision: Precision::Lossless,
             keypoint_lattice: Some(ORB_SLAM_LATTICE),
-            root_bit_contexts: true,
+            descriptor_contexts: DescriptorContexts::default(),
         }
     }
 }
@@ -261,14 +281,17 @@ pub(crate) fn encode_canonical(
     let mut observations = Writer::new("observations", metered);
     let mut residuals = Writer::new("residuals", metered);
     let mut keypoints = Writer::new("keypoints", metered);
-    // Which bits of a root are each bit's context, learnt from these roots (see root_bits).
-    let structure = if config.root_bit_contexts {
-        BitStructure::learn(&s.points.iter().map(|p| &p.descriptor).collect::<Vec<_>>())
-    } else {
+    // Which bits of a root are each bit's context, learnt from these roots (see descriptor_bits).
+    let structure = if config.descriptor_contexts == DescriptorContexts::None {
         BitStructure::independent()
+    } else {
+        BitStructure::learn(&s.points.iter().map(|p| &p.descriptor).collect::<Vec<_>>())
     };
     structure.write(&mut roots);
-    let mut models = PointModels::new(lattice, steps, RootBitModel::new(structure));
+    let observation_contexts =
+        config.descriptor_contexts == DescriptorContexts::RootsAndObservations;
+    roots.bypass(observation_contexts as u64, 1);
+    let mut models = PointModels::new(lattice, steps, DescriptorBitModel::new(structure));
     let mut costs = Vec::with_capacity(if metered { s.points.len() } else { 0 });
     let mut scratch = PointScratch::default();
     let mut prev = PointState::default();
@@ -366,7 +389,34 @@ pub(crate) fn encode_canonical(
             } else {
                 &scratch.descriptors[parent as usize - 1]
             };
-            let residual = xor(&scratch.descriptors[node as usize - 1], parent_descriptor);
+            let child = &scratch.descriptors[node as usize - 1];
+            let residual = xor(child, parent_descriptor);
+            if observation_contexts {
+                // Bit by bit when that is clearly cheaper than the residual (far observations:
+                // a big residual costs ≈ log2 C(256, d) bits whatever the descriptor's
+                // structure, the bits in their contexts less).
+                let estimate = models.residual.estimate_bits(&residual, &history);
+                let fresh = estimate > MIN_FRESH_ESTIMATE_BITS
+                    && models.roots.observation_cheaper_than(
+                        child,
+                        parent_descriptor,
+                        &history,
+                        estimate - FRESH_MARGIN_BITS,
+                    );
+                models
+                    .residual
+                    .encode_kind(&mut residuals, fresh, parent == 0, &history);
+                if fresh {
+                    models.roots.encode_observation(
+                        &mut residuals,
+                        child,
+                        parent_descriptor,
+                        &history,
+                    );
+                    add_to_history(&mut history, &residual);
+                    continue;
+                }
+            }
             models
                 .residual
                 .encode(&mut residuals, &residual, parent == 0, &mut history)?;
@@ -517,7 +567,7 @@ struct PointModels {
     first_keyframe: UIntModel,
     keyframe_gap: UIntModel,
     parent: UIntModel,
-    roots: RootBitModel,
+    roots: DescriptorBitModel,
     residual: ResidualModels,
     keypoints: KeypointCoder,
 }
@@ -526,7 +576,7 @@ impl PointModels {
     fn new(
         lattice: Option<Vec<f32>>,
         steps: Option<QuantisationSteps>,
-        roots: RootBitModel,
+        roots: DescriptorBitModel,
     ) -> Self {
         PointModels {
             id_gap: [UIntModel::default(), UIntModel::default()],
@@ -1074,10 +1124,11 @@ pub fn decode(bytes: &[u8]) -> Result<Submap, DecodeError> {
     let mut residuals = section_reader(&c, SectionKind::Residuals)?;
     let mut keypoints = section_reader(&c, SectionKind::Keypoints)?;
     let structure = BitStructure::read(&mut roots)?;
+    let observation_contexts = roots.bypass(1) == 1;
     let mut models = PointModels::new(
         meta.lattice.clone(),
         meta.steps,
-        RootBitModel::new(structure),
+        DescriptorBitModel::new(structure),
     );
     let mut prev = PointState::default();
     let mut scratch = PointScratch::default();
@@ -1171,14 +1222,27 @@ pub fn decode(bytes: &[u8]) -> Result<Submap, DecodeError> {
         let mut history = [0u64; 4];
         for &node in &scratch.order {
             let parent = scratch.parent[node as usize];
-            let residual = models
-                .residual
-                .decode(&mut residuals, parent == 0, &mut history)?;
             let parent_descriptor = if parent == 0 {
                 descriptor
             } else {
                 obs_descriptor[start + parent as usize - 1]
             };
+            if observation_contexts
+                && models
+                    .residual
+                    .decode_kind(&mut residuals, parent == 0, &history)
+            {
+                let child =
+                    models
+                        .roots
+                        .decode_observation(&mut residuals, &parent_descriptor, &history);
+                add_to_history(&mut history, &xor(&child, &parent_descriptor));
+                obs_descriptor[start + node as usize - 1] = child;
+                continue;
+            }
+            let residual = models
+                .residual
+                .decode(&mut residuals, parent == 0, &mut history)?;
             obs_descriptor[start + node as usize - 1] = xor(&residual, &parent_descriptor);
         }
 

@@ -3,7 +3,7 @@
 //! edge weights are Hamming distances. Each observation is coded as the XOR residual to its
 //! tree parent, in breadth-first order from the root.
 
-use crate::entropy::{Golomb, Reader, UIntModel, Writer};
+use crate::entropy::{Bin, Golomb, Reader, UIntModel, Writer};
 use crate::error::{DecodeError, DecodeErrorKind, EncodeError};
 use crate::model::{Descriptor, hamming};
 
@@ -135,6 +135,14 @@ fn golomb_for(count: u32, space: u32) -> Golomb {
     Golomb::new(numerator.div_ceil(1024 * count))
 }
 
+/// Adds an observation's residual to its point's flip history.
+#[inline]
+pub(crate) fn add_to_history(history: &mut [u64; 4], residual: &Descriptor) {
+    for (h, w) in history.iter_mut().zip(words(residual)) {
+        *h |= w;
+    }
+}
+
 /// Buckets of the history size (bits that already flipped on this point's tree).
 const HISTORY_BUCKETS: usize = 6;
 
@@ -152,6 +160,28 @@ pub(crate) struct ResidualModels {
     outside_count: [UIntModel; 4],
     /// Set bits inside the history, per history-size bucket.
     inside_count: [UIntModel; HISTORY_BUCKETS],
+    /// Whether the observation is coded as a residual (0) or bit by bit (1, see
+    /// [`crate::descriptor_bits::DescriptorBitModel::encode_observation`]); context as for
+    /// `outside_count`.
+    fresh: [Bin; 4],
+}
+
+/// `LOG2_FACTORIAL[n]` = log2 n! for n ≤ 256 (encoder-side cost estimates).
+static LOG2_FACTORIAL: std::sync::LazyLock<[f32; DESCRIPTOR_BITS as usize + 1]> =
+    std::sync::LazyLock::new(|| {
+        let mut t = [0f32; DESCRIPTOR_BITS as usize + 1];
+        let mut acc = 0f64;
+        for (n, v) in t.iter_mut().enumerate().skip(1) {
+            acc += (n as f64).log2();
+            *v = acc as f32;
+        }
+        t
+    });
+
+#[inline]
+fn log2_binomial(n: u32, k: u32) -> f32 {
+    let t = &*LOG2_FACTORIAL;
+    t[n as usize] - t[k as usize] - t[(n - k) as usize]
 }
 
 impl Default for ResidualModels {
@@ -159,6 +189,7 @@ impl Default for ResidualModels {
         ResidualModels {
             outside_count: std::array::from_fn(|_| UIntModel::default()),
             inside_count: std::array::from_fn(|_| UIntModel::default()),
+            fresh: [Bin::default(); 4],
         }
     }
 }
@@ -313,6 +344,42 @@ fn set_ranked_bits(mask: &[u64; 4], ranks: &[u8], bits: &mut [u64; 4]) {
 }
 
 impl ResidualModels {
+    /// Estimated bits of coding `residual` (the ideal cost of its positions given the counts,
+    /// plus ≈ 5 bits per count).
+    pub(crate) fn estimate_bits(&self, residual: &Descriptor, history: &[u64; 4]) -> f32 {
+        let bits = words(residual);
+        let history_size = popcount(history);
+        let inside: u32 = (0..4).map(|i| (bits[i] & history[i]).count_ones()).sum();
+        let outside = popcount(&bits) - inside;
+        let mut cost = 5.0 + log2_binomial(DESCRIPTOR_BITS - history_size, outside);
+        if history_size > 0 {
+            cost += 5.0 + log2_binomial(history_size, inside);
+        }
+        cost
+    }
+
+    /// Whether the next observation is coded bit by bit (`fresh`) or as a residual.
+    pub(crate) fn encode_kind(
+        &mut self,
+        w: &mut Writer,
+        fresh: bool,
+        parent_is_root: bool,
+        history: &[u64; 4],
+    ) {
+        let ctx = !parent_is_root as usize + 2 * (popcount(history) > 0) as usize;
+        w.bit(&mut self.fresh[ctx], fresh);
+    }
+
+    pub(crate) fn decode_kind(
+        &mut self,
+        r: &mut Reader<'_>,
+        parent_is_root: bool,
+        history: &[u64; 4],
+    ) -> bool {
+        let ctx = !parent_is_root as usize + 2 * (popcount(history) > 0) as usize;
+        r.bit(&mut self.fresh[ctx])
+    }
+
     /// Codes `residual` and adds it to the point's `history`.
     pub(crate) fn encode(
         &mut self,

@@ -90,6 +90,19 @@ impl CountingBin {
         self.0 & 0xFFFF
     }
 
+    /// A probability of 0 of `p0` (clamped to [P_MIN, ONE − P_MIN]) that moves as if `seen`
+    /// decisions had already been counted.
+    pub(crate) fn with(p0: u32, seen: u32) -> Self {
+        CountingBin(p0.clamp(P_MIN, ONE - P_MIN) | (seen.min(COUNTING_LIMIT) << 16))
+    }
+
+    /// Information content of `bit` under this probability (encoder-side estimates).
+    #[inline(always)]
+    pub(crate) fn cost_bits(self, bit: bool) -> f32 {
+        let p = if bit { ONE - self.p0() } else { self.p0() };
+        NEG_LOG2[(p >> (PRECISION - NEG_LOG2_BITS)) as usize]
+    }
+
     /// Never leaves [P_MIN, ONE − P_MIN]: the step is at most half the distance to a target
     /// inside it, and the shift rounds towards the target's side. The product fits in i32:
     /// |target − p| < 2^16 and the rate is at most 2^15.
@@ -102,6 +115,15 @@ impl CountingBin {
         self.0 = (p + step) as u32 | ((seen + (seen < COUNTING_LIMIT) as u32) << 16);
     }
 }
+
+const NEG_LOG2_BITS: u32 = 10;
+
+/// `NEG_LOG2[i]` ≈ −log2((i + ½) / 2^10): the cost of a decision of that probability.
+static NEG_LOG2: std::sync::LazyLock<Vec<f32>> = std::sync::LazyLock::new(|| {
+    (0..1u32 << NEG_LOG2_BITS)
+        .map(|i| -((i as f64 + 0.5) / (1u32 << NEG_LOG2_BITS) as f64).log2() as f32)
+        .collect()
+});
 
 /// Range encoder of one section.
 pub(crate) struct Writer {

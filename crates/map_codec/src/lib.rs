@@ -45,6 +45,7 @@
 mod bytes;
 pub mod codec;
 mod coords;
+mod descriptor_bits;
 mod descriptors;
 mod entropy;
 pub mod error;
@@ -54,13 +55,13 @@ pub mod keypoints;
 pub mod model;
 mod projection;
 pub mod raw;
-mod root_bits;
 pub mod testing;
 pub mod trim;
 
 pub use codec::{
-    CodecConfig, Counts, DECODE_SLACK_BYTES, FORMAT_VERSION, MAX_DECODED_BYTES_PER_INPUT_BYTE,
-    Precision, QuantisationSteps, SectionKind, SectionSize, Stats, decode, encode, stats,
+    CodecConfig, Counts, DECODE_SLACK_BYTES, DescriptorContexts, FORMAT_VERSION,
+    MAX_DECODED_BYTES_PER_INPUT_BYTE, Precision, QuantisationSteps, SectionKind, SectionSize,
+    Stats, decode, encode, stats,
 };
 pub use error::{DecodeError, DecodeErrorKind, EncodeError, ModelError};
 #[cfg(feature = "map")]

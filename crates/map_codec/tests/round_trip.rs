@@ -2,8 +2,9 @@
 
 use map_codec::testing::{SyntheticConfig, summarise, synthetic_submap};
 use map_codec::{
-    CodecConfig, CovisibilityEdge, Feature, Keyframe, MapPoint, Precision, QuantisationSteps,
-    Submap, TrimConfig, TrimMethod, decode, encode, encode_trimmed, hamming, stats, to_raw_bytes,
+    CodecConfig, CovisibilityEdge, DescriptorContexts, Feature, Keyframe, MapPoint, Precision,
+    QuantisationSteps, Submap, TrimConfig, TrimMethod, decode, encode, encode_trimmed, hamming,
+    stats, to_raw_bytes,
 };
 use nalgebra::{Isometry3, Translation3, UnitQuaternion};
 use proptest::prelude::*;
@@ -63,6 +64,49 @@ fn lossless_round_trip_is_exact_on_synthetic_submaps() {
         );
         assert_eq!(st.counts.points as usize, decoded.points.len());
     }
+}
+
+/// Bit 2k + 1 copies bit 2k in every descriptor: correlated bits, as in real ORB descriptors,
+/// so that the descriptor model learns contexts.
+fn with_correlated_bits(mut s: Submap) -> Submap {
+    let pair_up = |d: &mut [u8; 32]| {
+        for byte in d.iter_mut() {
+            let even = *byte & 0x55;
+            *byte = even | (even << 1);
+        }
+    };
+    for p in &mut s.points {
+        pair_up(&mut p.descriptor);
+    }
+    for kf in &mut s.keyframes {
+        for f in &mut kf.features {
+            pair_up(&mut f.descriptor);
+        }
+    }
+    s
+}
+
+#[test]
+fn every_descriptor_mode_round_trips_and_contexts_pay_on_correlated_bits() {
+    let s = with_correlated_bits(small_synthetic(3));
+    let canonical = s.streamlined().unwrap();
+    let mut sizes = Vec::new();
+    for mode in [
+        DescriptorContexts::None,
+        DescriptorContexts::Roots,
+        DescriptorContexts::RootsAndObservations,
+    ] {
+        let cfg = CodecConfig {
+            descriptor_contexts: mode,
+            ..CodecConfig::default()
+        };
+        let bytes = encode(&s, &cfg).unwrap();
+        assert_eq!(decode(&bytes).unwrap(), canonical, "{mode:?}");
+        sizes.push(bytes.len());
+    }
+    // Half the bits are copies: the roots in context cost about half.
+    assert!(sizes[1] < sizes[0], "{sizes:?}");
+    assert!(sizes[2] <= sizes[1], "{sizes:?}");
 }
 
 #[test]

@@ -17,7 +17,10 @@ use dataset::{Sequence, SpecOptions};
 use eval::{Alignment, Trajectory};
 use features::GrayView;
 use map::{Map, MapSnapshot};
-use map_codec::{CodecConfig, KeypointLattice, Submap, TrimConfig, decode, encode, encode_trimmed};
+use map_codec::{
+    CodecConfig, DescriptorContexts, KeypointLattice, Submap, TrimConfig, decode, encode,
+    encode_trimmed,
+};
 use tracker::{Tracker, TrackerSettings};
 
 /// Issue 6: trimmed ATE within 5 % of the untrimmed one.
@@ -127,6 +130,29 @@ pub fn localise_in_decoded(
         Some(t) => encode_trimmed(&submap, t, &codec).unwrap().0,
     };
     let decoded = decode(&bytes).unwrap();
+    if trim.is_none() {
+        // The real-run map round-trips exactly in every descriptor mode (the default one codes
+        // many observations bit by bit on real ORB descriptors).
+        let canonical = submap.streamlined().unwrap();
+        assert_eq!(decoded, canonical, "{label}: default round trip");
+        for mode in [DescriptorContexts::None, DescriptorContexts::Roots] {
+            let cfg = CodecConfig {
+                descriptor_contexts: mode,
+                ..CodecConfig::default()
+            };
+            let other = encode(&submap, &cfg).unwrap();
+            assert_eq!(
+                decode(&other).unwrap(),
+                canonical,
+                "{label}: {mode:?} round trip"
+            );
+            println!(
+                "  {label}: {mode:?} {} B, default {} B",
+                other.len(),
+                bytes.len()
+            );
+        }
+    }
     let min_points_per_keyframe = decoded
         .keyframes
         .iter()

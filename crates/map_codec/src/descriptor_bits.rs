@@ -57,6 +57,20 @@ fn unpacked(d: &Descriptor) -> [u8; BITS + 1] {
     b
 }
 
+/// Inverse of [`unpacked`].
+#[inline(always)]
+fn packed(b: &[u8; BITS + 1]) -> Descriptor {
+    let mut out = [0u8; 32];
+    for (byte, bits) in out.iter_mut().zip(b[1..].chunks_exact(8)) {
+        // Eight 0/1 bytes to one: the multiplication moves bit 8k of the word to bit 56 + k
+        // (the partial products all land on distinct bits, so nothing carries).
+        let mut w = [0u8; 8];
+        w.copy_from_slice(bits);
+        *byte = (u64::from_le_bytes(w).wrapping_mul(0x0102_0408_1020_4080) >> 56) as u8;
+    }
+    out
+}
+
 impl BitStructure {
     /// No contexts: every bit on its own.
     pub(crate) fn independent() -> Self {
@@ -174,18 +188,45 @@ impl BitStructure {
 
 const CONTEXTS: usize = BITS << MAX_PARENTS;
 
+/// Levels the structural probability is cut into for the observation model.
+const SSE_LEVELS: usize = 16;
+/// How often an observation's bit equals its tree parent's before anything is learnt, outside
+/// and inside the point's flip history (what the XOR residuals of the KITTI and ICL-NUIM maps
+/// show, roughly); the model's first guess is the mean of that and the structural probability.
+const PRIOR_AGREEMENT: [f64; 2] = [0.8, 0.6];
+/// Weight of that first guess, in decisions.
+const PRIOR_WEIGHT: u32 = 8;
+
 /// The adaptive probabilities of every (bit, context).
 #[derive(Debug, Clone)]
-pub(crate) struct RootBitModel {
+pub(crate) struct DescriptorBitModel {
     structure: BitStructure,
     /// Bits without a context, coded plain (before the others, which may use them).
     plain: [u64; 4],
     /// Bits with a context, ascending.
     modelled: Vec<u8>,
     bins: Box<[CountingBin; CONTEXTS]>,
+    /// Observations: a secondary estimate per (level of the structural probability, the tree
+    /// parent's bit, the bit in the point's flip history).
+    observation: [CountingBin; SSE_LEVELS * 4],
 }
 
-impl RootBitModel {
+/// The bits of four words as bytes 0/1 behind an always-zero one (as [`unpacked`]).
+#[inline(always)]
+fn unpacked_words(w: &[u64; 4]) -> [u8; BITS + 1] {
+    let mut b = [0u8; BITS + 1];
+    for i in 0..BITS {
+        b[i + 1] = ((w[i / 64] >> (i % 64)) & 1) as u8;
+    }
+    b
+}
+
+#[inline(always)]
+fn observation_slot(structural_p0: u32, parent_bit: u8, history_bit: u8) -> usize {
+    (((structural_p0 >> 12) as usize) << 2) | ((parent_bit as usize) << 1) | history_bit as usize
+}
+
+impl DescriptorBitModel {
     pub(crate) fn new(structure: BitStructure) -> Self {
         let mut plain = [0u64; 4];
         let mut modelled = Vec::new();
@@ -196,12 +237,89 @@ impl RootBitModel {
                 modelled.push(i as u8);
             }
         }
-        RootBitModel {
+        let observation = std::array::from_fn(|slot| {
+            let level = slot >> 2;
+            let (parent_bit, history_bit) = ((slot >> 1) & 1, slot & 1);
+            let structural = (level as f64 + 0.5) / SSE_LEVELS as f64;
+            let agree = PRIOR_AGREEMENT[history_bit];
+            let from_parent = if parent_bit == 0 { agree } else { 1.0 - agree };
+            let p0 = 0.5 * (structural + from_parent);
+            CountingBin::with((p0 * 65536.0) as u32, PRIOR_WEIGHT)
+        });
+        DescriptorBitModel {
             structure,
             plain,
             modelled,
             bins: Box::new([CountingBin::default(); CONTEXTS]),
+            observation,
         }
+    }
+
+    /// Whether `child` would cost fewer than `budget` bits now coded as a fresh observation
+    /// (see [`DescriptorBitModel::encode_observation`]); encoder-side, nothing is updated. Stops
+    /// as soon as the budget is spent (most candidates are far from it).
+    pub(crate) fn observation_cheaper_than(
+        &self,
+        child: &Descriptor,
+        parent: &Descriptor,
+        history: &[u64; 4],
+        budget: f32,
+    ) -> bool {
+        let (b, pb, hb) = (unpacked(child), unpacked(parent), unpacked_words(history));
+        let mut cost = 0f32;
+        for block in 0..BITS / 32 {
+            for i in 32 * block..32 * block + 32 {
+                let structural = self.bins[self.structure.context(i, &b) & (CONTEXTS - 1)];
+                let slot = observation_slot(structural.p0(), pb[i + 1], hb[i + 1]);
+                cost += self.observation[slot].cost_bits(b[i + 1] == 1);
+            }
+            if cost >= budget {
+                return false;
+            }
+        }
+        true
+    }
+
+    /// An observation descriptor bit by bit, each bit's probability estimated from its
+    /// structural context's (as for roots) together with the tree parent's bit and whether
+    /// the bit is in the point's flip history; both estimates learn from it.
+    pub(crate) fn encode_observation(
+        &mut self,
+        w: &mut Writer,
+        child: &Descriptor,
+        parent: &Descriptor,
+        history: &[u64; 4],
+    ) {
+        let (b, pb, hb) = (unpacked(child), unpacked(parent), unpacked_words(history));
+        for i in 0..BITS {
+            let structural = &mut self.bins[self.structure.context(i, &b) & (CONTEXTS - 1)];
+            let slot = observation_slot(structural.p0(), pb[i + 1], hb[i + 1]);
+            let bin = &mut self.observation[slot];
+            let bit = b[i + 1] == 1;
+            w.bit_prob(bin.p0(), bit);
+            bin.update(bit);
+            structural.update(bit);
+        }
+    }
+
+    pub(crate) fn decode_observation(
+        &mut self,
+        r: &mut Reader<'_>,
+        parent: &Descriptor,
+        history: &[u64; 4],
+    ) -> Descriptor {
+        let (pb, hb) = (unpacked(parent), unpacked_words(history));
+        let mut b = [0u8; BITS + 1];
+        for i in 0..BITS {
+            let structural = &mut self.bins[self.structure.context(i, &b) & (CONTEXTS - 1)];
+            let slot = observation_slot(structural.p0(), pb[i + 1], hb[i + 1]);
+            let bin = &mut self.observation[slot];
+            let bit = r.bit_prob(bin.p0());
+            bin.update(bit);
+            structural.update(bit);
+            b[i + 1] = bit as u8;
+        }
+        packed(&b)
     }
 
     pub(crate) fn encode(&mut self, w: &mut Writer, d: &Descriptor) -> Result<(), EncodeError> {
@@ -258,14 +376,7 @@ impl RootBitModel {
             bin.update(bit);
             b[i + 1] = bit as u8;
         }
-        for (byte, bits) in out.iter_mut().zip(b[1..].chunks_exact(8)) {
-            // Eight 0/1 bytes to one: the multiplication moves bit 8k of the word to bit
-            // 56 + k (the partial products all land on distinct bits, so nothing carries).
-            let mut w = [0u8; 8];
-            w.copy_from_slice(bits);
-            *byte = (u64::from_le_bytes(w).wrapping_mul(0x0102_0408_1020_4080) >> 56) as u8;
-        }
-        out
+        packed(&b)
     }
 }
 
@@ -304,7 +415,7 @@ mod tests {
             assert_eq!(s.counts[i], 1, "bit {i}");
             assert_eq!(s.parents[i][0] as usize, i, "parent of {i} (stored + 1)");
         }
-        let mut model = RootBitModel::new(s.clone());
+        let mut model = DescriptorBitModel::new(s.clone());
         let mut w = Writer::new("t", true);
         s.write(&mut w);
         for d in &ds {
@@ -317,9 +428,51 @@ mod tests {
         let mut r = Reader::new(&bytes, "t", 0).unwrap();
         let read = BitStructure::read(&mut r).unwrap();
         assert_eq!(read, s);
-        let mut model = RootBitModel::new(read);
+        let mut model = DescriptorBitModel::new(read);
         for d in &ds {
             assert_eq!(&model.decode(&mut r), d);
+        }
+        r.finish().unwrap();
+    }
+
+    #[test]
+    fn observations_round_trip_and_learn_their_parents_bits() {
+        // Children that keep 90 % of their parent's bits: coded bit by bit they cost far
+        // below 256 once the model has seen a few.
+        let parents = correlated(600);
+        let mut x = 99u64;
+        let children: Vec<Descriptor> = parents
+            .iter()
+            .map(|p| {
+                let mut c = *p;
+                for i in 0..BITS {
+                    x = x
+                        .wrapping_mul(6364136223846793005)
+                        .wrapping_add(1442695040888963407);
+                    if (x >> 33).is_multiple_of(10) {
+                        c[i / 8] ^= 1 << (i % 8);
+                    }
+                }
+                c
+            })
+            .collect();
+        let refs: Vec<&Descriptor> = parents.iter().collect();
+        let s = BitStructure::learn(&refs);
+        let history = [0x00FF_00FF_00FF_00FFu64; 4];
+        let mut model = DescriptorBitModel::new(s.clone());
+        let mut w = Writer::new("t", true);
+        for (p, c) in parents.iter().zip(&children) {
+            model.encode(&mut w, p).unwrap();
+            model.encode_observation(&mut w, c, p, &history);
+        }
+        assert!(model.observation_cheaper_than(&children[0], &parents[0], &history, 200.0));
+        assert!(!model.observation_cheaper_than(&children[0], &parents[0], &history, 20.0));
+        let bytes = w.finish().unwrap();
+        let mut r = Reader::new(&bytes, "t", 0).unwrap();
+        let mut model = DescriptorBitModel::new(s);
+        for (p, c) in parents.iter().zip(&children) {
+            assert_eq!(&model.decode(&mut r), p);
+            assert_eq!(&model.decode_observation(&mut r, p, &history), c);
         }
         r.finish().unwrap();
     }
