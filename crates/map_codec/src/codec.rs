@@ -18,7 +18,8 @@
 //! `positions`, `observations` (range-coded), `root_descriptors` (the bit structure of the
 //! root model — per bit, the lower bits that are its context — then per point its bits, the
 //! plain ones first, the others range-coded in their contexts; see `descriptor_bits`),
-//! `residuals`, `keypoints` (range-coded), then an optional `padding` section (see
+//! `residuals` (per observation a flag, then its residual or its bits), `keypoints`
+//! (range-coded), then an optional `padding` section (see
 //! [`MAX_DECODED_BYTES_PER_INPUT_BYTE`]).
 
 use nalgebra::{Isometry3, Quaternion, Translation3, UnitQuaternion, Vector4};
@@ -42,7 +43,8 @@ use crate::projection::Pinhole;
 
 pub const MAGIC: [u8; 4] = *b"ES2M";
 /// 5: root descriptor bits coded in the context of their most correlated lower bits (the
-/// structure at the head of `root_descriptors`), no root references (4: outside-history
+/// structure at the head of `root_descriptors`), no root references, each observation either
+/// its XOR residual or its bits in context with its tree parent's (a flag in `residuals`) (4: outside-history
 /// residual positions coded as ranks among the non-history bits, Golomb run lengths,
 /// keypoints predicted by projection (intrinsics in `meta`), roots referencing observations
 /// too; 3: positions among all 256, Rice run lengths, keypoints along the track, roots
