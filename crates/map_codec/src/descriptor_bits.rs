@@ -1,4 +1,5 @@
-//! A context model of the bits of root descriptors (the map points' own descriptors).
+//! A context model of descriptor bits: the roots (the map points' own descriptors) and the
+//! observations that are cheaper coded bit by bit than as residuals.
 //!
 //! The bits of an ORB descriptor are far from independent: each is the sign of an intensity
 //! difference between two pattern points, and patches are mostly smooth, so tests whose point
@@ -11,9 +12,17 @@
 //! time, so they are gone. The structure (which bits are each bit's context) is learnt by the
 //! encoder from the submap's own roots and sent at the head of the section (≈ 1.2 kB), so
 //! nothing is tuned to one dataset, and descriptors without such correlations (random ones)
-//! get no contexts and cost their 256 plain bits. The price is decoding time: ≈ 4 ns per
-//! modelled bit, a quarter of the decoder's time on the KITTI windows
-//! ([`crate::CodecConfig::root_bit_contexts`] turns it off).
+//! get no contexts and cost their 256 plain bits.
+//!
+//! An observation far from its tree parent (d bits apart) costs ≈ log2 C(256, d) bits as a
+//! residual; coded bit by bit, each bit's probability is a secondary estimate from its
+//! structural context's probability, its parent's bit and whether it is in the point's flip
+//! history. With a 24-bit margin that is chosen for a fifth to a quarter of the observations
+//! of real maps (KITTI 07 window 1: 4850 of 18873; none of the synthetic generator's, whose
+//! bits are independent) and took that window from 409.9 to 380.6 kB (373.6 kB with a 16-bit
+//! margin, but decoding 44 instead of 59 MB/s).
+//! The price is decoding time, ≈ 4–6 ns per bit coded this way against ≈ 11 ns per set bit of
+//! a residual ([`crate::CodecConfig::descriptor_contexts`] chooses).
 
 use crate::entropy::{CountingBin, Reader, Writer};
 use crate::error::{DecodeError, DecodeErrorKind, EncodeError};

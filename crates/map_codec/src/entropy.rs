@@ -67,11 +67,17 @@ pub(crate) struct CountingBin(u32);
 const COUNTING_LIMIT: u32 = 254;
 
 /// `RATE[n]` = 2^16 / (n + 2).
-const RATE: [i32; COUNTING_LIMIT as usize + 1] = {
-    let mut t = [0i32; COUNTING_LIMIT as usize + 1];
+/// (256 entries, the last ones at the limit's rate, so that a byte of the count indexes it.)
+const RATE: [i32; 256] = {
+    let mut t = [0i32; 256];
     let mut n = 0;
-    while n <= COUNTING_LIMIT as usize {
-        t[n] = (ONE / (n as u32 + 2)) as i32;
+    while n < 256 {
+        let m = if n < COUNTING_LIMIT as usize {
+            n
+        } else {
+            COUNTING_LIMIT as usize
+        };
+        t[n] = (ONE / (m as u32 + 2)) as i32;
         n += 1;
     }
     t
@@ -111,7 +117,7 @@ impl CountingBin {
         let target = if bit { P_MIN } else { ONE - P_MIN } as i32;
         let p = (self.0 & 0xFFFF) as i32;
         let seen = self.0 >> 16;
-        let step = ((target - p) * RATE[seen.min(COUNTING_LIMIT) as usize]) >> PRECISION;
+        let step = ((target - p) * RATE[(seen & 0xFF) as usize]) >> PRECISION;
         self.0 = (p + step) as u32 | ((seen + (seen < COUNTING_LIMIT) as u32) << 16);
     }
 }
