@@ -1,5 +1,5 @@
 //! Writes seed inputs for the decoder fuzz target: `fuzz_seeds <directory>`.
-use map_codec::testing::{SyntheticConfig, synthetic_submap};
+use map_codec::testing::{SyntheticConfig, synthetic_submap, with_correlated_bits};
 use map_codec::{CodecConfig, Precision, QuantisationSteps, TrimConfig, encode, encode_trimmed};
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
@@ -45,28 +45,14 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     }
     // Correlated descriptor bits (bit 2k + 1 copies bit 2k), so that the root model learns
     // contexts and the fuzzer reaches the structure and the context-coded root bits.
-    let mut s = synthetic_submap(&SyntheticConfig {
+    let s = with_correlated_bits(synthetic_submap(&SyntheticConfig {
         seed: 7,
         keyframes: 2,
         margin_keyframes: 1,
         scene_points: 120,
         features_per_keyframe: 0,
         ..SyntheticConfig::default()
-    });
-    let pair_up = |d: &mut map_codec::Descriptor| {
-        for byte in d.iter_mut() {
-            let even = *byte & 0x55;
-            *byte = even | (even << 1);
-        }
-    };
-    for p in &mut s.points {
-        pair_up(&mut p.descriptor);
-    }
-    for kf in &mut s.keyframes {
-        for f in &mut kf.features {
-            pair_up(&mut f.descriptor);
-        }
-    }
+    }));
     let bytes = encode(&s, &CodecConfig::default())?;
     println!("seed-correlated: {} bytes", bytes.len());
     std::fs::write(format!("{dir}/seed-correlated"), bytes)?;

@@ -195,19 +195,8 @@ impl Writer {
 
     #[inline(always)]
     pub(crate) fn bit(&mut self, ctx: &mut Bin, bit: bool) {
-        if let Some(cost) = &mut self.cost_bits {
-            let p = if bit { ONE - ctx.p0 } else { ctx.p0 };
-            *cost += PRECISION as f64 - (p as f64).log2();
-        }
-        let bound = (self.range >> PRECISION) * ctx.p0;
-        if bit {
-            self.low += bound as u64;
-            self.range -= bound;
-        } else {
-            self.range = bound;
-        }
+        self.bit_prob(ctx.p0, bit);
         ctx.update(bit);
-        self.normalise();
     }
 
     /// A decision whose probability of 0 is `p0` (in 1/2^16, within [P_MIN, ONE − P_MIN]),
@@ -422,18 +411,8 @@ impl<'a> Reader<'a> {
 
     #[inline(always)]
     pub(crate) fn bit(&mut self, ctx: &mut Bin) -> bool {
-        let bound = (self.range >> PRECISION) * ctx.p0;
-        let bit = self.code >= bound;
-        // Selects rather than branches: the decision is unpredictable by construction.
-        let (code, range) = if bit {
-            (self.code - bound, self.range - bound)
-        } else {
-            (self.code, bound)
-        };
-        self.code = code;
-        self.range = range;
+        let bit = self.bit_prob(ctx.p0);
         ctx.update(bit);
-        self.normalise();
         bit
     }
 
@@ -442,6 +421,7 @@ impl<'a> Reader<'a> {
     pub(crate) fn bit_prob(&mut self, p0: u32) -> bool {
         let bound = (self.range >> PRECISION) * p0;
         let bit = self.code >= bound;
+        // Selects rather than branches: the decision is unpredictable by construction.
         let (code, range) = if bit {
             (self.code - bound, self.range - bound)
         } else {

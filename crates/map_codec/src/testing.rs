@@ -426,6 +426,27 @@ pub struct SubmapSummary {
     pub mean_distance_between_observations: f64,
 }
 
+/// `s` with bit 2k + 1 of every descriptor (points' and features') set to bit 2k: strongly
+/// correlated bits, as real ORB descriptors have and the generator's do not, for exercising
+/// the codec's descriptor contexts.
+pub fn with_correlated_bits(mut s: Submap) -> Submap {
+    let pair_up = |d: &mut Descriptor| {
+        for byte in d.iter_mut() {
+            let even = *byte & 0x55;
+            *byte = even | (even << 1);
+        }
+    };
+    for p in &mut s.points {
+        pair_up(&mut p.descriptor);
+    }
+    for kf in &mut s.keyframes {
+        for f in &mut kf.features {
+            pair_up(&mut f.descriptor);
+        }
+    }
+    s
+}
+
 pub fn summarise(submap: &Submap) -> SubmapSummary {
     let ids: HashMap<u64, &MapPoint> = submap.points.iter().map(|p| (p.id, p)).collect();
     let mut per_point: HashMap<u64, Vec<Descriptor>> = HashMap::new();

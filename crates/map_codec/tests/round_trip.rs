@@ -1,6 +1,6 @@
 //! Round trips on synthetic submaps and property tests on random ones.
 
-use map_codec::testing::{SyntheticConfig, summarise, synthetic_submap};
+use map_codec::testing::{SyntheticConfig, summarise, synthetic_submap, with_correlated_bits};
 use map_codec::{
     CodecConfig, CovisibilityEdge, DescriptorContexts, Feature, Keyframe, MapPoint, Precision,
     QuantisationSteps, Submap, TrimConfig, TrimMethod, decode, encode, encode_trimmed, hamming,
@@ -64,26 +64,6 @@ fn lossless_round_trip_is_exact_on_synthetic_submaps() {
         );
         assert_eq!(st.counts.points as usize, decoded.points.len());
     }
-}
-
-/// Bit 2k + 1 copies bit 2k in every descriptor: correlated bits, as in real ORB descriptors,
-/// so that the descriptor model learns contexts.
-fn with_correlated_bits(mut s: Submap) -> Submap {
-    let pair_up = |d: &mut [u8; 32]| {
-        for byte in d.iter_mut() {
-            let even = *byte & 0x55;
-            *byte = even | (even << 1);
-        }
-    };
-    for p in &mut s.points {
-        pair_up(&mut p.descriptor);
-    }
-    for kf in &mut s.keyframes {
-        for f in &mut kf.features {
-            pair_up(&mut f.descriptor);
-        }
-    }
-    s
 }
 
 #[test]
