@@ -23,7 +23,7 @@
 //!    integer, predicted by projecting their point with pinhole intrinsics the encoder fits to
 //!    the submap (else along the point's track); [`Precision::Quantised`] trades a stated error
 //!    bound for size.
-//! 4. Map point trimming ([`trim`]): weight `W_p = (N_max − N_p)·L_p`, keep low weights,
+//! 4. Map point trimming ([`trim()`]): weight `W_p = (N_max − N_p)·L_p`, keep low weights,
 //!    restore until every keyframe keeps ≥ 40 points; the paper's greedy and an LP relaxation
 //!    (clarabel) are both run and the smaller encoding is kept.
 //!
