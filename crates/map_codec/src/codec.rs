@@ -202,8 +202,9 @@ pub enum DescriptorContexts {
     RootsAndObservations,
 }
 
-/// Observations whose residual is estimated below this are always coded as residuals (coding
-/// them bit by bit costs more than ≈ 100 bits on every map measured).
+/// Observations whose residual is estimated below this are coded as residuals without trying
+/// the bits (encoder time: on KITTI 07 window 1, 4843 of the 4850 observations coded bit by
+/// bit had residual estimates above 100 bits).
 const MIN_FRESH_ESTIMATE_BITS: f32 = 90.0;
 /// An observation is coded bit by bit only if that saves at least this many bits against its
 /// residual: each such observation costs ≈ 256 decisions to decode.
