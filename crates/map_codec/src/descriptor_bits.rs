@@ -39,6 +39,7 @@ const SAMPLE: usize = 2048;
 /// more: over 2048 independent roots the largest of the 32 640 sample correlations is
 /// ≈ 0.1, and a useless context only spreads the bit's decisions thinner.
 const MIN_CORRELATION: f64 = 0.12;
+
 /// For each bit, up to [`MAX_PARENTS`] lower bits whose values select its context, stored
 /// as index + 1 (0 = unused: the coders keep an always-zero bit in front of the descriptor's,
 /// so every context is computed the same way, without branches).
@@ -57,11 +58,18 @@ fn parent_bits(i: usize) -> u32 {
 /// The bits of `d` as bytes 0/1 behind the always-zero one.
 #[inline(always)]
 fn unpacked(d: &Descriptor) -> [u8; BITS + 1] {
+    unpacked_words(&std::array::from_fn(|k| {
+        u64::from_le_bytes(crate::model::word(d, k))
+    }))
+}
+
+/// The bits of four words (bit i of the descriptor = bit i % 64 of word i / 64) as bytes 0/1
+/// behind an always-zero one.
+#[inline(always)]
+fn unpacked_words(w: &[u64; 4]) -> [u8; BITS + 1] {
     let mut b = [0u8; BITS + 1];
-    for (i, &byte) in d.iter().enumerate() {
-        for k in 0..8 {
-            b[1 + 8 * i + k] = (byte >> k) & 1;
-        }
+    for i in 0..BITS {
+        b[i + 1] = ((w[i / 64] >> (i % 64)) & 1) as u8;
     }
     b
 }
@@ -199,9 +207,10 @@ const CONTEXTS: usize = BITS << MAX_PARENTS;
 
 /// Levels the structural probability is cut into for the observation model.
 const SSE_LEVELS: usize = 16;
-/// How often an observation's bit equals its tree parent's before anything is learnt, outside
-/// and inside the point's flip history (what the XOR residuals of the KITTI and ICL-NUIM maps
-/// show, roughly); the model's first guess is the mean of that and the structural probability.
+/// First guess of how often an observation's bit equals its tree parent's, outside and inside
+/// the point's flip history: below what the KITTI 07 residuals show (≈ 91 % and ≈ 79 %), so
+/// that maps unlike them are not penalised while it is learnt; the model starts at the mean of
+/// this and the structural probability.
 const PRIOR_AGREEMENT: [f64; 2] = [0.8, 0.6];
 /// Weight of that first guess, in decisions.
 const PRIOR_WEIGHT: u32 = 8;
@@ -218,16 +227,6 @@ pub(crate) struct DescriptorBitModel {
     /// Observations: a secondary estimate per (level of the structural probability, the tree
     /// parent's bit, the bit in the point's flip history).
     observation: [CountingBin; SSE_LEVELS * 4],
-}
-
-/// The bits of four words as bytes 0/1 behind an always-zero one (as [`unpacked`]).
-#[inline(always)]
-fn unpacked_words(w: &[u64; 4]) -> [u8; BITS + 1] {
-    let mut b = [0u8; BITS + 1];
-    for i in 0..BITS {
-        b[i + 1] = ((w[i / 64] >> (i % 64)) & 1) as u8;
-    }
-    b
 }
 
 #[inline(always)]
