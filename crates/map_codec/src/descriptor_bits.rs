@@ -24,6 +24,7 @@
 //! The price is decoding time, ≈ 4–6 ns per bit coded this way against ≈ 11 ns per set bit of
 //! a residual ([`crate::CodecConfig::descriptor_contexts`] chooses).
 
+use crate::descriptors::words;
 use crate::entropy::{CountingBin, Reader, Writer};
 use crate::error::{DecodeError, DecodeErrorKind, EncodeError};
 use crate::model::Descriptor;
@@ -58,9 +59,7 @@ fn parent_bits(i: usize) -> u32 {
 /// The bits of `d` as bytes 0/1 behind the always-zero one.
 #[inline(always)]
 fn unpacked(d: &Descriptor) -> [u8; BITS + 1] {
-    unpacked_words(&std::array::from_fn(|k| {
-        u64::from_le_bytes(crate::model::word(d, k))
-    }))
+    unpacked_words(&words(d))
 }
 
 /// The bits of four words (bit i of the descriptor = bit i % 64 of word i / 64) as bytes 0/1
@@ -105,21 +104,20 @@ impl BitStructure {
             return s;
         }
         // Bit columns over the sample, as bit sets.
-        let words = n.div_ceil(64);
-        let mut columns = vec![0u64; BITS * words];
+        let column_words = n.div_ceil(64);
+        let mut columns = vec![0u64; BITS * column_words];
         for k in 0..n {
             let d = roots[k * roots.len() / n];
-            for w in 0..4 {
-                let mut m = u64::from_le_bytes(crate::model::word(d, w));
+            for (w, mut m) in words(d).into_iter().enumerate() {
                 while m != 0 {
                     let i = 64 * w + m.trailing_zeros() as usize;
                     m &= m - 1;
-                    columns[i * words + k / 64] |= 1 << (k % 64);
+                    columns[i * column_words + k / 64] |= 1 << (k % 64);
                 }
             }
         }
         let ones: Vec<f64> = columns
-            .chunks_exact(words)
+            .chunks_exact(column_words)
             .map(|c| c.iter().map(|w| w.count_ones() as f64).sum())
             .collect();
         let nf = n as f64;
@@ -131,12 +129,12 @@ impl BitStructure {
             if spread[i] == 0.0 {
                 continue;
             }
-            let ci = &columns[i * words..(i + 1) * words];
+            let ci = &columns[i * column_words..(i + 1) * column_words];
             for j in 0..i {
                 if spread[j] == 0.0 {
                     continue;
                 }
-                let cj = &columns[j * words..(j + 1) * words];
+                let cj = &columns[j * column_words..(j + 1) * column_words];
                 let both: u32 = ci.iter().zip(cj).map(|(a, b)| (a & b).count_ones()).sum();
                 let corr = (nf * both as f64 - ones[i] * ones[j]) / (spread[i] * spread[j]);
                 if corr.abs() >= min_correlation {
@@ -332,8 +330,7 @@ impl DescriptorBitModel {
 
     pub(crate) fn encode(&mut self, w: &mut Writer, d: &Descriptor) -> Result<(), EncodeError> {
         let b = unpacked(d);
-        for (k, &mask) in self.plain.iter().enumerate() {
-            let word = u64::from_le_bytes(crate::model::word(d, k));
+        for (&mask, word) in self.plain.iter().zip(words(d)) {
             if mask == u64::MAX {
                 w.bypass(word, 64);
                 continue;

@@ -194,8 +194,9 @@ impl Default for ResidualModels {
     }
 }
 
+/// The descriptor as four little-endian words (bit i in bit i % 64 of word i / 64).
 #[inline(always)]
-fn words(d: &Descriptor) -> [u64; 4] {
+pub(crate) fn words(d: &Descriptor) -> [u64; 4] {
     let mut w = [0u64; 4];
     for (i, wi) in w.iter_mut().enumerate() {
         *wi = u64::from_le_bytes(crate::model::word(d, i));
