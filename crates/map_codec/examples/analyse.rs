@@ -4,7 +4,7 @@
 //! parent entropies, root references incl. to observations with `ANALYSE_ROOTS=1`, keypoint
 //! reprojection errors, position predictors, covisibility); `analyse --time RUNS FILE.raw...`
 //! times encode and decode (CPU medians; `ANALYSE_DECODE_ONLY=1` / `ANALYSE_ENCODE_ONLY=1`
-//! for one of them). The figures behind format 4 are in the crate's commit messages.
+//! for one of them, `ANALYSE_CONTEXTS=none|roots` for another descriptor mode). The figures behind format 4 are in the crate's commit messages.
 // Per-bit and per-axis loops index several parallel arrays.
 #![allow(clippy::needless_range_loop)]
 use map_codec::{
@@ -330,12 +330,20 @@ fn thread_cpu_s() -> f64 {
 
 /// `analyse --time RUNS FILE.raw...`: median CPU MB/s of encode and decode, sizes.
 fn time_files(runs: usize, paths: &[String]) {
+    let config = CodecConfig {
+        descriptor_contexts: match std::env::var("ANALYSE_CONTEXTS").as_deref() {
+            Ok("none") => map_codec::DescriptorContexts::None,
+            Ok("roots") => map_codec::DescriptorContexts::Roots,
+            _ => map_codec::DescriptorContexts::RootsAndObservations,
+        },
+        ..CodecConfig::default()
+    };
     for path in paths {
         let s = from_raw(&std::fs::read(path).unwrap())
             .streamlined()
             .unwrap();
         let raw = map_codec::to_raw_bytes(&s).unwrap().len() as f64;
-        let bytes = encode(&s, &CodecConfig::default()).unwrap();
+        let bytes = encode(&s, &config).unwrap();
         assert_eq!(map_codec::decode(&bytes).unwrap(), s);
         let med = |f: &mut dyn FnMut()| {
             let mut t: Vec<f64> = (0..runs)
@@ -357,13 +365,13 @@ fn time_files(runs: usize, paths: &[String]) {
         }
         if std::env::var("ANALYSE_ENCODE_ONLY").is_ok() {
             let e = med(&mut || {
-                std::hint::black_box(encode(&s, &CodecConfig::default()).unwrap());
+                std::hint::black_box(encode(&s, &config).unwrap());
             });
             println!("{path}: encode {:.0} MB/s", raw / 1e6 / e);
             continue;
         }
         let e = med(&mut || {
-            std::hint::black_box(encode(&s, &CodecConfig::default()).unwrap());
+            std::hint::black_box(encode(&s, &config).unwrap());
         });
         let d = med(&mut || {
             std::hint::black_box(map_codec::decode(&bytes).unwrap());
@@ -765,6 +773,47 @@ fn main() {
             f_adapt / 8.0,
             g_adapt / 8.0
         );
+        // Positions split three ways: outside the history; inside it with the parent on the
+        // majority side of the point's decoded descriptors; inside it with the parent in the
+        // minority (or a tie). Ideal: uniform positions given each class's count, plus the
+        // counts' entropy given (class, class size bucket).
+        {
+            let (mut two, mut three) = (0.0f64, 0.0f64);
+            let mut two_counts: Vec<(u32, u32)> = vec![];
+            let mut three_counts: Vec<(u32, u32)> = vec![];
+            let bucket = |n: u32| 32 - n.leading_zeros();
+            for r in &res {
+                let (mut size, mut set) = ([0u32; 3], [0u32; 3]);
+                for i in 0..256 {
+                    let class = if !bit(&r.history, i) {
+                        0
+                    } else if 2 * (r.disagree[i] as usize) < r.decoded as usize {
+                        1
+                    } else {
+                        2
+                    };
+                    size[class] += 1;
+                    set[class] += bit(&r.bits, i) as u32;
+                }
+                let (hs, hn) = (size[1] + size[2], set[1] + set[2]);
+                two += log2_binom(size[0], set[0]) + log2_binom(hs, hn);
+                two_counts.push((bucket(size[0]), set[0]));
+                if hs > 0 {
+                    two_counts.push((100 + bucket(hs), hn));
+                }
+                for c in 0..3 {
+                    three += log2_binom(size[c], set[c]);
+                    if size[c] > 0 {
+                        three_counts.push((100 * c as u32 + bucket(size[c]), set[c]));
+                    }
+                }
+            }
+            println!(
+                "  positions + counts, history split by the parent's side of the majority: two classes {:.0} B, three classes {:.0} B",
+                (two + cond_entropy(&two_counts)) / 8.0,
+                (three + cond_entropy(&three_counts)) / 8.0
+            );
+        }
         // Count entropy: outside count given contexts.
         let out_count = |r: &Residual| -> u32 {
             (0..4)

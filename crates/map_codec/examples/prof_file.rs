@@ -1,4 +1,5 @@
-//! `prof_file encode|decode FILE [iterations]`: loops encode or decode of a dumped submap.
+//! `prof_file encode|decode FILE [iterations]`: loops encode or decode of a dumped submap
+//! (decode: of the submap as this build encodes it).
 fn main() {
     let mode = std::env::args().nth(1).unwrap();
     let path = std::env::args().nth(2).unwrap();
@@ -8,6 +9,8 @@ fn main() {
         .unwrap_or(100);
     let bytes = std::fs::read(path).unwrap();
     let s = map_codec::decode(&bytes).unwrap();
+    // Decode what this build encodes (the file may come from another version of the model).
+    let bytes = map_codec::encode(&s, &map_codec::CodecConfig::default()).unwrap();
     let raw = map_codec::to_raw_bytes(&s).unwrap().len();
     let cpu = || -> f64 {
         std::fs::read_to_string("/proc/thread-self/schedstat")

@@ -67,10 +67,21 @@ fn unpacked(d: &Descriptor) -> [u8; BITS + 1] {
 #[inline(always)]
 fn unpacked_words(w: &[u64; 4]) -> [u8; BITS + 1] {
     let mut b = [0u8; BITS + 1];
-    for i in 0..BITS {
-        b[i + 1] = ((w[i / 64] >> (i % 64)) & 1) as u8;
+    for (k, chunk) in b[1..].chunks_exact_mut(8).enumerate() {
+        chunk.copy_from_slice(&spread(w[k / 8] >> (8 * (k % 8))).to_le_bytes());
     }
     b
+}
+
+/// The low 8 bits of `x` as eight bytes 0/1 (byte k = bit k). Bit-at-a-time unpacking
+/// measured ≈ 10 % of the encoder's instructions (every observation the encoder prices is
+/// unpacked): copies of the byte in every lane, lane k keeps bit k, and adding 0x7F moves any
+/// set bit to bit 7 of its lane without carrying into the next.
+#[inline(always)]
+fn spread(x: u64) -> u64 {
+    const LANES: u64 = 0x0101_0101_0101_0101;
+    let kept = ((x & 0xFF) * LANES) & 0x8040_2010_0804_0201;
+    ((kept + 0x7F * LANES) >> 7) & LANES
 }
 
 /// Inverse of [`unpacked`].
@@ -224,12 +235,31 @@ pub(crate) struct DescriptorBitModel {
     bins: Box<[CountingBin; CONTEXTS]>,
     /// Observations: a secondary estimate per (level of the structural probability, the tree
     /// parent's bit, the bit in the point's flip history).
-    observation: [CountingBin; SSE_LEVELS * 4],
+    observation: [CountingBin; OBSERVATION_SLOTS],
 }
 
+const OBSERVATION_SLOTS: usize = SSE_LEVELS * 4;
+
+/// Slot of the secondary estimate, from the structural probability of 0 (in 1/2^16) and
+/// `parent_and_history` = the parent's bit × 2 + the history bit (see
+/// [`parent_and_history`]).
 #[inline(always)]
-fn observation_slot(structural_p0: u32, parent_bit: u8, history_bit: u8) -> usize {
-    (((structural_p0 >> 12) as usize) << 2) | ((parent_bit as usize) << 1) | history_bit as usize
+fn observation_slot(structural_p0: u32, parent_and_history: u8) -> usize {
+    ((((structural_p0 >> 12) as usize) << 2) | parent_and_history as usize)
+        & (OBSERVATION_SLOTS - 1)
+}
+
+/// Per bit, the tree parent's bit × 2 + whether the bit is in the point's flip history.
+#[inline(always)]
+fn parent_and_history(parent: &Descriptor, history: &[u64; 4]) -> [u8; BITS] {
+    let p = words(parent);
+    let mut out = [0u8; BITS];
+    for (k, chunk) in out.chunks_exact_mut(8).enumerate() {
+        let shift = 8 * (k % 8);
+        let lanes = (spread(p[k / 8] >> shift) << 1) | spread(history[k / 8] >> shift);
+        chunk.copy_from_slice(&lanes.to_le_bytes());
+    }
+    out
 }
 
 impl DescriptorBitModel {
@@ -271,12 +301,12 @@ impl DescriptorBitModel {
         history: &[u64; 4],
         budget: f32,
     ) -> bool {
-        let (b, pb, hb) = (unpacked(child), unpacked(parent), unpacked_words(history));
+        let (b, ph) = (unpacked(child), parent_and_history(parent, history));
         let mut cost = 0f32;
         for block in 0..BITS / 32 {
             for i in 32 * block..32 * block + 32 {
                 let structural = self.bins[self.structure.context(i, &b) & (CONTEXTS - 1)];
-                let slot = observation_slot(structural.p0(), pb[i + 1], hb[i + 1]);
+                let slot = observation_slot(structural.p0(), ph[i]);
                 cost += self.observation[slot].cost_bits(b[i + 1] == 1);
             }
             if cost >= budget {
@@ -296,10 +326,10 @@ impl DescriptorBitModel {
         parent: &Descriptor,
         history: &[u64; 4],
     ) {
-        let (b, pb, hb) = (unpacked(child), unpacked(parent), unpacked_words(history));
+        let (b, ph) = (unpacked(child), parent_and_history(parent, history));
         for i in 0..BITS {
             let structural = &mut self.bins[self.structure.context(i, &b) & (CONTEXTS - 1)];
-            let slot = observation_slot(structural.p0(), pb[i + 1], hb[i + 1]);
+            let slot = observation_slot(structural.p0(), ph[i]);
             let bin = &mut self.observation[slot];
             let bit = b[i + 1] == 1;
             w.bit_prob(bin.p0(), bit);
@@ -314,17 +344,20 @@ impl DescriptorBitModel {
         parent: &Descriptor,
         history: &[u64; 4],
     ) -> Descriptor {
-        let (pb, hb) = (unpacked(parent), unpacked_words(history));
+        let ph = parent_and_history(parent, history);
         let mut b = [0u8; BITS + 1];
+        // A local copy of the decoder state stays in registers.
+        let mut coded = r.coded;
         for i in 0..BITS {
             let structural = &mut self.bins[self.structure.context(i, &b) & (CONTEXTS - 1)];
-            let slot = observation_slot(structural.p0(), pb[i + 1], hb[i + 1]);
+            let slot = observation_slot(structural.p0(), ph[i]);
             let bin = &mut self.observation[slot];
-            let bit = r.bit_prob(bin.p0());
+            let bit = coded.bit_prob(bin.p0());
             bin.update(bit);
             structural.update(bit);
             b[i + 1] = bit as u8;
         }
+        r.coded = coded;
         packed(&b)
     }
 
@@ -373,14 +406,16 @@ impl DescriptorBitModel {
                 m &= m - 1;
             }
         }
+        let mut coded = r.coded;
         for &i in &self.modelled {
             let i = i as usize;
             let ctx = self.structure.context(i, &b);
             let bin = &mut self.bins[ctx & (CONTEXTS - 1)];
-            let bit = r.bit_prob(bin.p0());
+            let bit = coded.bit_prob(bin.p0());
             bin.update(bit);
             b[i + 1] = bit as u8;
         }
+        r.coded = coded;
         packed(&b)
     }
 }
@@ -480,6 +515,29 @@ mod tests {
             assert_eq!(&model.decode_observation(&mut r, p, &history), c);
         }
         r.finish().unwrap();
+    }
+
+    #[test]
+    fn spreads_and_unpacks_bits_in_order() {
+        for x in 0..256u64 {
+            let lanes = spread(x | 0xFF00).to_le_bytes();
+            for (k, &lane) in lanes.iter().enumerate() {
+                assert_eq!(lane as u64, (x >> k) & 1, "byte {x:#x}, bit {k}");
+            }
+        }
+        let d: Descriptor = std::array::from_fn(|i| (i as u8).wrapping_mul(37) ^ 0xA5);
+        let history = [0x0123_4567_89AB_CDEF, !0, 0, 0xF0F0_F0F0_0F0F_0F0F];
+        let (b, ph) = (unpacked(&d), parent_and_history(&d, &history));
+        assert_eq!(b[0], 0);
+        for i in 0..BITS {
+            let bit = (d[i / 8] >> (i % 8)) & 1;
+            assert_eq!(b[i + 1], bit, "bit {i}");
+            assert_eq!(
+                ph[i],
+                (bit << 1) | ((history[i / 64] >> (i % 64)) & 1) as u8
+            );
+        }
+        assert_eq!(packed(&b), d);
     }
 
     #[test]

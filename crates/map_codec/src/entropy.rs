@@ -66,10 +66,11 @@ pub(crate) struct CountingBin(u32);
 /// Updates after which a [`CountingBin`] stops slowing down.
 const COUNTING_LIMIT: u32 = 254;
 
-/// `RATE[n]` = 2^16 / (n + 2).
-/// (256 entries, the last ones at the limit's rate, so that a byte of the count indexes it.)
-const RATE: [i32; 256] = {
-    let mut t = [0i32; 256];
+/// `STEP[n]`: the rate of the `n`-th update, 2^16 / (n + 2), in the low 16 bits, and the
+/// count after it (n + 1, up to the limit) in the high 16, so that one load gives both.
+/// (256 entries, the last ones at the limit, so that a byte of the count indexes it.)
+const STEP: [u32; 256] = {
+    let mut t = [0u32; 256];
     let mut n = 0;
     while n < 256 {
         let m = if n < COUNTING_LIMIT as usize {
@@ -77,7 +78,12 @@ const RATE: [i32; 256] = {
         } else {
             COUNTING_LIMIT as usize
         };
-        t[n] = (ONE / (m as u32 + 2)) as i32;
+        let next = if m < COUNTING_LIMIT as usize {
+            m + 1
+        } else {
+            m
+        };
+        t[n] = (ONE / (m as u32 + 2)) | ((next as u32) << 16);
         n += 1;
     }
     t
@@ -116,9 +122,9 @@ impl CountingBin {
     pub(crate) fn update(&mut self, bit: bool) {
         let target = if bit { P_MIN } else { ONE - P_MIN } as i32;
         let p = (self.0 & 0xFFFF) as i32;
-        let seen = self.0 >> 16;
-        let step = ((target - p) * RATE[(seen & 0xFF) as usize]) >> PRECISION;
-        self.0 = (p + step) as u32 | ((seen + (seen < COUNTING_LIMIT) as u32) << 16);
+        let next = STEP[((self.0 >> 16) & 0xFF) as usize];
+        let step = ((target - p) * (next & 0xFFFF) as i32) >> PRECISION;
+        self.0 = (p + step) as u32 | (next & 0xFFFF_0000);
     }
 }
 
@@ -324,15 +330,52 @@ impl Writer {
 
 /// Range decoder of one section.
 pub(crate) struct Reader<'a> {
+    /// The range-coded bytes and the plain bit stream (see [`Writer::bypass`]); public to the
+    /// crate so that hot loops can work on local copies (both are `Copy`), which keep their
+    /// state in registers.
+    pub(crate) coded: RangeDecoder<'a>,
+    pub(crate) plain: PlainBits<'a>,
+    section: &'static str,
+    offset: usize,
+}
+
+/// State of the range decoder over a section's range-coded bytes.
+#[derive(Clone, Copy)]
+pub(crate) struct RangeDecoder<'a> {
     data: &'a [u8],
     pos: usize,
     code: u32,
     range: u32,
-    /// The plain bit stream (see [`Writer::bypass`]); public to the crate so that hot loops
-    /// can work on a local copy ([`PlainBits`] is `Copy`), which keeps its state in registers.
-    pub(crate) plain: PlainBits<'a>,
-    section: &'static str,
-    offset: usize,
+}
+
+impl RangeDecoder<'_> {
+    /// Past the end, reads zeros and counts them (see [`Reader::finish`]).
+    #[inline(always)]
+    fn next_byte(&mut self) -> u8 {
+        let b = self.data.get(self.pos).copied().unwrap_or(0);
+        self.pos += 1;
+        b
+    }
+
+    /// Inverse of [`Writer::bit_prob`].
+    #[inline(always)]
+    pub(crate) fn bit_prob(&mut self, p0: u32) -> bool {
+        let bound = (self.range >> PRECISION) * p0;
+        let bit = self.code >= bound;
+        // Selects rather than branches: the decision is unpredictable by construction.
+        let (code, range) = if bit {
+            (self.code - bound, self.range - bound)
+        } else {
+            (self.code, bound)
+        };
+        self.code = code;
+        self.range = range;
+        while self.range < TOP {
+            self.range <<= 8;
+            self.code = (self.code << 8) | self.next_byte() as u32;
+        }
+        bit
+    }
 }
 
 /// Reader of the plain bit stream after a section's range-coded bytes (LSB first).
@@ -354,10 +397,12 @@ impl<'a> Reader<'a> {
         offset: usize,
     ) -> Result<Self, DecodeError> {
         let mut r = Reader {
-            data: &[],
-            pos: 0,
-            code: 0,
-            range: u32::MAX,
+            coded: RangeDecoder {
+                data: &[],
+                pos: 0,
+                code: 0,
+                range: u32::MAX,
+            },
             plain: PlainBits {
                 raw: &[],
                 raw_pos: 0,
@@ -376,11 +421,11 @@ impl<'a> Reader<'a> {
         if split < 5 || split > rest.len() || rest[0] != 0 {
             return Err(r.error(DecodeErrorKind::InvalidEntropyData));
         }
-        r.data = &rest[..split];
+        r.coded.data = &rest[..split];
         r.plain.raw = &rest[split..];
         r.offset = offset + 4;
         for _ in 0..5 {
-            r.code = (r.code << 8) | r.next_byte() as u32;
+            r.coded.code = (r.coded.code << 8) | r.coded.next_byte() as u32;
         }
         Ok(r)
     }
@@ -388,24 +433,8 @@ impl<'a> Reader<'a> {
     pub(crate) fn error(&self, kind: DecodeErrorKind) -> DecodeError {
         DecodeError {
             section: self.section,
-            offset: self.offset + self.pos.min(self.data.len()),
+            offset: self.offset + self.coded.pos.min(self.coded.data.len()),
             kind,
-        }
-    }
-
-    /// Past the end, reads zeros and counts them (see [`Reader::finish`]).
-    #[inline(always)]
-    fn next_byte(&mut self) -> u8 {
-        let b = self.data.get(self.pos).copied().unwrap_or(0);
-        self.pos += 1;
-        b
-    }
-
-    #[inline(always)]
-    fn normalise(&mut self) {
-        while self.range < TOP {
-            self.range <<= 8;
-            self.code = (self.code << 8) | self.next_byte() as u32;
         }
     }
 
@@ -419,18 +448,7 @@ impl<'a> Reader<'a> {
     /// Inverse of [`Writer::bit_prob`].
     #[inline(always)]
     pub(crate) fn bit_prob(&mut self, p0: u32) -> bool {
-        let bound = (self.range >> PRECISION) * p0;
-        let bit = self.code >= bound;
-        // Selects rather than branches: the decision is unpredictable by construction.
-        let (code, range) = if bit {
-            (self.code - bound, self.range - bound)
-        } else {
-            (self.code, bound)
-        };
-        self.code = code;
-        self.range = range;
-        self.normalise();
-        bit
+        self.coded.bit_prob(p0)
     }
 
     /// `bits` (at most 64) plain bits. Past the end of the stream, zeros (counted, see
@@ -443,8 +461,8 @@ impl<'a> Reader<'a> {
     /// Checks that the section was consumed exactly: a valid stream is read to its last byte,
     /// never past it, and leaves the code inside the range.
     pub(crate) fn finish(&self) -> Result<(), DecodeError> {
-        if self.pos != self.data.len()
-            || self.code >= self.range
+        if self.coded.pos != self.coded.data.len()
+            || self.coded.code >= self.coded.range
             || self.plain.raw_bits_read.div_ceil(8) != self.plain.raw.len() as u64
         {
             return Err(self.error(DecodeErrorKind::InvalidEntropyData));
@@ -455,7 +473,8 @@ impl<'a> Reader<'a> {
     /// True once the decoder has read past the end of its section (garbage input).
     #[inline(always)]
     pub(crate) fn overran(&self) -> bool {
-        self.pos > self.data.len() || self.plain.raw_bits_read > 8 * self.plain.raw.len() as u64
+        self.coded.pos > self.coded.data.len()
+            || self.plain.raw_bits_read > 8 * self.plain.raw.len() as u64
     }
 }
 
