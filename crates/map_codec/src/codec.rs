@@ -26,7 +26,7 @@ use nalgebra::{Isometry3, Quaternion, Translation3, UnitQuaternion, Vector4};
 
 use crate::bytes::{ByteReader, ByteWriter};
 use crate::coords::{FloatModel, QuantModel, quantise};
-use crate::descriptor_bits::{BitStructure, DescriptorBitModel};
+use crate::descriptor_bits::{BitStructure, DescriptorBitModel, PricedObservation};
 use crate::descriptors::{
     ResidualModels, add_to_history, breadth_first, parent_from_symbol, parent_symbol, spanning_tree,
 };
@@ -203,9 +203,10 @@ pub enum DescriptorContexts {
 }
 
 /// Observations whose residual is estimated below this are coded as residuals without trying
-/// the bits (encoder time: on KITTI 07 window 1, 4843 of the 4850 observations coded bit by
-/// bit had residual estimates above 100 bits).
-const MIN_FRESH_ESTIMATE_BITS: f32 = 90.0;
+/// the bits (encoder time: pricing is ≈ a quarter of it). Measured on KITTI 07 window 1
+/// against 90 bits: 5.6 % fewer encoder instructions for 160 more bytes (+0.04 %; +0.03 to
+/// +0.12 % on the other real and rendered submaps).
+const MIN_FRESH_ESTIMATE_BITS: f32 = 110.0;
 /// An observation is coded bit by bit only if that saves at least this many bits against its
 /// residual: each such observation costs ≈ 256 decisions to decode.
 const FRESH_MARGIN_BITS: f32 = 24.0;
@@ -399,23 +400,24 @@ pub(crate) fn encode_canonical(
                 // a big residual costs ≈ log2 C(256, d) bits whatever the descriptor's
                 // structure, the bits in their contexts less).
                 let estimate = models.residual.estimate_bits(&residual, &history);
-                let fresh = estimate > MIN_FRESH_ESTIMATE_BITS
-                    && models.roots.observation_cheaper_than(
-                        child,
-                        parent_descriptor,
-                        &history,
-                        estimate - FRESH_MARGIN_BITS,
-                    );
-                models
-                    .residual
-                    .encode_kind(&mut residuals, fresh, parent == 0, &history);
-                if fresh {
-                    models.roots.encode_observation(
-                        &mut residuals,
-                        child,
-                        parent_descriptor,
-                        &history,
-                    );
+                let mut priced = None;
+                if estimate > MIN_FRESH_ESTIMATE_BITS {
+                    let mut o = PricedObservation::new(child, parent_descriptor, &history);
+                    if models
+                        .roots
+                        .observation_cheaper_than(&mut o, estimate - FRESH_MARGIN_BITS)
+                    {
+                        priced = Some(o);
+                    }
+                }
+                models.residual.encode_kind(
+                    &mut residuals,
+                    priced.is_some(),
+                    parent == 0,
+                    &history,
+                );
+                if let Some(o) = priced {
+                    models.roots.encode_priced_observation(&mut residuals, &o);
                     add_to_history(&mut history, &residual);
                     continue;
                 }

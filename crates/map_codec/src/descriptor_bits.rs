@@ -224,6 +224,25 @@ const PRIOR_AGREEMENT: [f64; 2] = [0.8, 0.6];
 /// Weight of that first guess, in decisions.
 const PRIOR_WEIGHT: u32 = 8;
 
+/// An observation as the encoder prices it: its bits, the parent's and history bits, and the
+/// structural context of each bit priced so far (kept for coding it if it wins: computing
+/// them measured ≈ a third of the encoder's instructions).
+pub(crate) struct PricedObservation {
+    bits: [u8; BITS + 1],
+    parent_and_history: [u8; BITS],
+    contexts: [u16; BITS],
+}
+
+impl PricedObservation {
+    pub(crate) fn new(child: &Descriptor, parent: &Descriptor, history: &[u64; 4]) -> Self {
+        PricedObservation {
+            bits: unpacked(child),
+            parent_and_history: parent_and_history(parent, history),
+            contexts: [0; BITS],
+        }
+    }
+}
+
 /// The adaptive probabilities of every (bit, context).
 #[derive(Debug, Clone)]
 pub(crate) struct DescriptorBitModel {
@@ -291,23 +310,23 @@ impl DescriptorBitModel {
         }
     }
 
-    /// Whether `child` would cost fewer than `budget` bits now coded as a fresh observation
-    /// (see [`DescriptorBitModel::encode_observation`]); encoder-side, nothing is updated. Stops
-    /// as soon as the budget is spent (most candidates are far from it).
+    /// Whether the observation would cost fewer than `budget` bits now coded bit by bit (see
+    /// [`DescriptorBitModel::encode_priced_observation`]); encoder-side, nothing is updated.
+    /// Stops as soon as the budget is spent (most candidates are far from it); when it returns
+    /// true, `observation` holds every bit's context for coding it.
     pub(crate) fn observation_cheaper_than(
         &self,
-        child: &Descriptor,
-        parent: &Descriptor,
-        history: &[u64; 4],
+        observation: &mut PricedObservation,
         budget: f32,
     ) -> bool {
-        let (b, ph) = (unpacked(child), parent_and_history(parent, history));
+        let o = observation;
         let mut cost = 0f32;
         for block in 0..BITS / 32 {
             for i in 32 * block..32 * block + 32 {
-                let structural = self.bins[self.structure.context(i, &b) & (CONTEXTS - 1)];
-                let slot = observation_slot(structural.p0(), ph[i]);
-                cost += self.observation[slot].cost_bits(b[i + 1] == 1);
+                let ctx = self.structure.context(i, &o.bits) & (CONTEXTS - 1);
+                o.contexts[i] = ctx as u16;
+                let slot = observation_slot(self.bins[ctx].p0(), o.parent_and_history[i]);
+                cost += self.observation[slot].cost_bits(o.bits[i + 1] == 1);
             }
             if cost >= budget {
                 return false;
@@ -318,20 +337,15 @@ impl DescriptorBitModel {
 
     /// An observation descriptor bit by bit, each bit's probability estimated from its
     /// structural context's (as for roots) together with the tree parent's bit and whether
-    /// the bit is in the point's flip history; both estimates learn from it.
-    pub(crate) fn encode_observation(
-        &mut self,
-        w: &mut Writer,
-        child: &Descriptor,
-        parent: &Descriptor,
-        history: &[u64; 4],
-    ) {
-        let (b, ph) = (unpacked(child), parent_and_history(parent, history));
+    /// the bit is in the point's flip history; both estimates learn from it. Its contexts are
+    /// those [`DescriptorBitModel::observation_cheaper_than`] found (they do not change until
+    /// it is coded: each bit has contexts of its own).
+    pub(crate) fn encode_priced_observation(&mut self, w: &mut Writer, o: &PricedObservation) {
         for i in 0..BITS {
-            let structural = &mut self.bins[self.structure.context(i, &b) & (CONTEXTS - 1)];
-            let slot = observation_slot(structural.p0(), ph[i]);
+            let structural = &mut self.bins[o.contexts[i] as usize & (CONTEXTS - 1)];
+            let slot = observation_slot(structural.p0(), o.parent_and_history[i]);
             let bin = &mut self.observation[slot];
-            let bit = b[i + 1] == 1;
+            let bit = o.bits[i + 1] == 1;
             w.bit_prob(bin.p0(), bit);
             bin.update(bit);
             structural.update(bit);
@@ -503,10 +517,13 @@ mod tests {
         let mut w = Writer::new("t", true);
         for (p, c) in parents.iter().zip(&children) {
             model.encode(&mut w, p).unwrap();
-            model.encode_observation(&mut w, c, p, &history);
+            let mut o = PricedObservation::new(c, p, &history);
+            assert!(model.observation_cheaper_than(&mut o, f32::INFINITY));
+            model.encode_priced_observation(&mut w, &o);
         }
-        assert!(model.observation_cheaper_than(&children[0], &parents[0], &history, 200.0));
-        assert!(!model.observation_cheaper_than(&children[0], &parents[0], &history, 20.0));
+        let mut o = PricedObservation::new(&children[0], &parents[0], &history);
+        assert!(model.observation_cheaper_than(&mut o, 200.0));
+        assert!(!model.observation_cheaper_than(&mut o, 20.0));
         let bytes = w.finish().unwrap();
         let mut r = Reader::new(&bytes, "t", 0).unwrap();
         let mut model = DescriptorBitModel::new(s);

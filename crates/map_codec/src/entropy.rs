@@ -130,12 +130,36 @@ impl CountingBin {
 
 const NEG_LOG2_BITS: u32 = 10;
 
-/// `NEG_LOG2[i]` ≈ −log2((i + ½) / 2^10): the cost of a decision of that probability.
-static NEG_LOG2: std::sync::LazyLock<Vec<f32>> = std::sync::LazyLock::new(|| {
-    (0..1u32 << NEG_LOG2_BITS)
-        .map(|i| -((i as f64 + 0.5) / (1u32 << NEG_LOG2_BITS) as f64).log2() as f32)
-        .collect()
-});
+/// `NEG_LOG2[i]` ≈ −log2((i + ½) / 2^10): the cost of a decision of that probability. A
+/// table built at compile time (behind a `LazyLock` every lookup paid for a check; the
+/// encoder prices millions of decisions).
+static NEG_LOG2: [f32; 1 << NEG_LOG2_BITS] = {
+    let mut t = [0f32; 1 << NEG_LOG2_BITS];
+    let mut i = 0;
+    while i < t.len() {
+        t[i] = neg_log2((i as f64 + 0.5) / (1u32 << NEG_LOG2_BITS) as f64) as f32;
+        i += 1;
+    }
+    t
+};
+
+/// −log2 x for 0 < x ≤ 1, as a `const fn`: x = m / 2^e with m in [1, 2), and
+/// ln m = 2 atanh((m − 1) / (m + 1)) as a series (|z| ≤ 1/3, so 30 terms are exact in f64).
+const fn neg_log2(x: f64) -> f64 {
+    let (mut m, mut e) = (x, 0.0);
+    while m < 1.0 {
+        m *= 2.0;
+        e += 1.0;
+    }
+    let z = (m - 1.0) / (m + 1.0);
+    let (mut term, mut sum, mut k) = (z, 0.0, 1.0);
+    while k < 60.0 {
+        sum += term / k;
+        term *= z * z;
+        k += 2.0;
+    }
+    e - 2.0 * sum / std::f64::consts::LN_2
+}
 
 /// Range encoder of one section.
 pub(crate) struct Writer {
@@ -775,6 +799,17 @@ pub(crate) fn unzigzag(v: u64) -> i64 {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_compile_time_cost_table_is_minus_log2() {
+        for (i, &c) in NEG_LOG2.iter().enumerate() {
+            let want = -((i as f64 + 0.5) / NEG_LOG2.len() as f64).log2();
+            assert!(
+                (c as f64 - want).abs() < 1e-6,
+                "entry {i}: {c} against {want}"
+            );
+        }
+    }
 
     #[test]
     fn uint_and_bits_round_trip() {
