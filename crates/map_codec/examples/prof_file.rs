@@ -1,5 +1,6 @@
 //! `prof_file encode|decode FILE [iterations]`: loops encode or decode of a dumped submap
-//! (decode: of the submap as this build encodes it).
+//! (decode: of the submap as this build encodes it; `PROF_CONTEXTS=none|roots` for another
+//! descriptor mode).
 fn main() {
     let mode = std::env::args().nth(1).unwrap();
     let path = std::env::args().nth(2).unwrap();
@@ -10,7 +11,15 @@ fn main() {
     let bytes = std::fs::read(path).unwrap();
     let s = map_codec::decode(&bytes).unwrap();
     // Decode what this build encodes (the file may come from another version of the model).
-    let bytes = map_codec::encode(&s, &map_codec::CodecConfig::default()).unwrap();
+    let config = map_codec::CodecConfig {
+        descriptor_contexts: match std::env::var("PROF_CONTEXTS").as_deref() {
+            Ok("none") => map_codec::DescriptorContexts::None,
+            Ok("roots") => map_codec::DescriptorContexts::Roots,
+            _ => map_codec::DescriptorContexts::RootsAndObservations,
+        },
+        ..map_codec::CodecConfig::default()
+    };
+    let bytes = map_codec::encode(&s, &config).unwrap();
     let raw = map_codec::to_raw_bytes(&s).unwrap().len();
     let cpu = || -> f64 {
         std::fs::read_to_string("/proc/thread-self/schedstat")
@@ -27,9 +36,7 @@ fn main() {
     let t = std::time::Instant::now();
     for _ in 0..n {
         if mode == "encode" {
-            std::hint::black_box(
-                map_codec::encode(&s, &map_codec::CodecConfig::default()).unwrap(),
-            );
+            std::hint::black_box(map_codec::encode(&s, &config).unwrap());
         } else {
             std::hint::black_box(map_codec::decode(&bytes).unwrap());
         }
