@@ -238,12 +238,11 @@ impl Writer {
             *cost += PRECISION as f64 - (p as f64).log2();
         }
         let bound = (self.range >> PRECISION) * p0;
-        if bit {
-            self.low += bound as u64;
-            self.range -= bound;
-        } else {
-            self.range = bound;
-        }
+        // Masks rather than a branch: the decision is unpredictable by construction (the
+        // branch the compiler made of an `if` here mispredicted on the encoder's hot loops).
+        let taken = (bit as u32).wrapping_neg();
+        self.low += (bound & taken) as u64;
+        self.range = ((self.range - bound) & taken) | (bound & !taken);
         self.normalise();
     }
 
