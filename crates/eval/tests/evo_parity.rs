@@ -30,7 +30,10 @@ fn find_on_path(name: &str) -> Option<PathBuf> {
 /// `(evo_ape, evo_rpe)`, or `None` after printing why the test is skipped.
 fn evo() -> Option<(PathBuf, PathBuf)> {
     match (find_on_path("evo_ape"), find_on_path("evo_rpe")) {
-        (Some(ape), Some(rpe)) => Some((ape, rpe)),
+        (Some(ape), Some(rpe)) => {
+            initialise_evo(&ape);
+            Some((ape, rpe))
+        }
         _ if required("EDGESLAM2_REQUIRE_EVO") => {
             panic!("EDGESLAM2_REQUIRE_EVO=1 but evo_ape/evo_rpe are not on PATH (pip install evo)")
         }
@@ -41,6 +44,26 @@ fn evo() -> Option<(PathBuf, PathBuf)> {
             None
         }
     }
+}
+
+/// Runs evo once before the tests run it in parallel: on a machine where it never ran, each
+/// process creates its settings folder (`~/.evo`) with a check-then-mkdir, and concurrent first
+/// runs failed with `FileExistsError` (seen on a clean CI machine).
+fn initialise_evo(evo_ape: &Path) {
+    static ONCE: std::sync::Once = std::sync::Once::new();
+    ONCE.call_once(|| {
+        let output = Command::new(evo_ape)
+            .arg("--help")
+            .stdin(Stdio::null())
+            .output()
+            .unwrap();
+        assert!(
+            output.status.success(),
+            "{} --help failed:\n{}",
+            evo_ape.display(),
+            String::from_utf8_lossy(&output.stderr)
+        );
+    });
 }
 
 fn datasets() -> Option<PathBuf> {
