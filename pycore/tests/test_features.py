@@ -5,6 +5,7 @@ import pytest
 
 import edgeslam2
 from edgeslam2 import _native
+from support import missing
 
 # The submodule exists once pycore/src/lib.rs registers features::register; until then these
 # tests say why they do not run instead of failing on an import.
@@ -67,7 +68,13 @@ def test_bad_input_is_rejected():
 
 
 def test_keypoints_overlap_opencvs():
-    cv2 = pytest.importorskip("cv2")
+    try:
+        import cv2
+    except ImportError as error:
+        missing(
+            f"OpenCV is not installed ({error}); pip install opencv-python-headless",
+            "EDGESLAM2_REQUIRE_OPENCV",
+        )
     img = textured_frame()
     orb = cv2.ORB_create(1000)
     kps, theirs = orb.detectAndCompute(img, None)
