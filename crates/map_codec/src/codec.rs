@@ -416,8 +416,10 @@ pub(crate) fn encode_canonical(
                     parent == 0,
                     &history,
                 );
-                if let Some(o) = priced {
-                    models.roots.encode_priced_observation(&mut residuals, &o);
+                if let Some(mut o) = priced {
+                    models
+                        .roots
+                        .encode_priced_observation(&mut residuals, &mut o);
                     add_to_history(&mut history, &residual);
                     continue;
                 }

@@ -231,6 +231,8 @@ pub(crate) struct PricedObservation {
     bits: [u8; BITS + 1],
     parent_and_history: [u8; BITS],
     contexts: [u16; BITS],
+    /// Whether `contexts` holds every bit's (pricing ran to the end).
+    complete: bool,
 }
 
 impl PricedObservation {
@@ -239,6 +241,7 @@ impl PricedObservation {
             bits: unpacked(child),
             parent_and_history: parent_and_history(parent, history),
             contexts: [0; BITS],
+            complete: false,
         }
     }
 }
@@ -332,6 +335,7 @@ impl DescriptorBitModel {
                 return false;
             }
         }
+        o.complete = true;
         true
     }
 
@@ -339,8 +343,14 @@ impl DescriptorBitModel {
     /// structural context's (as for roots) together with the tree parent's bit and whether
     /// the bit is in the point's flip history; both estimates learn from it. Its contexts are
     /// those [`DescriptorBitModel::observation_cheaper_than`] found (they do not change until
-    /// it is coded: each bit has contexts of its own).
-    pub(crate) fn encode_priced_observation(&mut self, w: &mut Writer, o: &PricedObservation) {
+    /// it is coded: each bit has contexts of its own), or are found now if pricing stopped.
+    pub(crate) fn encode_priced_observation(&mut self, w: &mut Writer, o: &mut PricedObservation) {
+        if !o.complete {
+            for i in 0..BITS {
+                o.contexts[i] = (self.structure.context(i, &o.bits) & (CONTEXTS - 1)) as u16;
+            }
+            o.complete = true;
+        }
         for i in 0..BITS {
             let structural = &mut self.bins[o.contexts[i] as usize & (CONTEXTS - 1)];
             let slot = observation_slot(structural.p0(), o.parent_and_history[i]);
@@ -518,8 +528,10 @@ mod tests {
         for (p, c) in parents.iter().zip(&children) {
             model.encode(&mut w, p).unwrap();
             let mut o = PricedObservation::new(c, p, &history);
-            assert!(model.observation_cheaper_than(&mut o, f32::INFINITY));
-            model.encode_priced_observation(&mut w, &o);
+            // Half priced to the end, half stopped at once (contexts found when coded).
+            let budget = if c[0] % 2 == 0 { f32::INFINITY } else { 0.0 };
+            assert_eq!(model.observation_cheaper_than(&mut o, budget), budget > 0.0);
+            model.encode_priced_observation(&mut w, &mut o);
         }
         let mut o = PricedObservation::new(&children[0], &parents[0], &history);
         assert!(model.observation_cheaper_than(&mut o, 200.0));
