@@ -59,13 +59,7 @@ fn parent_bits(i: usize) -> u32 {
 /// The bits of `d` as bytes 0/1 behind the always-zero one.
 #[inline(always)]
 fn unpacked(d: &Descriptor) -> [u8; BITS + 1] {
-    unpacked_words(&words(d))
-}
-
-/// The bits of four words (bit i of the descriptor = bit i % 64 of word i / 64) as bytes 0/1
-/// behind an always-zero one.
-#[inline(always)]
-fn unpacked_words(w: &[u64; 4]) -> [u8; BITS + 1] {
+    let w = words(d);
     let mut b = [0u8; BITS + 1];
     for (k, chunk) in b[1..].chunks_exact_mut(8).enumerate() {
         chunk.copy_from_slice(&spread(w[k / 8] >> (8 * (k % 8))).to_le_bytes());
