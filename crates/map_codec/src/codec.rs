@@ -292,8 +292,14 @@ pub(crate) fn encode_canonical(
         BitStructure::learn(&s.points.iter().map(|p| &p.descriptor).collect::<Vec<_>>())
     };
     structure.write(&mut roots);
-    let observation_contexts =
-        config.descriptor_contexts == DescriptorContexts::RootsAndObservations;
+    // Without a context for any bit, an observation's bits would be modelled only by their
+    // parent's bit and the flip history, which the residual coder already uses (with each
+    // residual's own density): on the synthetic generator's submaps, whose bits are
+    // independent, none of 7164 priced observations came out cheaper bit by bit, and pricing
+    // them was wasted encoder time.
+    let observation_contexts = config.descriptor_contexts
+        == DescriptorContexts::RootsAndObservations
+        && structure.has_contexts();
     roots.bypass(observation_contexts as u64, 1);
     let mut models = PointModels::new(lattice, steps, DescriptorBitModel::new(structure));
     let mut costs = Vec::with_capacity(if metered { s.points.len() } else { 0 });

@@ -101,6 +101,11 @@ impl BitStructure {
         }
     }
 
+    /// Whether some bit has a context.
+    pub(crate) fn has_contexts(&self) -> bool {
+        self.counts.iter().any(|&c| c > 0)
+    }
+
     /// The most correlated lower bits of each bit, over (a sample of) `roots`.
     pub(crate) fn learn(roots: &[&Descriptor]) -> Self {
         let n = roots.len().min(SAMPLE);
