@@ -42,14 +42,17 @@ use crate::model::{
 use crate::projection::Pinhole;
 
 pub const MAGIC: [u8; 4] = *b"ES2M";
-/// 5: root descriptor bits coded in the context of their most correlated lower bits (the
-/// structure at the head of `root_descriptors`), no root references, each observation either
-/// its XOR residual or its bits in context with its tree parent's (a flag in `residuals`) (4: outside-history
+/// 6: every root before any observation, observations coded bit by bit against the roots'
+/// probabilities frozen (32 levels) and no longer updating them (5: root descriptor bits coded
+/// in the context of their most correlated lower bits (the structure at the head of
+/// `root_descriptors`), no root references, each observation either its XOR residual or its
+/// bits in context with its tree parent's (a flag in `residuals`), roots and observations
+/// updating the same probabilities in point order; 4: outside-history
 /// residual positions coded as ranks among the non-history bits, Golomb run lengths,
 /// keypoints predicted by projection (intrinsics in `meta`), roots referencing observations
 /// too; 3: positions among all 256, Rice run lengths, keypoints along the track, roots
 /// referencing roots; 2: root descriptors as 32 plain bytes).
-pub const FORMAT_VERSION: u16 = 5;
+pub const FORMAT_VERSION: u16 = 6;
 const HEADER_BYTES: usize = 16;
 const TABLE_ENTRY_BYTES: usize = 8;
 const MAX_SECTIONS: usize = 16;
@@ -303,12 +306,20 @@ pub(crate) fn encode_canonical(
     roots.bypass(observation_contexts as u64, 1);
     let mut models = PointModels::new(lattice, steps, DescriptorBitModel::new(structure));
     let mut costs = Vec::with_capacity(if metered { s.points.len() } else { 0 });
+    // Every root first: observations are coded against the roots' frozen probabilities.
+    for point in &s.points {
+        let before = roots.cost_bits();
+        models.roots.encode(&mut roots, &point.descriptor)?;
+        if metered {
+            costs.push(roots.cost_bits() - before);
+        }
+    }
+    models.roots.freeze();
     let mut scratch = PointScratch::default();
     let mut prev = PointState::default();
 
     for (p, point) in s.points.iter().enumerate() {
         let before = [
-            roots.cost_bits(),
             point_ids.cost_bits(),
             positions.cost_bits(),
             observations.cost_bits(),
@@ -324,7 +335,6 @@ pub(crate) fn encode_canonical(
             }
         }
         prev.id = Some(point.id);
-        models.roots.encode(&mut roots, &point.descriptor)?;
 
         // Position (and as the decoder rebuilds it).
         let mut decoded_position = point.position;
@@ -459,7 +469,6 @@ pub(crate) fn encode_canonical(
 
         if metered {
             let after = [
-                roots.cost_bits(),
                 point_ids.cost_bits(),
                 positions.cost_bits(),
                 observations.cost_bits(),
@@ -467,7 +476,8 @@ pub(crate) fn encode_canonical(
                 keypoints.cost_bits(),
             ];
             let coded: f64 = after.iter().zip(before).map(|(a, b)| a - b).sum();
-            costs.push(coded / 8.0);
+            // With the point's root, coded before the loop.
+            costs[p] = (costs[p] + coded) / 8.0;
         }
     }
 
@@ -1143,6 +1153,16 @@ pub fn decode(bytes: &[u8]) -> Result<Submap, DecodeError> {
         meta.steps,
         DescriptorBitModel::new(structure),
     );
+    // Every root first (observations are decoded against their frozen probabilities).
+    let mut root_descriptors = Vec::with_capacity(n_points);
+    for _ in 0..n_points {
+        root_descriptors.push(models.roots.decode(&mut roots));
+        if roots.overran() {
+            return Err(roots.error(DecodeErrorKind::Truncated { needed: 1 }));
+        }
+    }
+    roots.finish()?;
+    models.roots.freeze();
     let mut prev = PointState::default();
     let mut scratch = PointScratch::default();
     let mut points = Vec::with_capacity(n_points);
@@ -1154,8 +1174,7 @@ pub fn decode(bytes: &[u8]) -> Result<Submap, DecodeError> {
     let mut obs_offsets: Vec<u32> = Vec::with_capacity(n_points + 1);
     obs_offsets.push(0);
 
-    for &id in &point_ids {
-        let descriptor = models.roots.decode(&mut roots);
+    for (&id, &descriptor) in point_ids.iter().zip(&root_descriptors) {
         let mut position = [0f32; 3];
         for (a, coordinate) in position.iter_mut().enumerate() {
             *coordinate = match meta.steps {
@@ -1283,13 +1302,13 @@ pub fn decode(bytes: &[u8]) -> Result<Submap, DecodeError> {
             obs_keypoint.push(kp);
         }
         obs_offsets.push(obs_keyframe.len() as u32);
-        for reader in [&roots, &positions, &observations, &residuals, &keypoints] {
+        for reader in [&positions, &observations, &residuals, &keypoints] {
             if reader.overran() {
                 return Err(reader.error(DecodeErrorKind::Truncated { needed: 1 }));
             }
         }
     }
-    for reader in [&roots, &positions, &observations, &residuals, &keypoints] {
+    for reader in [&positions, &observations, &residuals, &keypoints] {
         reader.finish()?;
     }
     if obs_keyframe.len() != n_obs {

@@ -213,8 +213,10 @@ impl BitStructure {
 
 const CONTEXTS: usize = BITS << MAX_PARENTS;
 
-/// Levels the structural probability is cut into for the observation model.
-const SSE_LEVELS: usize = 16;
+/// Levels the structural probability is cut into for the observation model. Measured on the
+/// KITTI 07 windows, ICL-NUIM and a rendered submap with the structure frozen after the roots
+/// (ideal adaptive costs of the observations coded bit by bit): 32 levels 0.1–0.3 kB below 16.
+const SSE_LEVELS: usize = 32;
 /// First guess of how often an observation's bit equals its tree parent's, outside and inside
 /// the point's flip history: below what the KITTI 07 residuals show (≈ 91 % and ≈ 79 %), so
 /// that maps unlike them are not penalised while it is learnt; the model starts at the mean of
@@ -245,7 +247,15 @@ impl PricedObservation {
     }
 }
 
-/// The adaptive probabilities of every (bit, context).
+/// The adaptive probabilities of every (bit, context) of the roots and, once every root is
+/// coded, the same probabilities frozen as the structural estimate of observation bits.
+///
+/// Roots come first (the decoder decodes them all before any observation), and observations
+/// do not update the structural probabilities: each observation bit then costs one adaptive
+/// update instead of two and reads its structural level from a table. Measured on KITTI 07
+/// windows 1 and 2, ICL-NUIM and the rendered warehouse submap against roots and observations
+/// updating the same probabilities in point order (ideal adaptive costs): roots +0.4 to
+/// +0.9 kB, observations coded bit by bit −0.3 to −0.6 kB, +0.1 to +0.3 kB in all.
 #[derive(Debug, Clone)]
 pub(crate) struct DescriptorBitModel {
     structure: BitStructure,
@@ -254,6 +264,8 @@ pub(crate) struct DescriptorBitModel {
     /// Bits with a context, ascending.
     modelled: Vec<u8>,
     bins: Box<[CountingBin; CONTEXTS]>,
+    /// Per context, its structural probability's level (see [`SSE_LEVELS`]), once frozen.
+    levels: Option<Box<[u8; CONTEXTS]>>,
     /// Observations: a secondary estimate per (level of the structural probability, the tree
     /// parent's bit, the bit in the point's flip history).
     observation: [CountingBin; OBSERVATION_SLOTS],
@@ -261,13 +273,23 @@ pub(crate) struct DescriptorBitModel {
 
 const OBSERVATION_SLOTS: usize = SSE_LEVELS * 4;
 
-/// Slot of the secondary estimate, from the structural probability of 0 (in 1/2^16) and
-/// `parent_and_history` = the parent's bit × 2 + the history bit (see
-/// [`parent_and_history`]).
+/// Slot of the secondary estimate, from the structural level and `parent_and_history` = the
+/// parent's bit × 2 + the history bit (see [`parent_and_history`]).
 #[inline(always)]
-fn observation_slot(structural_p0: u32, parent_and_history: u8) -> usize {
-    ((((structural_p0 >> 12) as usize) << 2) | parent_and_history as usize)
-        & (OBSERVATION_SLOTS - 1)
+fn observation_slot(level: u8, parent_and_history: u8) -> usize {
+    (((level as usize) << 2) | parent_and_history as usize) & (OBSERVATION_SLOTS - 1)
+}
+
+/// The frozen structural levels; all at the middle before [`DescriptorBitModel::freeze`]
+/// (never used then by a correct caller: observations come after every root).
+#[inline(always)]
+fn frozen(levels: &Option<Box<[u8; CONTEXTS]>>) -> &[u8; CONTEXTS] {
+    static UNFROZEN: [u8; CONTEXTS] = [(SSE_LEVELS / 2) as u8; CONTEXTS];
+    debug_assert!(
+        levels.is_some(),
+        "observations before the roots were frozen"
+    );
+    levels.as_deref().unwrap_or(&UNFROZEN)
 }
 
 /// Per bit, the tree parent's bit × 2 + whether the bit is in the point's flip history.
@@ -308,8 +330,20 @@ impl DescriptorBitModel {
             plain,
             modelled,
             bins: Box::new([CountingBin::default(); CONTEXTS]),
+            levels: None,
             observation,
         }
+    }
+
+    /// Freezes the roots' probabilities as the structural estimate of observation bits: called
+    /// once every root is coded (roots coded after it would still be correct, but observations
+    /// would not see what they learn).
+    pub(crate) fn freeze(&mut self) {
+        let mut levels = Box::new([0u8; CONTEXTS]);
+        for (level, bin) in levels.iter_mut().zip(self.bins.iter()) {
+            *level = ((bin.p0() as usize * SSE_LEVELS) >> 16).min(SSE_LEVELS - 1) as u8;
+        }
+        self.levels = Some(levels);
     }
 
     /// Whether the observation would cost fewer than `budget` bits now coded bit by bit (see
@@ -322,12 +356,13 @@ impl DescriptorBitModel {
         budget: f32,
     ) -> bool {
         let o = observation;
+        let levels = frozen(&self.levels);
         let mut cost = 0f32;
         for block in 0..BITS / 32 {
             for i in 32 * block..32 * block + 32 {
                 let ctx = self.structure.context(i, &o.bits) & (CONTEXTS - 1);
                 o.contexts[i] = ctx as u16;
-                let slot = observation_slot(self.bins[ctx].p0(), o.parent_and_history[i]);
+                let slot = observation_slot(levels[ctx], o.parent_and_history[i]);
                 cost += self.observation[slot].cost_bits(o.bits[i + 1] == 1);
             }
             if cost >= budget {
@@ -339,8 +374,8 @@ impl DescriptorBitModel {
     }
 
     /// An observation descriptor bit by bit, each bit's probability estimated from its
-    /// structural context's (as for roots) together with the tree parent's bit and whether
-    /// the bit is in the point's flip history; both estimates learn from it. Its contexts are
+    /// structural context's (as for roots, frozen) together with the tree parent's bit and
+    /// whether the bit is in the point's flip history; that estimate learns from it. Its contexts are
     /// those [`DescriptorBitModel::observation_cheaper_than`] found (they do not change until
     /// it is coded: each bit has contexts of its own), or are found now if pricing stopped.
     pub(crate) fn encode_priced_observation(&mut self, w: &mut Writer, o: &mut PricedObservation) {
@@ -350,14 +385,13 @@ impl DescriptorBitModel {
             }
             o.complete = true;
         }
+        let levels = frozen(&self.levels);
         for i in 0..BITS {
-            let structural = &mut self.bins[o.contexts[i] as usize & (CONTEXTS - 1)];
-            let slot = observation_slot(structural.p0(), o.parent_and_history[i]);
-            let bin = &mut self.observation[slot];
+            let level = levels[o.contexts[i] as usize & (CONTEXTS - 1)];
+            let bin = &mut self.observation[observation_slot(level, o.parent_and_history[i])];
             let bit = o.bits[i + 1] == 1;
             w.bit_prob(bin.p0(), bit);
             bin.update(bit);
-            structural.update(bit);
         }
     }
 
@@ -371,13 +405,12 @@ impl DescriptorBitModel {
         let mut b = [0u8; BITS + 1];
         // A local copy of the decoder state stays in registers.
         let mut coded = r.coded;
+        let levels = frozen(&self.levels);
         for i in 0..BITS {
-            let structural = &mut self.bins[self.structure.context(i, &b) & (CONTEXTS - 1)];
-            let slot = observation_slot(structural.p0(), ph[i]);
-            let bin = &mut self.observation[slot];
+            let level = levels[self.structure.context(i, &b) & (CONTEXTS - 1)];
+            let bin = &mut self.observation[observation_slot(level, ph[i])];
             let bit = coded.bit_prob(bin.p0());
             bin.update(bit);
-            structural.update(bit);
             b[i + 1] = bit as u8;
         }
         r.coded = coded;
@@ -524,8 +557,11 @@ mod tests {
         let history = [0x00FF_00FF_00FF_00FFu64; 4];
         let mut model = DescriptorBitModel::new(s.clone());
         let mut w = Writer::new("t", true);
-        for (p, c) in parents.iter().zip(&children) {
+        for p in &parents {
             model.encode(&mut w, p).unwrap();
+        }
+        model.freeze();
+        for (p, c) in parents.iter().zip(&children) {
             let mut o = PricedObservation::new(c, p, &history);
             // Half priced to the end, half stopped at once (contexts found when coded).
             let budget = if c[0] % 2 == 0 { f32::INFINITY } else { 0.0 };
@@ -538,8 +574,11 @@ mod tests {
         let bytes = w.finish().unwrap();
         let mut r = Reader::new(&bytes, "t", 0).unwrap();
         let mut model = DescriptorBitModel::new(s);
-        for (p, c) in parents.iter().zip(&children) {
+        for p in &parents {
             assert_eq!(&model.decode(&mut r), p);
+        }
+        model.freeze();
+        for (p, c) in parents.iter().zip(&children) {
             assert_eq!(&model.decode_observation(&mut r, p, &history), c);
         }
         r.finish().unwrap();
