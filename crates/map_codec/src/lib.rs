@@ -16,8 +16,8 @@
 //!    point the same way agree on smooth patches); the encoder learns which bits those are and
 //!    sends them with the section. An observation far from its parent is coded the same way
 //!    instead of as a residual when that saves ≥ 24 bits, each bit's probability then also
-//!    depending on its parent's bit and the flip history ([`DescriptorContexts`] trades this
-//!    size for speed).
+//!    depending on its parent's bit and the flip history, against the roots' probabilities
+//!    frozen once every root is coded ([`DescriptorContexts`] trades this size for speed).
 //! 3. Keypoints, positions and poses are lossless by default (f32 / f32 / f64). Keypoints that
 //!    lie on the ORB pyramid lattice (integer position × level scale) are coded as level and
 //!    integer, predicted by projecting their point with pinhole intrinsics the encoder fits to
