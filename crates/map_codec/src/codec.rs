@@ -645,7 +645,9 @@ impl Counts {
         // Per observation: the feature plus the decoder's working arrays (keyframe index,
         // parent, descriptor, keypoint).
         let per_observation = (size_of::<Feature>() + 4 + 4 + 32 + 8) as u64;
-        let per_point = (size_of::<MapPoint>() + 4 + 16 + 32) as u64;
+        // Per point: the point plus the decoder's working arrays, and its root descriptor,
+        // decoded before any point (format 6).
+        let per_point = (size_of::<MapPoint>() + 4 + 16 + 32 + 32) as u64;
         let per_keyframe = (size_of::<Keyframe>() + 8) as u64;
         let per_edge = size_of::<CovisibilityEdge>() as u64;
         self.observations

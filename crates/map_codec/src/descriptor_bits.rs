@@ -252,10 +252,10 @@ impl PricedObservation {
 ///
 /// Roots come first (the decoder decodes them all before any observation), and observations
 /// do not update the structural probabilities: each observation bit then costs one adaptive
-/// update instead of two and reads its structural level from a table. Measured on KITTI 07
-/// windows 1 and 2, ICL-NUIM and the rendered warehouse submap against roots and observations
-/// updating the same probabilities in point order (ideal adaptive costs): roots +0.4 to
-/// +0.9 kB, observations coded bit by bit −0.3 to −0.6 kB, +0.1 to +0.3 kB in all.
+/// update instead of two and reads its structural level from a table. Measured against roots
+/// and observations updating the same probabilities in point order (format 5): 0.45–1.05 kB
+/// (0.2–0.3 %) fewer bytes on each of the KITTI 07 windows, ICL-NUIM and the rendered
+/// submaps; decoding KITTI 07 window 1 takes 223 instead of 246 M instructions.
 #[derive(Debug, Clone)]
 pub(crate) struct DescriptorBitModel {
     structure: BitStructure,
@@ -348,8 +348,10 @@ impl DescriptorBitModel {
 
     /// Whether the observation would cost fewer than `budget` bits now coded bit by bit (see
     /// [`DescriptorBitModel::encode_priced_observation`]); encoder-side, nothing is updated.
-    /// Stops as soon as the budget is spent (most candidates are far from it); when it returns
-    /// true, `observation` holds every bit's context for coding it.
+    /// Stops as soon as the budget is spent; when it returns true, `observation` holds every
+    /// bit's context for coding it. (Candidates that lose are mostly close to the budget: on
+    /// KITTI 07 window 1 they were priced to 226 of their 256 bits on average, and pricing the
+    /// bits that differ from the parent's first found none out sooner.)
     pub(crate) fn observation_cheaper_than(
         &self,
         observation: &mut PricedObservation,
@@ -375,9 +377,10 @@ impl DescriptorBitModel {
 
     /// An observation descriptor bit by bit, each bit's probability estimated from its
     /// structural context's (as for roots, frozen) together with the tree parent's bit and
-    /// whether the bit is in the point's flip history; that estimate learns from it. Its contexts are
-    /// those [`DescriptorBitModel::observation_cheaper_than`] found (they do not change until
-    /// it is coded: each bit has contexts of its own), or are found now if pricing stopped.
+    /// whether the bit is in the point's flip history; that estimate learns from it. Its
+    /// contexts are those [`DescriptorBitModel::observation_cheaper_than`] found (they do not
+    /// change until it is coded: each bit has contexts of its own), or are found now if
+    /// pricing stopped.
     pub(crate) fn encode_priced_observation(&mut self, w: &mut Writer, o: &mut PricedObservation) {
         if !o.complete {
             for i in 0..BITS {
