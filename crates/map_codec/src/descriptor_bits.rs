@@ -264,8 +264,9 @@ pub(crate) struct DescriptorBitModel {
     /// Bits with a context, ascending.
     modelled: Vec<u8>,
     bins: Box<[CountingBin; CONTEXTS]>,
-    /// Per context, its structural probability's level (see [`SSE_LEVELS`]), once frozen.
-    levels: Option<Box<[u8; CONTEXTS]>>,
+    /// Per context, its structural probability's level (see [`SSE_LEVELS`]), set by
+    /// [`DescriptorBitModel::freeze`] (the middle one before).
+    levels: Box<[u8; CONTEXTS]>,
     /// Observations: a secondary estimate per (level of the structural probability, the tree
     /// parent's bit, the bit in the point's flip history).
     observation: [CountingBin; OBSERVATION_SLOTS],
@@ -278,18 +279,6 @@ const OBSERVATION_SLOTS: usize = SSE_LEVELS * 4;
 #[inline(always)]
 fn observation_slot(level: u8, parent_and_history: u8) -> usize {
     (((level as usize) << 2) | parent_and_history as usize) & (OBSERVATION_SLOTS - 1)
-}
-
-/// The frozen structural levels; all at the middle before [`DescriptorBitModel::freeze`]
-/// (never used then by a correct caller: observations come after every root).
-#[inline(always)]
-fn frozen(levels: &Option<Box<[u8; CONTEXTS]>>) -> &[u8; CONTEXTS] {
-    static UNFROZEN: [u8; CONTEXTS] = [(SSE_LEVELS / 2) as u8; CONTEXTS];
-    debug_assert!(
-        levels.is_some(),
-        "observations before the roots were frozen"
-    );
-    levels.as_deref().unwrap_or(&UNFROZEN)
 }
 
 /// Per bit, the tree parent's bit × 2 + whether the bit is in the point's flip history.
@@ -330,7 +319,7 @@ impl DescriptorBitModel {
             plain,
             modelled,
             bins: Box::new([CountingBin::default(); CONTEXTS]),
-            levels: None,
+            levels: Box::new([(SSE_LEVELS / 2) as u8; CONTEXTS]),
             observation,
         }
     }
@@ -339,11 +328,9 @@ impl DescriptorBitModel {
     /// once every root is coded (roots coded after it would still be correct, but observations
     /// would not see what they learn).
     pub(crate) fn freeze(&mut self) {
-        let mut levels = Box::new([0u8; CONTEXTS]);
-        for (level, bin) in levels.iter_mut().zip(self.bins.iter()) {
+        for (level, bin) in self.levels.iter_mut().zip(self.bins.iter()) {
             *level = ((bin.p0() as usize * SSE_LEVELS) >> 16).min(SSE_LEVELS - 1) as u8;
         }
-        self.levels = Some(levels);
     }
 
     /// Whether the observation would cost fewer than `budget` bits now coded bit by bit (see
@@ -358,7 +345,7 @@ impl DescriptorBitModel {
         budget: f32,
     ) -> bool {
         let o = observation;
-        let levels = frozen(&self.levels);
+        let levels = &self.levels;
         let mut cost = 0f32;
         for block in 0..BITS / 32 {
             for i in 32 * block..32 * block + 32 {
@@ -388,7 +375,7 @@ impl DescriptorBitModel {
             }
             o.complete = true;
         }
-        let levels = frozen(&self.levels);
+        let levels = &self.levels;
         for i in 0..BITS {
             let level = levels[o.contexts[i] as usize & (CONTEXTS - 1)];
             let bin = &mut self.observation[observation_slot(level, o.parent_and_history[i])];
@@ -408,7 +395,7 @@ impl DescriptorBitModel {
         let mut b = [0u8; BITS + 1];
         // A local copy of the decoder state stays in registers.
         let mut coded = r.coded;
-        let levels = frozen(&self.levels);
+        let levels = &self.levels;
         for i in 0..BITS {
             let level = levels[self.structure.context(i, &b) & (CONTEXTS - 1)];
             let bin = &mut self.observation[observation_slot(level, ph[i])];
