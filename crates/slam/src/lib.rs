@@ -88,6 +88,29 @@ impl FrameRecord {
     }
 }
 
+/// Gives the earlier frames `result` placed late (the second keyframe of a background
+/// initialisation) their pose: in `records`, timed from receipt to now and marked late, and in
+/// `relative`. Every loop that records [`TrackResult`]s calls this, or those frames stay
+/// unposed in its trajectory.
+pub fn place_late_frames(
+    result: &TrackResult,
+    records: &mut [FrameRecord],
+    relative: &mut Vec<RelativePose>,
+) {
+    for (placement, world_from_camera) in &result.late {
+        relative.push(*placement);
+        if let Some(record) = records
+            .iter_mut()
+            .rev()
+            .find(|r| r.result.frame_index == placement.frame_index)
+        {
+            record.result.world_from_camera = Some(*world_from_camera);
+            record.result.timings.total_ms = record.received.elapsed().as_secs_f64() * 1e3;
+            record.late = true;
+        }
+    }
+}
+
 /// Everything a run produced.
 #[derive(Debug)]
 pub struct SlamRun {
@@ -254,19 +277,7 @@ impl Slam {
         if let Some(relative) = result.relative {
             self.relative.push(relative);
         }
-        for (placement, world_from_camera) in &result.late {
-            self.relative.push(*placement);
-            if let Some(record) = self
-                .frames
-                .iter_mut()
-                .rev()
-                .find(|r| r.result.frame_index == placement.frame_index)
-            {
-                record.result.world_from_camera = Some(*world_from_camera);
-                record.result.timings.total_ms = record.received.elapsed().as_secs_f64() * 1e3;
-                record.late = true;
-            }
-        }
+        place_late_frames(&result, &mut self.frames, &mut self.relative);
         self.frames.push(FrameRecord {
             result: result.clone(),
             received,

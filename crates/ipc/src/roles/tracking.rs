@@ -535,6 +535,7 @@ pub fn run<S: Service>(ctx: &RoleContext) -> Result<TrackerOutcome, IpcError> {
             if let Some(r) = result.relative {
                 relative.push(r);
             }
+            slam::place_late_frames(&result, &mut records, &mut relative);
             records.push(FrameRecord::new(result));
             pulse.beat(records.len() as u64);
             if o.mapping == MappingSync::Sequential && had_messages {
