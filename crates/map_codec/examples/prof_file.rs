@@ -1,6 +1,7 @@
 //! `prof_file encode|decode FILE [iterations]`: loops encode or decode of a dumped submap
 //! (decode: of the submap as this build encodes it; `PROF_CONTEXTS=none|roots` for another
-//! descriptor mode).
+//! descriptor mode). `prof_file same FILE`: whether this build encodes the file's submap to
+//! the file's bytes (for encoder changes meant to keep the output).
 fn main() {
     let mode = std::env::args().nth(1).unwrap();
     let path = std::env::args().nth(2).unwrap();
@@ -8,7 +9,7 @@ fn main() {
         .nth(3)
         .and_then(|v| v.parse().ok())
         .unwrap_or(100);
-    let bytes = std::fs::read(path).unwrap();
+    let bytes = std::fs::read(&path).unwrap();
     let s = map_codec::decode(&bytes).unwrap();
     // Decode what this build encodes (the file may come from another version of the model).
     let config = map_codec::CodecConfig {
@@ -19,7 +20,12 @@ fn main() {
         },
         ..map_codec::CodecConfig::default()
     };
-    let bytes = map_codec::encode(&s, &config).unwrap();
+    let encoded = map_codec::encode(&s, &config).unwrap();
+    if mode == "same" {
+        println!("{path}: {}", if encoded == bytes { "same bytes" } else { "DIFFERENT" });
+        return;
+    }
+    let bytes = encoded;
     let raw = map_codec::to_raw_bytes(&s).unwrap().len();
     let cpu = || -> f64 {
         std::fs::read_to_string("/proc/thread-self/schedstat")
