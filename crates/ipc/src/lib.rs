@@ -28,6 +28,7 @@ pub mod messages;
 pub mod options;
 pub mod roles;
 pub mod services;
+pub mod steal;
 pub mod supervisor;
 pub mod wire;
 

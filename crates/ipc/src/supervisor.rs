@@ -17,6 +17,7 @@ use crate::isolation::{self, IsolationPlan, format_cores};
 use crate::messages::{Role, now_ns};
 use crate::options::{MappingSync, RunOptions};
 use crate::services::{Instance, Transport};
+use crate::steal::StealClock;
 
 /// A role that sends no heartbeat for this long is killed and restarted (a local-mapping step
 /// takes well under a second; writing the outputs at the end a few).
@@ -36,6 +37,8 @@ const TICK: Duration = Duration::from_millis(5);
 const RECOVERY_WINDOW: Duration = Duration::from_secs(3);
 /// How often the placement of the running roles is read back from the kernel.
 const READ_BACK_PERIOD: Duration = Duration::from_secs(1);
+/// How often the hypervisor's steal time is sampled (its counters tick every 10 ms).
+const STEAL_SAMPLE_PERIOD: Duration = Duration::from_millis(10);
 /// How many of the largest pose gaps the report lists.
 const WORST_GAPS: usize = 5;
 /// The order roles start in: consumers before producers, so nothing is published unheard.
@@ -128,8 +131,11 @@ pub fn supervise(options: &RunOptions, child: &ChildCommand) -> Result<RunSummar
     let mut last_posed: Option<u64> = None;
     let mut last_pose_ns: Option<u64> = None;
     let mut last_frame_ns: Option<u64> = None;
-    // The largest gaps, with how much of each the camera's publication accounts for.
-    let mut worst_gaps: Vec<(f64, u64, f64)> = Vec::new();
+    // The largest gaps, with how much of each the camera's publication accounts for and how
+    // long the hypervisor took a CPU away meanwhile.
+    let mut worst_gaps: Vec<(f64, u64, f64, Option<f64>)> = Vec::new();
+    let mut steal = StealClock::new();
+    let mut last_steal_sample: Option<Instant> = None;
     let mut max_gap_ms = 0.0f64;
     let mut recovery_gap_ms: Option<f64> = None;
     let mut poses_seen = 0u64;
@@ -240,6 +246,12 @@ pub fn supervise(options: &RunOptions, child: &ChildCommand) -> Result<RunSummar
             interrupted = true;
             break;
         }
+        if let Some(clock) = &mut steal
+            && last_steal_sample.is_none_or(|t| t.elapsed() >= STEAL_SAMPLE_PERIOD)
+        {
+            clock.sample(now_ns());
+            last_steal_sample = Some(Instant::now());
+        }
         while let Some(p) = poses.receive()? {
             if p.end != 0 {
                 continue;
@@ -248,7 +260,18 @@ pub fn supervise(options: &RunOptions, child: &ChildCommand) -> Result<RunSummar
                 let gap = p.published_ns.saturating_sub(prev) as f64 * 1e-6;
                 let camera_gap = p.frame_published_ns.saturating_sub(prev_frame) as f64 * 1e-6;
                 max_gap_ms = max_gap_ms.max(gap);
-                worst_gaps.push((gap, p.frame_index, camera_gap));
+                // Over the camera's gap and the pose's, for the gaps that make the list
+                // (sampled now, after the pose was published).
+                let listed =
+                    worst_gaps.len() < WORST_GAPS || worst_gaps.last().is_some_and(|w| gap > w.0);
+                let stolen = match &mut steal {
+                    Some(clock) if listed => {
+                        clock.sample(now_ns());
+                        clock.steal_ms(prev_frame.min(prev), p.published_ns)
+                    }
+                    _ => None,
+                };
+                worst_gaps.push((gap, p.frame_index, camera_gap, stolen));
                 worst_gaps.sort_by(|a, b| b.0.total_cmp(&a.0));
                 worst_gaps.truncate(WORST_GAPS);
                 if let Some(f) = &fault {
@@ -420,8 +443,8 @@ pub fn supervise(options: &RunOptions, child: &ChildCommand) -> Result<RunSummar
         "restarts": restarts,
         "poses": poses_seen,
         "max_pose_gap_ms": max_gap_ms,
-        "largest_pose_gaps": worst_gaps.iter().map(|(gap, frame, camera)| json!({
-            "frame": frame, "gap_ms": gap, "camera_gap_ms": camera,
+        "largest_pose_gaps": worst_gaps.iter().map(|(gap, frame, camera, stolen)| json!({
+            "frame": frame, "gap_ms": gap, "camera_gap_ms": camera, "host_steal_ms": stolen,
         })).collect::<Vec<_>>(),
         "fault": fault.as_ref().map(|f| json!({
             "role": f.role.name(),

@@ -110,27 +110,33 @@ fn run(o: &RunOptions) -> (RunSummary, eval::Report) {
 const MAX_ATTEMPTS: usize = 3;
 
 /// The camera's largest gap between two published frames, from the supervisor's list of the
-/// largest pose gaps (a camera stall is always among them: no frame, no pose).
-fn camera_stall_ms(summary: &RunSummary) -> f64 {
+/// largest pose gaps (a camera stall is always among them: no frame, no pose), with the time
+/// the hypervisor took a CPU away meanwhile (if known).
+fn camera_stall_ms(summary: &RunSummary) -> (f64, Option<f64>) {
     summary.supervision["largest_pose_gaps"]
         .as_array()
         .into_iter()
         .flatten()
-        .filter_map(|g| g["camera_gap_ms"].as_f64())
-        .fold(0.0, f64::max)
+        .filter_map(|g| Some((g["camera_gap_ms"].as_f64()?, g["host_steal_ms"].as_f64())))
+        .fold(
+            (0.0, None),
+            |worst, g| if g.0 > worst.0 { g } else { worst },
+        )
 }
 
 /// [`run`], repeated while the camera stalled for more than the allowed pose gap.
 fn run_with_punctual_camera(o: &RunOptions) -> (RunSummary, eval::Report) {
     for attempt in 1..=MAX_ATTEMPTS {
         let (summary, report) = run(o);
-        let stall = camera_stall_ms(&summary);
+        let (stall, stolen) = camera_stall_ms(&summary);
         if stall <= MAX_GAP_FRAMES * FRAME_PERIOD_MS || attempt == MAX_ATTEMPTS {
             return (summary, report);
         }
+        let stolen = stolen.map_or("unknown".into(), |ms| format!("{ms:.0} ms"));
         println!(
             "  the camera published a frame {stall:.1} ms after the previous one (attempt \
-             {attempt}): the input stalled, so this run measures nothing; running it again"
+             {attempt}; the hypervisor took a CPU away for {stolen} meanwhile): the input \
+             stalled, so this run measures nothing; running it again"
         );
     }
     unreachable!("the last attempt returns")

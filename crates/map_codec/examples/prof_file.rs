@@ -22,7 +22,14 @@ fn main() {
     };
     let encoded = map_codec::encode(&s, &config).unwrap();
     if mode == "same" {
-        println!("{path}: {}", if encoded == bytes { "same bytes" } else { "DIFFERENT" });
+        println!(
+            "{path}: {}",
+            if encoded == bytes {
+                "same bytes"
+            } else {
+                "DIFFERENT"
+            }
+        );
         return;
     }
     let bytes = encoded;
