@@ -17,8 +17,8 @@
 //! of the range coder (the crate's is private, and a model must be free to differ).
 //!
 //! Measured on KITTI 07 window 1 (3301 roots, 250 modelled bits; the format's adaptive root
-//! decoder ≈ 1.7 µs per root: 22 % of its best whole decode, 25.6 ms): unpacked static 1.57–1.60 µs, sliced 1.15–1.26 µs,
-//! sliced×4 unrolled 1.03 µs per root (1.52–1.55× the unpacked static loop, ≈ 4 ns per
+//! decoder ≈ 1.7 µs per root: 22 % of its best whole decode, 25.6 ms): unpacked static
+//! 1.57–1.60 µs, sliced 1.15–1.26 µs, sliced×4 unrolled 1.03 µs per root (1.52–1.55× the unpacked static loop, ≈ 4 ns per
 //! decision: four lanes' state no longer fits in registers). Bytes: 64.2 kB coded + ≈ 1.3 kB
 //! structure + ≈ 4.8 kB table (5 bits per context seen) against 68.6 kB for the format's
 //! section. The root loop being ≈ 22 % of decoding, this is ≈ 1.15× for the whole decoder.
