@@ -297,6 +297,8 @@ impl<S: Service> Transport<S> {
         self.node.wait(Duration::ZERO).is_err()
     }
 
+    // Two builders for what is one service shape: iceoryx2 opens slice and sized payloads
+    // through different impls, so a single generic over the payload does not compile.
     fn bytes_service<H: Debug + ZeroCopySend + Copy + Default + 'static>(
         &self,
         name: &str,
@@ -350,28 +352,39 @@ impl<S: Service> Transport<S> {
             .map_err(|e| IpcError::iceoryx(name, e))
     }
 
+    /// What wakes the readers of `name`.
+    fn notifier(&self, name: &str) -> Result<Notifier<S>, IpcError> {
+        self.event_service(name)?
+            .notifier_builder()
+            .create()
+            .map_err(|e| IpcError::iceoryx(name, e))
+    }
+
+    /// What a reader of `name` sleeps on.
+    fn listener(&self, name: &str) -> Result<Listener<S>, IpcError> {
+        self.event_service(name)?
+            .listener_builder()
+            .create()
+            .map_err(|e| IpcError::iceoryx(name, e))
+    }
+
     fn bytes_sender<H: Debug + ZeroCopySend + Copy + Default + 'static>(
         &self,
         name: &str,
         qos: Qos,
         initial_bytes: usize,
     ) -> Result<BytesSender<S, H>, IpcError> {
-        let service = self.bytes_service::<H>(name, qos)?;
-        let publisher = service
+        let publisher = self
+            .bytes_service::<H>(name, qos)?
             .publisher_builder()
             .initial_max_slice_len(initial_bytes)
             .allocation_strategy(AllocationStrategy::PowerOfTwo)
             .backpressure_strategy(BackpressureStrategy::DiscardData)
             .create()
             .map_err(|e| IpcError::iceoryx(name, e))?;
-        let notifier = self
-            .event_service(name)?
-            .notifier_builder()
-            .create()
-            .map_err(|e| IpcError::iceoryx(name, e))?;
         Ok(BytesSender {
             publisher,
-            notifier,
+            notifier: self.notifier(name)?,
         })
     }
 
@@ -385,14 +398,9 @@ impl<S: Service> Transport<S> {
             .subscriber_builder()
             .create()
             .map_err(|e| IpcError::iceoryx(name, e))?;
-        let listener = self
-            .event_service(name)?
-            .listener_builder()
-            .create()
-            .map_err(|e| IpcError::iceoryx(name, e))?;
         Ok(BytesReceiver {
             subscriber,
-            listener,
+            listener: self.listener(name)?,
         })
     }
 
@@ -407,14 +415,9 @@ impl<S: Service> Transport<S> {
             .backpressure_strategy(BackpressureStrategy::DiscardData)
             .create()
             .map_err(|e| IpcError::iceoryx(name, e))?;
-        let notifier = self
-            .event_service(name)?
-            .notifier_builder()
-            .create()
-            .map_err(|e| IpcError::iceoryx(name, e))?;
         Ok(ValueSender {
             publisher,
-            notifier,
+            notifier: self.notifier(name)?,
         })
     }
 
@@ -428,14 +431,9 @@ impl<S: Service> Transport<S> {
             .subscriber_builder()
             .create()
             .map_err(|e| IpcError::iceoryx(name, e))?;
-        let listener = self
-            .event_service(name)?
-            .listener_builder()
-            .create()
-            .map_err(|e| IpcError::iceoryx(name, e))?;
         Ok(ValueReceiver {
             subscriber,
-            listener,
+            listener: self.listener(name)?,
         })
     }
 
@@ -480,20 +478,14 @@ impl<S: Service> Transport<S> {
         self.value_receiver("heartbeats", HEARTBEATS)
     }
     pub fn abort_sender(&self) -> Result<EventSender<S>, IpcError> {
-        let notifier = self
-            .event_service("abort")?
-            .notifier_builder()
-            .create()
-            .map_err(|e| IpcError::iceoryx("abort", e))?;
-        Ok(EventSender { notifier })
+        Ok(EventSender {
+            notifier: self.notifier("abort")?,
+        })
     }
     pub fn abort_receiver(&self) -> Result<EventReceiver<S>, IpcError> {
-        let listener = self
-            .event_service("abort")?
-            .listener_builder()
-            .create()
-            .map_err(|e| IpcError::iceoryx("abort", e))?;
-        Ok(EventReceiver { listener })
+        Ok(EventReceiver {
+            listener: self.listener("abort")?,
+        })
     }
 }
 
