@@ -90,6 +90,21 @@ fn main() {
             stats.end_to_end.count,
             summary.isolation["applied"]
         );
+        // A spike is the tracker's only if the machine itself ran: this VM's vCPUs can be
+        // descheduled by the host (seen as "steal" in /proc/stat).
+        if let Some(gap) = summary.supervision["largest_pose_gaps"]
+            .as_array()
+            .and_then(|gaps| gaps.first())
+        {
+            println!(
+                "[{key}] largest pose gap {:.1} ms at frame {}, the host took a CPU away for {} meanwhile",
+                gap["gap_ms"].as_f64().unwrap_or(f64::NAN),
+                gap["frame"],
+                gap["host_steal_ms"]
+                    .as_f64()
+                    .map_or("an unknown time".to_string(), |ms| format!("{ms:.0} ms"))
+            );
+        }
         results.insert(key, stats);
         let _ = std::fs::remove_dir_all(&out);
     }
