@@ -206,13 +206,26 @@ pub enum DescriptorContexts {
 }
 
 /// Observations whose residual is estimated below this are coded as residuals without trying
-/// the bits (encoder time: pricing is ≈ a quarter of it). Measured on KITTI 07 window 1
-/// against 90 bits: 5.6 % fewer encoder instructions for 160 more bytes (+0.04 %; +0.03 to
-/// +0.12 % on the other real and rendered submaps).
-const MIN_FRESH_ESTIMATE_BITS: f32 = 110.0;
+/// the bits (encoder time: pricing is ≈ a quarter of it). Chosen with [`FRESH_MARGIN_BITS`].
+const MIN_FRESH_ESTIMATE_BITS: f32 = 150.0;
 /// An observation is coded bit by bit only if that saves at least this many bits against its
-/// residual: each such observation costs ≈ 256 decisions to decode.
-const FRESH_MARGIN_BITS: f32 = 24.0;
+/// residual: each such observation costs ≈ 256 decisions to decode. Both constants trade the
+/// size target's slack for speed. Measured over the 4 KITTI 07 windows, ICL-NUIM and the 2
+/// rendered submaps (zstd-19/ours, lowest of the 7; KITTI 07 window 1 decode / encode
+/// instructions, cachegrind):
+///
+/// | margin, min. estimate | zstd/ours | decode | encode |
+/// |---|---|---|---|
+/// | 24, 110 (before) | 2.094 | 223 M | 402 M |
+/// | 24, 130 | 2.083 | 218 M | 365 M |
+/// | 32, 130 | 2.058 | 202 M | 350 M |
+/// | **32, 150** | 2.045 | 197 M | 318 M |
+/// | 40, 150 | 2.030 | 187 M | 309 M |
+/// | 48, 140 | 2.016 | 180 M | 313 M |
+///
+/// 32 and 150 against 24 and 110, alternated best-of-10 CPU time: decode 1.13–1.15×, encode
+/// 1.22× faster, 1.3–2.4 % more bytes (every submap still ≥ 2.04× smaller than zstd-19).
+const FRESH_MARGIN_BITS: f32 = 32.0;
 
 impl Default for CodecConfig {
     fn default() -> Self {

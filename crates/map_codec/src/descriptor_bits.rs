@@ -17,10 +17,11 @@
 //! An observation far from its tree parent (d bits apart) costs ≈ log2 C(256, d) bits as a
 //! residual; coded bit by bit, each bit's probability is a secondary estimate from its
 //! structural context's probability, its parent's bit and whether it is in the point's flip
-//! history. With a 24-bit margin that is chosen for a fifth to a quarter of the observations
-//! of real maps (KITTI 07 window 1: 4850 of 18873; none of the synthetic generator's, whose
-//! bits are independent) and took that window from 409.9 to 380.6 kB (373.6 kB with a 16-bit
-//! margin, but decoding 44 instead of 59 MB/s).
+//! history. It is chosen where it saves at least 32 bits against the residual (see
+//! `FRESH_MARGIN_BITS` in `codec.rs` for how that margin trades bytes for speed): on KITTI 07
+//! window 1 for 3001 of 18873 observations (none of the synthetic generator's, whose bits are
+//! independent), which took that window from 409.9 to 388.5 kB (380.6 kB with a 24-bit margin,
+//! 373.6 kB with 16, each slower to decode).
 //! The price is decoding time, ≈ 4–6 ns per bit coded this way against ≈ 11 ns per set bit of
 //! a residual ([`crate::CodecConfig::descriptor_contexts`] chooses).
 

@@ -15,7 +15,7 @@
 //!    bits most correlated with it over this submap's roots (ORB tests whose point pairs
 //!    point the same way agree on smooth patches); the encoder learns which bits those are and
 //!    sends them with the section. An observation far from its parent is coded the same way
-//!    instead of as a residual when that saves ≥ 24 bits, each bit's probability then also
+//!    instead of as a residual when that saves ≥ 32 bits, each bit's probability then also
 //!    depending on its parent's bit and the flip history, against the roots' probabilities
 //!    frozen once every root is coded ([`DescriptorContexts`] trades this size for speed).
 //! 3. Keypoints, positions and poses are lossless by default (f32 / f32 / f64). Keypoints that
