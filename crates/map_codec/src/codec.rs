@@ -224,7 +224,7 @@ const MIN_FRESH_ESTIMATE_BITS: f32 = 150.0;
 /// | 48, 140 | 2.016 | 180 M | 313 M |
 ///
 /// 32 and 150 against 24 and 110, alternated best-of-10 CPU time: decode 1.13–1.15×, encode
-/// 1.22× faster, 1.3–2.4 % more bytes (every submap still ≥ 2.04× smaller than zstd-19).
+/// 1.22× faster, 1.9–2.5 % more bytes (every submap still ≥ 2.04× smaller than zstd-19).
 const FRESH_MARGIN_BITS: f32 = 32.0;
 
 impl Default for CodecConfig {
