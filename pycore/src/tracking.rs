@@ -102,12 +102,15 @@ struct State {
 
 /// Monocular SLAM fed one grey frame at a time: tracking plus local mapping (`slam::Slam`).
 ///
-/// `Tracker(calibration, *, features=1000, fps=None, mode="sequential")`. `calibration` is a
+/// `Tracker(calibration, *, features=1000, fps=None, mode="sequential", background_init=False)`.
+/// `calibration` is a
 /// calibration file (ORB-SLAM / OpenCV YAML or TOML, as `geometry::load_calibration` reads) or
 /// a dict `{fx, fy, cx, cy, width, height[, k1, k2, p1, p2, k3]}` (e.g. `Sequence.camera`).
 /// `features`: ORB features per frame. `fps`: the input frame rate (default: the file's, else
 /// 30). `mode`: "sequential" (local mapping between frames; deterministic) or "concurrent"
-/// (local mapping on its own thread, as on the device).
+/// (local mapping on its own thread, as on the device). `background_init`: run two-view
+/// initialisation on a worker thread, as the `mobile` binary does by default (same decisions
+/// and trajectory; the second keyframe's pose then arrives in a later result's `late`).
 ///
 /// `track(timestamp, gray)` tracks one frame; `finish()` stops local mapping and returns the
 /// refined trajectory.
@@ -118,6 +121,7 @@ pub struct Tracker {
     frame_rate_hz: f64,
     features: usize,
     mode: MappingMode,
+    background_init: bool,
 }
 
 impl Tracker {
@@ -135,13 +139,14 @@ fn finished() -> PyErr {
 #[pymethods]
 impl Tracker {
     #[new]
-    #[pyo3(signature = (calibration, *, features=None, fps=None, mode="sequential"))]
+    #[pyo3(signature = (calibration, *, features=None, fps=None, mode="sequential", background_init=false))]
     fn new(
         py: Python<'_>,
         calibration: &Bound<'_, PyAny>,
         features: Option<i64>,
         fps: Option<f64>,
         mode: &str,
+        background_init: bool,
     ) -> PyResult<Self> {
         let (camera, file_fps) = if let Ok(d) = calibration.cast::<PyDict>() {
             (camera_from_dict(d)?, None)
@@ -167,6 +172,7 @@ impl Tracker {
                     ))
                 })?;
         }
+        tracker.background_init = background_init;
         let features = tracker.orb.n_features;
         let settings = SlamSettings {
             tracker,
@@ -183,6 +189,7 @@ impl Tracker {
             frame_rate_hz,
             features,
             mode,
+            background_init,
         })
     }
 
@@ -255,6 +262,12 @@ impl Tracker {
         mode_name(self.mode)
     }
 
+    /// Whether two-view initialisation runs on a worker thread.
+    #[getter]
+    fn background_init(&self) -> bool {
+        self.background_init
+    }
+
     fn __repr__(&self) -> String {
         format!(
             "<edgeslam2.Tracker {}x{} at {} fps, {} features, {} mapping>",
@@ -277,7 +290,8 @@ fn mode_name(mode: MappingMode) -> &'static str {
 /// What tracking said about one frame: `state` ("NOT_INITIALISED", "OK", "RECENTLY_LOST",
 /// "LOST"), `pose` (float64 (4, 4) `world_from_camera`, None when not tracked),
 /// `tracked_points`, `features`, `keyframe` (id of the keyframe made from this frame, or None),
-/// `timings` (ms per stage), `frame_index`, `timestamp`, `note`.
+/// `timings` (ms per stage), `frame_index`, `timestamp`, `note`, `late` (earlier frames this
+/// one placed: `[(frame_index, timestamp, pose)]`, with a background initialisation).
 #[pyclass(module = "edgeslam2", name = "TrackResult", frozen)]
 pub struct TrackResult {
     /// Position of the frame in the tracker's input (0-based).
@@ -302,6 +316,8 @@ pub struct TrackResult {
     #[pyo3(get)]
     note: Option<String>,
     world_from_camera: Option<Isometry3<f64>>,
+    /// (frame index, timestamp, world_from_camera) of earlier frames placed by this one.
+    late: Vec<(usize, f64, Isometry3<f64>)>,
     timings: StageTimings,
 }
 
@@ -316,6 +332,11 @@ impl From<&tracker::TrackResult> for TrackResult {
             keyframe: r.keyframe.map(|k| k.0),
             note: r.note.clone(),
             world_from_camera: r.world_from_camera,
+            late: r
+                .late
+                .iter()
+                .map(|(placed, pose)| (placed.frame_index, placed.timestamp, *pose))
+                .collect(),
             timings: r.timings,
         }
     }
@@ -329,6 +350,17 @@ impl TrackResult {
         self.world_from_camera
             .as_ref()
             .map(|pose| arrays::pose_array(py, pose))
+    }
+
+    /// Earlier frames this frame's processing placed (the second keyframe of a background
+    /// initialisation): a list of `(frame_index, timestamp, pose)`, pose a float64 (4, 4)
+    /// `world_from_camera`; empty for most frames.
+    #[getter]
+    fn late<'py>(&self, py: Python<'py>) -> Vec<(usize, f64, Bound<'py, PyArray2<f64>>)> {
+        self.late
+            .iter()
+            .map(|(index, stamp, pose)| (*index, *stamp, arrays::pose_array(py, pose)))
+            .collect()
     }
 
     /// Milliseconds per stage: extraction_ms, matching_ms, pose_estimation_ms,

@@ -103,6 +103,28 @@ def test_sequential_mode_is_deterministic_and_views_equal_copies(loop):
             np.testing.assert_array_equal(a.pose, b.pose)
 
 
+def test_background_initialisation_places_the_second_keyframe_late(loop):
+    """With two-view initialisation on a worker thread, the frame that completes it is posed by
+    a later frame's result (`late`), and every pose is the inline run's, bit for bit."""
+    frames = 30
+    _, inline = run(loop, frames)
+    tracker, background = run(loop, frames, background_init=True)
+    assert tracker.background_init
+    late = [(r.frame_index, placed) for r in background for placed in r.late]
+    assert late, "no frame was placed late"
+    poses = {r.frame_index: r.pose for r in background if r.pose is not None}
+    for by, (index, stamp, pose) in late:
+        assert index < by and stamp == loop.timestamps[index]
+        assert index not in poses
+        assert pose.shape == (4, 4) and pose.dtype == np.float64
+        poses[index] = pose
+    expected = {r.frame_index: r.pose for r in inline if r.pose is not None}
+    assert sorted(poses) == sorted(expected)
+    for index, pose in expected.items():
+        np.testing.assert_array_equal(poses[index], pose)
+    assert all(not r.late for r in inline)
+
+
 def test_concurrent_mode_tracks_too(loop):
     frames = 90
     tracker, results = run(loop, frames, mode="concurrent", features=800)
