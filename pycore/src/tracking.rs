@@ -103,9 +103,9 @@ struct State {
 /// Monocular SLAM fed one grey frame at a time: tracking plus local mapping (`slam::Slam`).
 ///
 /// `Tracker(calibration, *, features=1000, fps=None, mode="sequential", background_init=False)`.
-/// `calibration` is a
-/// calibration file (ORB-SLAM / OpenCV YAML or TOML, as `geometry::load_calibration` reads) or
-/// a dict `{fx, fy, cx, cy, width, height[, k1, k2, p1, p2, k3]}` (e.g. `Sequence.camera`).
+/// `calibration` is a calibration file (ORB-SLAM / OpenCV YAML or TOML, as
+/// `geometry::load_calibration` reads) or a dict `{fx, fy, cx, cy, width, height[, k1, k2, p1,
+/// p2, k3]}` (e.g. `Sequence.camera`).
 /// `features`: ORB features per frame. `fps`: the input frame rate (default: the file's, else
 /// 30). `mode`: "sequential" (local mapping between frames; deterministic) or "concurrent"
 /// (local mapping on its own thread, as on the device). `background_init`: run two-view
