@@ -131,7 +131,9 @@ impl Instance {
     }
 
     /// Removes what dead processes of this instance left behind (segments, node records).
-    /// Returns how many dead nodes were cleaned up.
+    /// Returns how many dead nodes were cleaned up, orphaned node records included (see
+    /// [`Instance::remove_orphan_nodes`]). For when no process of the instance is starting:
+    /// before a run's roles start and after they stopped.
     pub fn remove_stale(&self) -> Result<usize, IpcError> {
         check_shared_memory()?;
         let config = self.config()?;
@@ -145,7 +147,72 @@ impl Instance {
             CallbackProgression::Continue
         });
         listed.map_err(|e| IpcError::iceoryx("listing nodes", e))?;
-        Ok(cleaned)
+        Ok(cleaned + self.remove_orphan_nodes(&config)?)
+    }
+
+    /// Removes the node records of this instance that iceoryx2's dead-node cleanup leaves
+    /// behind, each of them from a process killed while a node was being created or cleaned
+    /// up (both seen in 120 runs of the kill test, `no_shared_memory_left_behind`):
+    ///
+    /// - a node directory with the node's details but no monitoring token: `Node::list` finds
+    ///   nodes by that token, so no cleanup ever sees it (the next start listed 6 of the killed
+    ///   run's 7 nodes; one `iox2_…_node.details` outlived the run and failed the test);
+    /// - a monitoring token whose node has no details any more: listed as dead, but its
+    ///   cleanup fails (`ResourcesAlreadyCleanedUp`) and leaves the token and a port tag.
+    ///
+    /// Removes every file of a node of this instance that is not alive (a directory only if
+    /// every file in it carries this instance's prefix); returns how many nodes.
+    fn remove_orphan_nodes(&self, config: &Config) -> Result<usize, IpcError> {
+        let mut alive = std::collections::HashSet::new();
+        Node::<ipc::Service>::list(config, |state| {
+            // Undefined (parts missing) is what such a record usually lists as; inaccessible
+            // ones may be alive.
+            if matches!(state, NodeState::Alive(_) | NodeState::Inaccessible(_)) {
+                alive.insert(state.node_id().value().to_string());
+            }
+            CallbackProgression::Continue
+        })
+        .map_err(|e| IpcError::iceoryx("listing nodes", e))?;
+        let prefix = self.prefix();
+        let nodes = PathBuf::from(config.global.node_dir().to_string());
+        let Ok(entries) = std::fs::read_dir(&nodes) else {
+            return Ok(0);
+        };
+        let mut removed = std::collections::HashSet::new();
+        for entry in entries.flatten() {
+            let name = entry.file_name().to_string_lossy().into_owned();
+            if entry.file_type().is_ok_and(|t| t.is_dir()) {
+                if alive.contains(&name) {
+                    continue;
+                }
+                let Ok(files) = std::fs::read_dir(entry.path()) else {
+                    continue;
+                };
+                let files: Vec<_> = files.flatten().collect();
+                let ours = !files.is_empty()
+                    && files
+                        .iter()
+                        .all(|f| f.file_name().to_string_lossy().starts_with(&prefix));
+                if !ours {
+                    continue;
+                }
+                for f in &files {
+                    let _ = std::fs::remove_file(f.path());
+                }
+                if std::fs::remove_dir(entry.path()).is_ok() {
+                    removed.insert(name);
+                }
+            } else if let Some(id) = name
+                .strip_prefix(&prefix)
+                .and_then(|rest| rest.split_once(".node_monitor"))
+                .map(|(id, _)| id.to_string())
+                && !alive.contains(&id)
+                && std::fs::remove_file(entry.path()).is_ok()
+            {
+                removed.insert(id);
+            }
+        }
+        Ok(removed.len())
     }
 }
 
@@ -574,5 +641,47 @@ impl<S: Service> EventReceiver<S> {
         self.listener
             .timed_wait(|_| {}, timeout)
             .is_ok_and(|n| n > 0)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn node_records_no_listing_finds_are_removed_and_foreign_ones_kept() {
+        if check_shared_memory().is_err() {
+            println!("skipping: no usable /dev/shm on this machine");
+            return;
+        }
+        let instance = Instance::new(format!("orphan{}", std::process::id())).unwrap();
+        let config = instance.config().unwrap();
+        let nodes = PathBuf::from(config.global.node_dir().to_string());
+        // What a node killed half-way through its creation leaves: details, no monitor.
+        let orphan = nodes.join(format!("{}4242", std::process::id()));
+        std::fs::create_dir_all(&orphan).unwrap();
+        std::fs::write(
+            orphan.join(format!("{}node.details", instance.prefix())),
+            b"x",
+        )
+        .unwrap();
+        // A monitoring token without details (its cleanup fails in iceoryx2).
+        let token = format!(
+            "{}{}4444.node_monitor",
+            instance.prefix(),
+            std::process::id()
+        );
+        std::fs::write(nodes.join(&token), b"").unwrap();
+        std::fs::write(nodes.join(format!("{token}_context")), b"").unwrap();
+        // A directory with another instance's file in it is not this instance's to remove.
+        let foreign = nodes.join(format!("{}4343", std::process::id()));
+        std::fs::create_dir_all(&foreign).unwrap();
+        std::fs::write(foreign.join("iox2_someone_else_node.details"), b"x").unwrap();
+        assert_eq!(instance.leftover_files().len(), 3);
+        assert_eq!(instance.remove_stale().unwrap(), 2);
+        assert!(!orphan.exists());
+        assert!(instance.leftover_files().is_empty());
+        assert!(foreign.join("iox2_someone_else_node.details").exists());
+        std::fs::remove_dir_all(&foreign).unwrap();
     }
 }
