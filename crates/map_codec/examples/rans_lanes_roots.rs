@@ -136,11 +136,162 @@ fn static_model(roots: &[Descriptor], parents: &[Vec<usize>]) -> (Model, f64) {
     (m, bits + (LEVELS as f64 + 1.0) * 8.0)
 }
 
+/// The static model with each bit's row from a logistic fit, logit p0 = w0 + Σ w_k · parent_k,
+/// the weights quantised to 1/8 in [−16, 16): 8 bits per weight instead of a level per
+/// context. Returns the model and the bits of its weights.
+#[allow(clippy::needless_range_loop)]
+fn logistic_model(roots: &[Descriptor], parents: &[Vec<usize>]) -> (Model, f64) {
+    let (mut m, _) = static_model(roots, parents);
+    let mut counts = vec![[[0f64; 2]; CONTEXTS]; BITS];
+    for d in roots {
+        for (i, c) in counts.iter_mut().enumerate() {
+            c[context(&m, i, d)][bit(d, i) as usize] += 1.0;
+        }
+    }
+    let mut bits = 0.0;
+    for i in 0..BITS {
+        let k = parents[i].len();
+        let cells = 1 << k;
+        let mut w = vec![0f64; k + 1];
+        // Newton's method on the log-likelihood of the cells' counts (a small ridge keeps
+        // separable cells finite).
+        for _ in 0..25 {
+            let mut grad = vec![0f64; k + 1];
+            let mut hess = vec![vec![0f64; k + 1]; k + 1];
+            for (ctx, c) in counts[i].iter().enumerate().take(cells) {
+                let x: Vec<f64> = (0..=k)
+                    .map(|j| {
+                        if j == 0 {
+                            1.0
+                        } else {
+                            ((ctx >> (j - 1)) & 1) as f64
+                        }
+                    })
+                    .collect();
+                let z: f64 = w.iter().zip(&x).map(|(a, b)| a * b).sum();
+                let p = 1.0 / (1.0 + (-z).exp());
+                let n = c[0] + c[1];
+                for a in 0..=k {
+                    grad[a] += (c[0] - n * p) * x[a];
+                    for b in 0..=k {
+                        hess[a][b] += n * p * (1.0 - p) * x[a] * x[b];
+                    }
+                }
+            }
+            for a in 0..=k {
+                grad[a] -= 1e-2 * w[a];
+                hess[a][a] += 1e-2;
+            }
+            // Solve hess · step = grad (Gaussian elimination, k + 1 ≤ 6).
+            let mut aug: Vec<Vec<f64>> = (0..=k)
+                .map(|a| {
+                    let mut r = hess[a].clone();
+                    r.push(grad[a]);
+                    r
+                })
+                .collect();
+            for col in 0..=k {
+                let piv = (col..=k)
+                    .max_by(|&a, &b| aug[a][col].abs().total_cmp(&aug[b][col].abs()))
+                    .unwrap();
+                aug.swap(col, piv);
+                for r in 0..=k {
+                    if r != col {
+                        let f = aug[r][col] / aug[col][col];
+                        for c2 in col..=k + 1 {
+                            aug[r][c2] -= f * aug[col][c2];
+                        }
+                    }
+                }
+            }
+            for a in 0..=k {
+                w[a] += aug[a][k + 1] / aug[a][a];
+            }
+        }
+        let q: Vec<f64> = w
+            .iter()
+            .map(|v| (v * 8.0).round().clamp(-128.0, 127.0) / 8.0)
+            .collect();
+        bits += 8.0 * q.len() as f64;
+        for ctx in 0..cells {
+            let z: f64 = q[0]
+                + (0..k)
+                    .map(|j| q[j + 1] * ((ctx >> j) & 1) as f64)
+                    .sum::<f64>();
+            let p = 1.0 / (1.0 + (-z).exp());
+            m.p0[i][ctx] = ((p * M as f64).round() as u32).clamp(1, M - 1);
+        }
+    }
+    (m, bits)
+}
+
+/// Counts per (bit, context) halved when they reach this total.
+const COUNT_LIMIT: u32 = 256;
+
+/// Batch-adaptive probabilities: the counts of every root of the earlier batches, so that no
+/// table is sent and no decision waits for an update (the rows change between batches).
+struct Adaptive {
+    counts: Vec<[[u32; 2]; CONTEXTS]>,
+    /// ⌈2^32 / t⌉: probabilities from counts without a division per update.
+    recip: Vec<u64>,
+}
+
+impl Adaptive {
+    fn new() -> Self {
+        Adaptive {
+            counts: vec![[[0; 2]; CONTEXTS]; BITS],
+            recip: (0..=2 * COUNT_LIMIT as u64 + 2)
+                .map(|t| if t == 0 { 0 } else { (1u64 << 32).div_ceil(t) })
+                .collect(),
+        }
+    }
+
+    /// Counts decision `b` of bit `i` in context `ctx`; returns the context's new p0.
+    #[inline(always)]
+    fn update(&mut self, i: usize, ctx: usize, b: bool) -> u32 {
+        let c = &mut self.counts[i][ctx];
+        c[b as usize] += 1;
+        if c[0] + c[1] >= COUNT_LIMIT {
+            c[0] = c[0].div_ceil(2);
+            c[1] = c[1].div_ceil(2);
+        }
+        let t = 2 * (c[0] + c[1]) as usize + 2;
+        let p = (((2 * c[0] as u64 + 1) * M as u64 * self.recip[t]) >> 32) as u32;
+        p.clamp(1, M - 1)
+    }
+}
+
+/// Per decision in decoding order, its p0: from the static model, or batch-adaptive.
+#[allow(clippy::needless_range_loop)]
+fn probabilities(m: &Model, roots: &[Descriptor], adaptive: bool) -> Vec<u32> {
+    let mut rows = vec![[M / 2; CONTEXTS]; BITS];
+    let mut counts = Adaptive::new();
+    let mut out = Vec::with_capacity(roots.len() * BITS);
+    for batch in roots.chunks(LANES) {
+        for i in 0..BITS {
+            for d in batch {
+                let ctx = context(m, i, d);
+                out.push(if adaptive { rows[i][ctx] } else { m.p0[i][ctx] });
+            }
+        }
+        if adaptive {
+            for i in 0..BITS {
+                for d in batch {
+                    let ctx = context(m, i, d);
+                    rows[i][ctx] = counts.update(i, ctx, bit(d, i) == 1);
+                }
+            }
+        }
+    }
+    out
+}
+
 /// rANS encoding of every root, lane `r % 16` of batch `r / 16`, bit-major within a batch.
 /// The decoder reads, in order: the 16 initial states (two words each, low first), then per
 /// step (batch, bit, register of eight lanes) one word for each lane of the step whose state
 /// fell below 2^16, in lane order. The encoder walks that in reverse and reverses its output.
-fn encode(m: &Model, roots: &[Descriptor]) -> Vec<u16> {
+fn encode(m: &Model, roots: &[Descriptor], adaptive: bool) -> Vec<u16> {
+    let probs = probabilities(m, roots, adaptive);
     let mut x = [STATE_LOW; LANES];
     let mut out: Vec<u16> = Vec::new();
     let batches = roots.len().div_ceil(LANES);
@@ -149,7 +300,7 @@ fn encode(m: &Model, roots: &[Descriptor]) -> Vec<u16> {
         for i in (0..BITS).rev() {
             for lane in (0..lanes).rev() {
                 let d = &roots[batch * LANES + lane];
-                let p0 = m.p0[i][context(m, i, d)];
+                let p0 = probs[batch * LANES * BITS + i * lanes + lane];
                 let b = bit(d, i) == 1;
                 let (freq, start) = if b { (M - p0, p0) } else { (p0, 0) };
                 let s = &mut x[lane];
@@ -171,7 +322,20 @@ fn encode(m: &Model, roots: &[Descriptor]) -> Vec<u16> {
 }
 
 /// The same lanes decoded one decision at a time (what the AVX2 decoder must reproduce).
-fn decode_scalar(m: &Model, words: &[u16], n: usize, out: &mut [Descriptor]) -> bool {
+#[allow(clippy::needless_range_loop)]
+fn decode_scalar(
+    m: &Model,
+    adaptive: bool,
+    words: &[u16],
+    n: usize,
+    out: &mut [Descriptor],
+) -> bool {
+    let mut rows = if adaptive {
+        vec![[M / 2; CONTEXTS]; BITS]
+    } else {
+        m.p0.clone()
+    };
+    let mut counts = Adaptive::new();
     let mut pos = 0usize;
     let mut next = || {
         let w = words.get(pos).copied().unwrap_or(0);
@@ -190,7 +354,7 @@ fn decode_scalar(m: &Model, words: &[u16], n: usize, out: &mut [Descriptor]) -> 
         }
         for i in 0..BITS {
             for (lane, d) in roots.iter_mut().enumerate() {
-                let p0 = m.p0[i][context(m, i, d)];
+                let p0 = rows[i][context(m, i, d)];
                 let s = &mut x[lane];
                 let slot = *s & (M - 1);
                 let b = slot >= p0;
@@ -200,6 +364,14 @@ fn decode_scalar(m: &Model, words: &[u16], n: usize, out: &mut [Descriptor]) -> 
                     *s = (*s << 16) | next();
                 }
                 d[i / 8] |= (b as u8) << (i % 8);
+            }
+        }
+        if adaptive {
+            for i in 0..BITS {
+                for d in roots.iter() {
+                    let ctx = context(m, i, d);
+                    rows[i][ctx] = counts.update(i, ctx, bit(d, i) == 1);
+                }
             }
         }
     }
@@ -219,19 +391,22 @@ mod avx2 {
             .collect()
     }
 
-    /// The probability rows as four registers of eight (entries 0–7, 8–15, 16–23, 24–31).
-    pub(super) fn rows(m: &Model) -> Vec<[i32; CONTEXTS]> {
+    /// The probability rows as four registers of eight (entries 0–7, 8–15, 16–23, 24–31);
+    /// all ½ for the batch-adaptive model.
+    pub(super) fn rows(m: &Model, adaptive: bool) -> Vec<[i32; CONTEXTS]> {
         m.p0.iter()
-            .map(|r| std::array::from_fn(|k| r[k] as i32))
+            .map(|r| std::array::from_fn(|k| if adaptive { M as i32 / 2 } else { r[k] as i32 }))
             .collect()
     }
 
     /// # Safety
     /// Needs AVX2. `words` must hold at least 8 words past the last one read (padding).
     #[target_feature(enable = "avx2")]
+    #[allow(clippy::too_many_arguments)]
     pub(super) unsafe fn decode(
         m: &Model,
-        rows: &[[i32; CONTEXTS]],
+        adaptive: bool,
+        rows: &mut [[i32; CONTEXTS]],
         refill: &[[i32; 8]],
         words: &[u16],
         valid_words: usize,
@@ -258,6 +433,9 @@ mod avx2 {
             let zero = _mm256_setzero_si256();
             // Columns: cols[g][i + 1] = bit i of the lanes of register g (column 0 stays 0).
             let mut cols = [[0u8; BITS + 1]; 2];
+            let mut counts = Adaptive::new();
+            // Each step's contexts, for the counts (batch-adaptive model).
+            let mut contexts = vec![[[0i32; 8]; 2]; BITS];
             for batch in 0..n.div_ceil(LANES) {
                 let lanes = (n - batch * LANES).min(LANES);
                 let active = [
@@ -305,6 +483,15 @@ mod avx2 {
                             b3,
                         );
                         let p0 = _mm256_castps_si256(_mm256_blendv_ps(lo, hi, b4));
+                        if adaptive {
+                            _mm256_storeu_si256(
+                                contexts
+                                    .get_unchecked_mut(i)
+                                    .get_unchecked_mut(g)
+                                    .as_mut_ptr() as *mut __m256i,
+                                ctx,
+                            );
+                        }
                         let x = if g == 0 { x0 } else { x1 };
                         let slot = _mm256_and_si256(x, mask12);
                         // slot ≥ p0 (both below 2^12, so the signed compare is exact).
@@ -338,6 +525,16 @@ mod avx2 {
                             x0 = x_next;
                         } else {
                             x1 = x_next;
+                        }
+                    }
+                }
+                if adaptive {
+                    for i in 0..BITS {
+                        for lane in 0..lanes {
+                            let (g, l) = (lane / 8, lane % 8);
+                            let ctx = contexts[i][g][l] as usize;
+                            let b = (cols[g][i + 1] >> l) & 1 == 1;
+                            rows[i][ctx] = counts.update(i, ctx, b) as i32;
                         }
                     }
                 }
@@ -389,42 +586,60 @@ fn main() {
     let parents = learn(&roots);
     let (m, table_bits) = static_model(&roots, &parents);
     let structure_bytes = (BITS * 3 + parents.iter().map(|p| p.len() * 8).sum::<usize>()) / 8;
-    let words = encode(&m, &roots);
-    println!(
-        "{path}: {n} roots; stream {} B + structure ≈ {structure_bytes} B + table ≈ {:.0} B = {:.1} kB",
-        2 * words.len(),
-        table_bits / 8.0,
-        (2 * words.len() + structure_bytes) as f64 / 1e3 + table_bits / 8e3
-    );
-    let mut out = vec![[0u8; 32]; n];
-    let t_scalar = best_of(iterations, || {
-        assert!(decode_scalar(&m, &words, n, &mut out));
-    });
-    assert_eq!(out, roots, "scalar lanes");
-    println!(
-        "scalar lanes: {:.3} ms, {:.0} ns per root, {:.2} ns per decision",
-        t_scalar * 1e3,
-        t_scalar * 1e9 / n as f64,
-        t_scalar * 1e9 / (n * BITS) as f64
-    );
-    #[cfg(target_arch = "x86_64")]
-    if is_x86_feature_detected!("avx2") {
-        let rows = avx2::rows(&m);
-        let refill = avx2::refill_table();
-        let mut padded = words.clone();
-        padded.extend_from_slice(&[0; 8]);
-        let mut out = vec![[0u8; 32]; n];
-        let t = best_of(iterations, || {
-            // SAFETY: AVX2 detected; the stream is padded by 8 words.
-            assert!(unsafe { avx2::decode(&m, &rows, &refill, &padded, words.len(), n, &mut out) });
-        });
-        assert_eq!(out, roots, "avx2 lanes");
+    let (logistic, logistic_bits) = logistic_model(&roots, &parents);
+    for (name, m, adaptive, table_bits) in [
+        ("static", &m, false, table_bits),
+        ("static logistic rows", &logistic, false, logistic_bits),
+        ("batch-adaptive", &m, true, 0.0),
+    ] {
+        let words = encode(m, &roots, adaptive);
+        let table = table_bits / 8.0;
         println!(
-            "avx2 lanes: {:.3} ms, {:.0} ns per root, {:.2} ns per decision ({:.1}x scalar lanes)",
-            t * 1e3,
-            t * 1e9 / n as f64,
-            t * 1e9 / (n * BITS) as f64,
-            t_scalar / t
+            "{path}: {n} roots, {name}: stream {} B + structure ≈ {structure_bytes} B + table ≈ {table:.0} B = {:.1} kB",
+            2 * words.len(),
+            (2 * words.len() + structure_bytes) as f64 / 1e3 + table / 1e3
         );
+        let mut out = vec![[0u8; 32]; n];
+        let t_scalar = best_of(iterations, || {
+            assert!(decode_scalar(m, adaptive, &words, n, &mut out));
+        });
+        assert_eq!(out, roots, "scalar lanes");
+        println!(
+            "  scalar lanes: {:.3} ms, {:.0} ns per root, {:.2} ns per decision",
+            t_scalar * 1e3,
+            t_scalar * 1e9 / n as f64,
+            t_scalar * 1e9 / (n * BITS) as f64
+        );
+        #[cfg(target_arch = "x86_64")]
+        if is_x86_feature_detected!("avx2") {
+            let refill = avx2::refill_table();
+            let mut padded = words.clone();
+            padded.extend_from_slice(&[0; 8]);
+            let mut out = vec![[0u8; 32]; n];
+            let t = best_of(iterations, || {
+                let mut rows = avx2::rows(m, adaptive);
+                // SAFETY: AVX2 detected; the stream is padded by 8 words.
+                assert!(unsafe {
+                    avx2::decode(
+                        m,
+                        adaptive,
+                        &mut rows,
+                        &refill,
+                        &padded,
+                        words.len(),
+                        n,
+                        &mut out,
+                    )
+                });
+            });
+            assert_eq!(out, roots, "avx2 lanes");
+            println!(
+                "  avx2 lanes: {:.3} ms, {:.0} ns per root, {:.2} ns per decision ({:.1}x scalar lanes)",
+                t * 1e3,
+                t * 1e9 / n as f64,
+                t * 1e9 / (n * BITS) as f64,
+                t_scalar / t
+            );
+        }
     }
 }

@@ -4,7 +4,7 @@
 //!
 //! ```text
 //! 0   magic "ES2M"
-//! 4   format version (u16) = 4
+//! 4   format version (u16) = 7
 //! 6   flags (u16): bit 0 quantised, bit 1 trimmed
 //! 8   CRC-32 (u32) of every byte of the container except these four
 //! 12  section count (u16), reserved (u16) = 0
@@ -15,9 +15,10 @@
 //! Sections, in this order: `meta` (agent, map, epoch, counts, precision mode and steps, the
 //! keypoint lattice's scales, the pinhole intrinsics keypoints are predicted with, if any),
 //! `keyframes` (plain varints and raw fields), `point_ids`,
-//! `positions`, `observations` (range-coded), `root_descriptors` (the bit structure of the
-//! root model — per bit, the lower bits that are its context — then per point its bits, the
-//! plain ones first, the others range-coded in their contexts; see `descriptor_bits`),
+//! `positions`, `observations` (range-coded), `root_descriptors` (the length of its
+//! range-coded part, that part — the bit structure of the root model, per bit the lower bits
+//! that are its context, then the weights of each bit's logistic model, or the roots as plain
+//! bits if no bit has a context — then the roots' rANS lanes; see `root_lanes`),
 //! `residuals` (per observation a flag, then its residual or its bits), `keypoints`
 //! (range-coded), then an optional `padding` section (see
 //! [`MAX_DECODED_BYTES_PER_INPUT_BYTE`]).
@@ -26,7 +27,9 @@ use nalgebra::{Isometry3, Quaternion, Translation3, UnitQuaternion, Vector4};
 
 use crate::bytes::{ByteReader, ByteWriter};
 use crate::coords::{FloatModel, QuantModel, quantise};
-use crate::descriptor_bits::{BitStructure, DescriptorBitModel, PricedObservation};
+use crate::descriptor_bits::{
+    BitStructure, DescriptorBitModel, PricedObservation, read_plain_root, write_plain_root,
+};
 use crate::descriptors::{
     ResidualModels, add_to_history, breadth_first, parent_from_symbol, parent_symbol, spanning_tree,
 };
@@ -40,9 +43,12 @@ use crate::model::{
     CovisibilityEdge, Descriptor, Feature, Keyframe, MapPoint, ObservationIndex, Submap, xor,
 };
 use crate::projection::Pinhole;
+use crate::root_lanes::{RootDecisions, RootLanes};
 
 pub const MAGIC: [u8; 4] = *b"ES2M";
-/// 6: every root before any observation, observations coded bit by bit against the roots'
+/// 7: roots with static probabilities (a logistic model per bit over its context bits, the
+/// weights in `root_descriptors`) in 16 interleaved rANS lanes after the section's range-coded
+/// part, observations coded bit by bit against those probabilities (6: every root before any observation, observations coded bit by bit against the roots'
 /// probabilities frozen (32 levels) and no longer updating them (5: root descriptor bits coded
 /// in the context of their most correlated lower bits (the structure at the head of
 /// `root_descriptors`), no root references, each observation either its XOR residual or its
@@ -52,7 +58,7 @@ pub const MAGIC: [u8; 4] = *b"ES2M";
 /// keypoints predicted by projection (intrinsics in `meta`), roots referencing observations
 /// too; 3: positions among all 256, Rice run lengths, keypoints along the track, roots
 /// referencing roots; 2: root descriptors as 32 plain bytes).
-pub const FORMAT_VERSION: u16 = 6;
+pub const FORMAT_VERSION: u16 = 7;
 const HEADER_BYTES: usize = 16;
 const TABLE_ENTRY_BYTES: usize = 8;
 const MAX_SECTIONS: usize = 16;
@@ -317,17 +323,29 @@ pub(crate) fn encode_canonical(
         == DescriptorContexts::RootsAndObservations
         && structure.has_contexts();
     roots.bypass(observation_contexts as u64, 1);
-    let mut models = PointModels::new(lattice, steps, DescriptorBitModel::new(structure));
+    let root_refs: Vec<&Descriptor> = s.points.iter().map(|p| &p.descriptor).collect();
+    let mut models = PointModels::new(lattice, steps, DescriptorBitModel::new(structure.clone()));
     let mut costs = Vec::with_capacity(if metered { s.points.len() } else { 0 });
-    // Every root first: observations are coded against the roots' frozen probabilities.
-    for point in &s.points {
-        let before = roots.cost_bits();
-        models.roots.encode(&mut roots, &point.descriptor)?;
+    // Every root first, in lanes when some bit has a context (observations are coded against
+    // the roots' probabilities); plain bits otherwise.
+    let root_stream = if structure.has_contexts() {
+        let decisions = RootDecisions::new(&structure, &root_refs);
+        let lanes = RootLanes::fit(&structure, &decisions);
+        lanes.write(&mut roots);
+        models.roots.set_levels(&lanes);
         if metered {
-            costs.push(roots.cost_bits() - before);
+            costs.extend(root_refs.iter().map(|d| lanes.cost_bits(d)));
         }
-    }
-    models.roots.freeze();
+        lanes.encode(&decisions)
+    } else {
+        for d in &root_refs {
+            write_plain_root(&mut roots, d);
+        }
+        if metered {
+            costs.resize(s.points.len(), 256.0);
+        }
+        Vec::new()
+    };
     let mut scratch = PointScratch::default();
     let mut prev = PointState::default();
 
@@ -500,7 +518,10 @@ pub(crate) fn encode_canonical(
         (SectionKind::PointIds, point_ids.finish()?),
         (SectionKind::Positions, positions.finish()?),
         (SectionKind::Observations, observations.finish()?),
-        (SectionKind::RootDescriptors, roots.finish()?),
+        (
+            SectionKind::RootDescriptors,
+            root_section(roots.finish()?, &root_stream)?,
+        ),
         (SectionKind::Residuals, residuals.finish()?),
         (SectionKind::Keypoints, keypoints.finish()?),
     ];
@@ -1156,7 +1177,7 @@ pub fn decode(bytes: &[u8]) -> Result<Submap, DecodeError> {
     }
     ids.finish()?;
 
-    let mut roots = section_reader(&c, SectionKind::RootDescriptors)?;
+    let (mut roots, root_stream) = root_section_parts(&c)?;
     let mut positions = section_reader(&c, SectionKind::Positions)?;
     let mut observations = section_reader(&c, SectionKind::Observations)?;
     let mut residuals = section_reader(&c, SectionKind::Residuals)?;
@@ -1166,18 +1187,32 @@ pub fn decode(bytes: &[u8]) -> Result<Submap, DecodeError> {
     let mut models = PointModels::new(
         meta.lattice.clone(),
         meta.steps,
-        DescriptorBitModel::new(structure),
+        DescriptorBitModel::new(structure.clone()),
     );
-    // Every root first (observations are decoded against their frozen probabilities).
-    let mut root_descriptors = Vec::with_capacity(n_points);
-    for _ in 0..n_points {
-        root_descriptors.push(models.roots.decode(&mut roots));
-        if roots.overran() {
-            return Err(roots.error(DecodeErrorKind::Truncated { needed: 1 }));
+    // Every root first (observations are decoded against their probabilities).
+    let root_descriptors = if structure.has_contexts() {
+        let lanes = RootLanes::read(&structure, &mut roots)?;
+        roots.finish()?;
+        models.roots.set_levels(&lanes);
+        lanes.decode(root_stream.bytes, n_points, root_stream.offset)?
+    } else {
+        let mut plain = Vec::with_capacity(n_points);
+        for _ in 0..n_points {
+            plain.push(read_plain_root(&mut roots));
+            if roots.overran() {
+                return Err(roots.error(DecodeErrorKind::Truncated { needed: 1 }));
+            }
         }
-    }
-    roots.finish()?;
-    models.roots.freeze();
+        roots.finish()?;
+        if !root_stream.bytes.is_empty() {
+            return Err(DecodeError {
+                section: "root_descriptors",
+                offset: root_stream.offset,
+                kind: DecodeErrorKind::TrailingBytes(root_stream.bytes.len()),
+            });
+        }
+        plain
+    };
     let mut prev = PointState::default();
     let mut scratch = PointScratch::default();
     let mut points = Vec::with_capacity(n_points);
@@ -1358,6 +1393,54 @@ pub fn decode(bytes: &[u8]) -> Result<Submap, DecodeError> {
 fn section_reader<'a>(c: &Container<'a>, kind: SectionKind) -> Result<Reader<'a>, DecodeError> {
     let s = c.section(kind)?;
     Reader::new(s.bytes, kind.name(), s.offset)
+}
+
+/// `root_descriptors` (format 7): the length of its range-coded part (u32), that part (the
+/// bit structure, the observation flag, the roots' weights or plain roots), the roots' rANS
+/// lanes (see `root_lanes`).
+fn root_section(model: Vec<u8>, lanes: &[u8]) -> Result<Vec<u8>, EncodeError> {
+    let len = u32::try_from(model.len()).map_err(|_| EncodeError::TooLarge {
+        what: "bytes in a section",
+        count: model.len(),
+    })?;
+    let mut out = Vec::with_capacity(4 + model.len() + lanes.len());
+    out.extend_from_slice(&len.to_le_bytes());
+    out.extend_from_slice(&model);
+    out.extend_from_slice(lanes);
+    Ok(out)
+}
+
+/// The lanes of `root_descriptors`, and where they start in the input.
+struct RootStream<'a> {
+    bytes: &'a [u8],
+    offset: usize,
+}
+
+fn root_section_parts<'a>(c: &Container<'a>) -> Result<(Reader<'a>, RootStream<'a>), DecodeError> {
+    let s = c.section(SectionKind::RootDescriptors)?;
+    let error = |kind| DecodeError {
+        section: "root_descriptors",
+        offset: s.offset,
+        kind,
+    };
+    let len = match s.bytes.get(..4) {
+        Some(b) => u32::from_le_bytes([b[0], b[1], b[2], b[3]]) as usize,
+        None => return Err(error(DecodeErrorKind::Truncated { needed: 4 })),
+    };
+    let rest = &s.bytes[4..];
+    if len > rest.len() {
+        return Err(error(DecodeErrorKind::Truncated {
+            needed: len - rest.len(),
+        }));
+    }
+    let reader = Reader::new(&rest[..len], "root_descriptors", s.offset + 4)?;
+    Ok((
+        reader,
+        RootStream {
+            bytes: &rest[len..],
+            offset: s.offset + 4 + len,
+        },
+    ))
 }
 
 fn decode_keyframes(c: &Container<'_>, meta: &Meta) -> Result<Vec<Keyframe>, DecodeError> {

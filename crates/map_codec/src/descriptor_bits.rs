@@ -27,8 +27,9 @@
 
 use crate::descriptors::words;
 use crate::entropy::{CountingBin, Reader, Writer};
-use crate::error::{DecodeError, DecodeErrorKind, EncodeError};
+use crate::error::{DecodeError, DecodeErrorKind};
 use crate::model::Descriptor;
+use crate::root_lanes::RootLanes;
 
 const BITS: usize = 256;
 /// Context bits per descriptor bit. Measured on KITTI 07 window 1 (root section bytes): 3 →
@@ -59,7 +60,7 @@ fn parent_bits(i: usize) -> u32 {
 
 /// The bits of `d` as bytes 0/1 behind the always-zero one.
 #[inline(always)]
-fn unpacked(d: &Descriptor) -> [u8; BITS + 1] {
+pub(crate) fn unpacked(d: &Descriptor) -> [u8; BITS + 1] {
     let w = words(d);
     let mut b = [0u8; BITS + 1];
     for (k, chunk) in b[1..].chunks_exact_mut(8).enumerate() {
@@ -100,6 +101,16 @@ impl BitStructure {
             parents: [[0; MAX_PARENTS]; BITS],
             counts: [0; BITS],
         }
+    }
+
+    /// The parents of bit `i` as column indices (bit + 1; 0 = the always-zero bit).
+    pub(crate) fn parents_of(&self, i: usize) -> [u8; MAX_PARENTS] {
+        self.parents[i]
+    }
+
+    /// How many parents bit `i` has.
+    pub(crate) fn count_of(&self, i: usize) -> usize {
+        self.counts[i] as usize
     }
 
     /// Whether some bit has a context.
@@ -248,25 +259,16 @@ impl PricedObservation {
     }
 }
 
-/// The adaptive probabilities of every (bit, context) of the roots and, once every root is
-/// coded, the same probabilities frozen as the structural estimate of observation bits.
-///
-/// Roots come first (the decoder decodes them all before any observation), and observations
-/// do not update the structural probabilities: each observation bit then costs one adaptive
-/// update instead of two and reads its structural level from a table. Measured against roots
-/// and observations updating the same probabilities in point order (format 5): 0.45–1.05 kB
-/// (0.2–0.3 %) fewer bytes on each of the KITTI 07 windows, ICL-NUIM and the rendered
-/// submaps; decoding KITTI 07 window 1 takes 223 instead of 246 M instructions.
+/// The observation model: observations far from their tree parent coded bit by bit, each
+/// bit's probability a secondary estimate from its structural context's probability (the
+/// roots' static model, [`RootLanes`]), its tree parent's bit and whether it is in the point's
+/// flip history. Format 6 took the structural probabilities from the roots' adaptive bins
+/// frozen after the last root; format 7 from the static rows the roots are coded with.
 #[derive(Debug, Clone)]
 pub(crate) struct DescriptorBitModel {
     structure: BitStructure,
-    /// Bits without a context, coded plain (before the others, which may use them).
-    plain: [u64; 4],
-    /// Bits with a context, ascending.
-    modelled: Vec<u8>,
-    bins: Box<[CountingBin; CONTEXTS]>,
     /// Per context, its structural probability's level (see [`SSE_LEVELS`]), set by
-    /// [`DescriptorBitModel::freeze`] (the middle one before).
+    /// [`DescriptorBitModel::set_levels`] (the middle one before).
     levels: Box<[u8; CONTEXTS]>,
     /// Observations: a secondary estimate per (level of the structural probability, the tree
     /// parent's bit, the bit in the point's flip history).
@@ -297,15 +299,6 @@ fn parent_and_history(parent: &Descriptor, history: &[u64; 4]) -> [u8; BITS] {
 
 impl DescriptorBitModel {
     pub(crate) fn new(structure: BitStructure) -> Self {
-        let mut plain = [0u64; 4];
-        let mut modelled = Vec::new();
-        for i in 0..BITS {
-            if structure.counts[i] == 0 {
-                plain[i / 64] |= 1 << (i % 64);
-            } else {
-                modelled.push(i as u8);
-            }
-        }
         let observation = std::array::from_fn(|slot| {
             let level = slot >> 2;
             let (parent_bit, history_bit) = ((slot >> 1) & 1, slot & 1);
@@ -317,20 +310,16 @@ impl DescriptorBitModel {
         });
         DescriptorBitModel {
             structure,
-            plain,
-            modelled,
-            bins: Box::new([CountingBin::default(); CONTEXTS]),
             levels: Box::new([(SSE_LEVELS / 2) as u8; CONTEXTS]),
             observation,
         }
     }
 
-    /// Freezes the roots' probabilities as the structural estimate of observation bits: called
-    /// once every root is coded (roots coded after it would still be correct, but observations
-    /// would not see what they learn).
-    pub(crate) fn freeze(&mut self) {
-        for (level, bin) in self.levels.iter_mut().zip(self.bins.iter()) {
-            *level = ((bin.p0() as usize * SSE_LEVELS) >> 16).min(SSE_LEVELS - 1) as u8;
+    /// Takes the roots' static probabilities as the structural estimate of observation bits.
+    pub(crate) fn set_levels(&mut self, roots: &RootLanes) {
+        for (slot, level) in self.levels.iter_mut().enumerate() {
+            let (i, ctx) = (slot >> MAX_PARENTS, slot & ((1 << MAX_PARENTS) - 1));
+            *level = ((roots.p0_16(i, ctx) as usize * SSE_LEVELS) >> 16).min(SSE_LEVELS - 1) as u8;
         }
     }
 
@@ -407,64 +396,22 @@ impl DescriptorBitModel {
         r.coded = coded;
         packed(&b)
     }
+}
 
-    pub(crate) fn encode(&mut self, w: &mut Writer, d: &Descriptor) -> Result<(), EncodeError> {
-        let b = unpacked(d);
-        for (&mask, word) in self.plain.iter().zip(words(d)) {
-            if mask == u64::MAX {
-                w.bypass(word, 64);
-                continue;
-            }
-            let (mut m, mut value, mut n) = (mask, 0u64, 0u32);
-            while m != 0 {
-                value |= ((word >> m.trailing_zeros()) & 1) << n;
-                n += 1;
-                m &= m - 1;
-            }
-            w.bypass(value, n);
-        }
-        for &i in &self.modelled {
-            let i = i as usize;
-            let ctx = self.structure.context(i, &b);
-            let bin = &mut self.bins[ctx & (CONTEXTS - 1)];
-            let bit = b[i + 1] == 1;
-            w.bit_prob(bin.p0(), bit);
-            bin.update(bit);
-        }
-        Ok(())
+/// A root without contexts: its 256 bits plain.
+pub(crate) fn write_plain_root(w: &mut Writer, d: &Descriptor) {
+    for word in words(d) {
+        w.bypass(word, 64);
     }
+}
 
-    pub(crate) fn decode(&mut self, r: &mut Reader<'_>) -> Descriptor {
-        let mut out = [0u8; 32];
-        if self.modelled.is_empty() {
-            // No contexts: 256 plain bits.
-            for chunk in out.chunks_exact_mut(8) {
-                chunk.copy_from_slice(&r.bypass(64).to_le_bytes());
-            }
-            return out;
-        }
-        let mut b = [0u8; BITS + 1];
-        for (k, &mask) in self.plain.iter().enumerate() {
-            let mut m = mask;
-            let mut value = r.bypass(m.count_ones());
-            while m != 0 {
-                b[1 + 64 * k + m.trailing_zeros() as usize] = (value & 1) as u8;
-                value >>= 1;
-                m &= m - 1;
-            }
-        }
-        let mut coded = r.coded;
-        for &i in &self.modelled {
-            let i = i as usize;
-            let ctx = self.structure.context(i, &b);
-            let bin = &mut self.bins[ctx & (CONTEXTS - 1)];
-            let bit = coded.bit_prob(bin.p0());
-            bin.update(bit);
-            b[i + 1] = bit as u8;
-        }
-        r.coded = coded;
-        packed(&b)
+/// Inverse of [`write_plain_root`].
+pub(crate) fn read_plain_root(r: &mut Reader<'_>) -> Descriptor {
+    let mut out = [0u8; 32];
+    for chunk in out.chunks_exact_mut(8) {
+        chunk.copy_from_slice(&r.bypass(64).to_le_bytes());
     }
+    out
 }
 
 #[cfg(test)]
@@ -494,7 +441,7 @@ mod tests {
     }
 
     #[test]
-    fn learns_the_correlated_bits_and_codes_them_cheaper() {
+    fn learns_the_correlated_bits() {
         let ds = correlated(3000);
         let refs: Vec<&Descriptor> = ds.iter().collect();
         let s = BitStructure::learn(&refs);
@@ -502,23 +449,11 @@ mod tests {
             assert_eq!(s.counts[i], 1, "bit {i}");
             assert_eq!(s.parents[i][0] as usize, i, "parent of {i} (stored + 1)");
         }
-        let mut model = DescriptorBitModel::new(s.clone());
         let mut w = Writer::new("t", true);
         s.write(&mut w);
-        for d in &ds {
-            model.encode(&mut w, d).unwrap();
-        }
-        // 128 free bits + 128 × H(0.1) ≈ 188 bits per descriptor.
-        let per = w.cost_bits() / ds.len() as f64;
-        assert!(per < 195.0, "{per} bits per descriptor");
         let bytes = w.finish().unwrap();
         let mut r = Reader::new(&bytes, "t", 0).unwrap();
-        let read = BitStructure::read(&mut r).unwrap();
-        assert_eq!(read, s);
-        let mut model = DescriptorBitModel::new(read);
-        for d in &ds {
-            assert_eq!(&model.decode(&mut r), d);
-        }
+        assert_eq!(BitStructure::read(&mut r).unwrap(), s);
         r.finish().unwrap();
     }
 
@@ -545,13 +480,11 @@ mod tests {
             .collect();
         let refs: Vec<&Descriptor> = parents.iter().collect();
         let s = BitStructure::learn(&refs);
+        let roots = RootLanes::fit(&s, &crate::root_lanes::RootDecisions::new(&s, &refs));
         let history = [0x00FF_00FF_00FF_00FFu64; 4];
         let mut model = DescriptorBitModel::new(s.clone());
+        model.set_levels(&roots);
         let mut w = Writer::new("t", true);
-        for p in &parents {
-            model.encode(&mut w, p).unwrap();
-        }
-        model.freeze();
         for (p, c) in parents.iter().zip(&children) {
             let mut o = PricedObservation::new(c, p, &history);
             // Half priced to the end, half stopped at once (contexts found when coded).
@@ -559,16 +492,16 @@ mod tests {
             assert_eq!(model.observation_cheaper_than(&mut o, budget), budget > 0.0);
             model.encode_priced_observation(&mut w, &mut o);
         }
+        // ≈ 256 × H(0.1) bits each once learnt, far below their 256 bits.
+        let per = w.cost_bits() / children.len() as f64;
+        assert!(per < 150.0, "{per} bits per observation");
         let mut o = PricedObservation::new(&children[0], &parents[0], &history);
         assert!(model.observation_cheaper_than(&mut o, 200.0));
         assert!(!model.observation_cheaper_than(&mut o, 20.0));
         let bytes = w.finish().unwrap();
         let mut r = Reader::new(&bytes, "t", 0).unwrap();
         let mut model = DescriptorBitModel::new(s);
-        for p in &parents {
-            assert_eq!(&model.decode(&mut r), p);
-        }
-        model.freeze();
+        model.set_levels(&roots);
         for (p, c) in parents.iter().zip(&children) {
             assert_eq!(&model.decode_observation(&mut r, p, &history), c);
         }

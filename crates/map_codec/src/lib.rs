@@ -58,6 +58,7 @@ pub mod keypoints;
 pub mod model;
 mod projection;
 pub mod raw;
+mod root_lanes;
 pub mod testing;
 pub mod trim;
 
