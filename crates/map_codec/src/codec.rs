@@ -19,7 +19,9 @@
 //! range-coded part, that part — the bit structure of the root model, per bit the lower bits
 //! that are its context, then the weights of each bit's logistic model, or the roots as plain
 //! bits if no bit has a context — then the roots' rANS lanes; see `root_lanes`),
-//! `residuals` (per observation a flag, then its residual or its bits), `keypoints`
+//! `residuals` (the length of its range-coded part, that part — per observation a flag, then
+//! its residual, at the end the table of the observations coded bit by bit — then per wave of
+//! those the length of its lanes and the lanes; see `fresh_lanes`), `keypoints`
 //! (range-coded), then an optional `padding` section (see
 //! [`MAX_DECODED_BYTES_PER_INPUT_BYTE`]).
 
@@ -31,10 +33,11 @@ use crate::descriptor_bits::{
     BitStructure, DescriptorBitModel, PricedObservation, read_plain_root, write_plain_root,
 };
 use crate::descriptors::{
-    ResidualModels, add_to_history, breadth_first, parent_from_symbol, parent_symbol, spanning_tree,
+    ResidualModels, breadth_first, parent_from_symbol, parent_symbol, spanning_tree,
 };
 use crate::entropy::{Reader, UIntModel, Writer, unzigzag, zigzag};
 use crate::error::{DecodeError, DecodeErrorKind, EncodeError};
+use crate::fresh_lanes::{FreshLanes, FreshObservation};
 use crate::keypoints::{
     KeypointCoder, KeypointLattice, KeypointPrediction, MAX_LATTICE_LEVELS, ORB_SLAM_LATTICE,
     valid_lattice_scale,
@@ -48,7 +51,10 @@ use crate::root_lanes::{RootDecisions, RootLanes};
 pub const MAGIC: [u8; 4] = *b"ES2M";
 /// 7: roots with static probabilities (a logistic model per bit over its context bits, the
 /// weights in `root_descriptors`) in 16 interleaved rANS lanes after the section's range-coded
-/// part, observations coded bit by bit against those probabilities (6: every root before any observation, observations coded bit by bit against the roots'
+/// part; observations coded bit by bit in lanes too, after every residual, in waves by how
+/// many of their ancestors are coded so, with a static table of 128 probabilities (by
+/// structural level, parent bit, history bit) and their residuals left out of the flip history
+/// (6: every root before any observation, observations coded bit by bit against the roots'
 /// probabilities frozen (32 levels) and no longer updating them (5: root descriptor bits coded
 /// in the context of their most correlated lower bits (the structure at the head of
 /// `root_descriptors`), no root references, each observation either its XOR residual or its
@@ -328,7 +334,7 @@ pub(crate) fn encode_canonical(
     let mut costs = Vec::with_capacity(if metered { s.points.len() } else { 0 });
     // Every root first, in lanes when some bit has a context (observations are coded against
     // the roots' probabilities); plain bits otherwise.
-    let root_stream = if structure.has_contexts() {
+    let (root_stream, root_model) = if structure.has_contexts() {
         let decisions = RootDecisions::new(&structure, &root_refs);
         let lanes = RootLanes::fit(&structure, &decisions);
         lanes.write(&mut roots);
@@ -336,7 +342,7 @@ pub(crate) fn encode_canonical(
         if metered {
             costs.extend(root_refs.iter().map(|d| lanes.cost_bits(d)));
         }
-        lanes.encode(&decisions)
+        (lanes.encode(&decisions), Some(lanes))
     } else {
         for d in &root_refs {
             write_plain_root(&mut roots, d);
@@ -344,8 +350,10 @@ pub(crate) fn encode_canonical(
         if metered {
             costs.resize(s.points.len(), 256.0);
         }
-        Vec::new()
+        (Vec::new(), None)
     };
+    // Observations coded bit by bit, by wave (how many of their ancestors are coded so).
+    let mut fresh: Vec<Vec<FreshObservation>> = Vec::new();
     let mut scratch = PointScratch::default();
     let mut prev = PointState::default();
 
@@ -433,6 +441,10 @@ pub(crate) fn encode_canonical(
             &mut scratch.next_sibling,
         );
         let mut history = [0u64; 4];
+        // Per node: how many of its ancestors are coded bit by bit, and whether it is.
+        scratch.fresh_ancestors.clear();
+        scratch.fresh_ancestors.resize(n + 1, (0, false));
+        let mut fresh_bits = 0f32;
         for &node in &scratch.order {
             let parent = scratch.parent[node as usize];
             let parent_descriptor = if parent == 0 {
@@ -440,6 +452,9 @@ pub(crate) fn encode_canonical(
             } else {
                 &scratch.descriptors[parent as usize - 1]
             };
+            let (above, parent_fresh) = scratch.fresh_ancestors[parent as usize];
+            let wave = above + parent_fresh as u32;
+            scratch.fresh_ancestors[node as usize] = (wave, false);
             let child = &scratch.descriptors[node as usize - 1];
             let residual = xor(child, parent_descriptor);
             if observation_contexts {
@@ -464,10 +479,19 @@ pub(crate) fn encode_canonical(
                     &history,
                 );
                 if let Some(mut o) = priced {
-                    models
-                        .roots
-                        .encode_priced_observation(&mut residuals, &mut o);
-                    add_to_history(&mut history, &residual);
+                    fresh_bits += models.roots.commit_priced_observation(&mut o);
+                    scratch.fresh_ancestors[node as usize].1 = true;
+                    if fresh.len() <= wave as usize {
+                        fresh.resize(wave as usize + 1, Vec::new());
+                    }
+                    // Its residual stays out of the history (format 7: the decoder decodes it
+                    // after every residual; measured on the KITTI 07 windows, ICL-NUIM and the
+                    // rendered submaps: −0.07 to +0.02 % bytes).
+                    fresh[wave as usize].push(FreshObservation {
+                        child: *child,
+                        parent: *parent_descriptor,
+                        history,
+                    });
                     continue;
                 }
             }
@@ -506,7 +530,8 @@ pub(crate) fn encode_canonical(
                 residuals.cost_bits(),
                 keypoints.cost_bits(),
             ];
-            let coded: f64 = after.iter().zip(before).map(|(a, b)| a - b).sum();
+            let coded: f64 =
+                after.iter().zip(before).map(|(a, b)| a - b).sum::<f64>() + fresh_bits as f64;
             // With the point's root, coded before the loop.
             costs[p] = (costs[p] + coded) / 8.0;
         }
@@ -522,7 +547,17 @@ pub(crate) fn encode_canonical(
             SectionKind::RootDescriptors,
             root_section(roots.finish()?, &root_stream)?,
         ),
-        (SectionKind::Residuals, residuals.finish()?),
+        (SectionKind::Residuals, {
+            let waves = match (&root_model, fresh.is_empty()) {
+                (Some(roots), false) => {
+                    let (model, streams) = FreshLanes::fit_and_encode(&structure, roots, &fresh);
+                    model.write(&mut residuals);
+                    streams
+                }
+                _ => Vec::new(),
+            };
+            residual_section(residuals.finish()?, &waves)?
+        }),
         (SectionKind::Keypoints, keypoints.finish()?),
     ];
     let mut flags = 0;
@@ -547,6 +582,8 @@ struct PointScratch {
     order: Vec<u32>,
     first_child: Vec<u32>,
     next_sibling: Vec<u32>,
+    /// Per tree node: how many of its ancestors are coded bit by bit, and whether it is.
+    fresh_ancestors: Vec<(u32, bool)>,
 }
 
 /// Keypoint context of observations predicted by projection (the others: a point's first
@@ -677,8 +714,11 @@ impl Counts {
     fn decoded_bytes(&self) -> u64 {
         use std::mem::size_of;
         // Per observation: the feature plus the decoder's working arrays (keyframe index,
-        // parent, descriptor, keypoint).
-        let per_observation = (size_of::<Feature>() + 4 + 4 + 32 + 8) as u64;
+        // parent, descriptor, keypoint, the links of format 7: known, bit by bit, parent,
+        // point, order), and if it is coded bit by bit its place in a wave (pending entry,
+        // parent and history for the lanes, the lanes' side columns and output).
+        let per_observation = (size_of::<Feature>() + 4 + 4 + 32 + 8 + 14) as u64
+            + (size_of::<PendingFresh>() + size_of::<FreshObservation>() + 64 + 32) as u64;
         // Per point: the point plus the decoder's working arrays, and its root descriptor,
         // decoded before any point (format 6).
         let per_point = (size_of::<MapPoint>() + 4 + 16 + 32 + 32) as u64;
@@ -1180,7 +1220,7 @@ pub fn decode(bytes: &[u8]) -> Result<Submap, DecodeError> {
     let (mut roots, root_stream) = root_section_parts(&c)?;
     let mut positions = section_reader(&c, SectionKind::Positions)?;
     let mut observations = section_reader(&c, SectionKind::Observations)?;
-    let mut residuals = section_reader(&c, SectionKind::Residuals)?;
+    let (mut residuals, residual_tail) = split_section(&c, SectionKind::Residuals)?;
     let mut keypoints = section_reader(&c, SectionKind::Keypoints)?;
     let structure = BitStructure::read(&mut roots)?;
     let observation_contexts = roots.bypass(1) == 1;
@@ -1190,11 +1230,14 @@ pub fn decode(bytes: &[u8]) -> Result<Submap, DecodeError> {
         DescriptorBitModel::new(structure.clone()),
     );
     // Every root first (observations are decoded against their probabilities).
+    let mut root_model = None;
     let root_descriptors = if structure.has_contexts() {
         let lanes = RootLanes::read(&structure, &mut roots)?;
         roots.finish()?;
         models.roots.set_levels(&lanes);
-        lanes.decode(root_stream.bytes, n_points, root_stream.offset)?
+        let decoded = lanes.decode(root_stream.bytes, n_points, root_stream.offset)?;
+        root_model = Some(lanes);
+        decoded
     } else {
         let mut plain = Vec::with_capacity(n_points);
         for _ in 0..n_points {
@@ -1223,8 +1266,10 @@ pub fn decode(bytes: &[u8]) -> Result<Submap, DecodeError> {
     let mut per_keyframe = vec![0u32; n_kf];
     let mut obs_offsets: Vec<u32> = Vec::with_capacity(n_points + 1);
     obs_offsets.push(0);
+    // Descriptors known yet, and what the others wait for (see `resolve_descriptors`).
+    let mut links = DescriptorLinks::with_capacity(n_obs);
 
-    for (&id, &descriptor) in point_ids.iter().zip(&root_descriptors) {
+    for (p, (&id, &descriptor)) in point_ids.iter().zip(&root_descriptors).enumerate() {
         let mut position = [0f32; 3];
         for (a, coordinate) in position.iter_mut().enumerate() {
             *coordinate = match meta.steps {
@@ -1299,33 +1344,54 @@ pub fn decode(bytes: &[u8]) -> Result<Submap, DecodeError> {
             return Err(observations.error(DecodeErrorKind::BadTree));
         }
 
-        // Descriptors in breadth-first order (a parent is always decoded before its children).
+        // Descriptors in breadth-first order (a parent always before its children). Those
+        // coded bit by bit come after every residual (in waves, below): until then they, and
+        // residuals below them, wait.
         obs_descriptor.resize(start + n, [0u8; 32]);
+        links.grow(start + n);
+        scratch.fresh_ancestors.clear();
+        scratch.fresh_ancestors.resize(n + 1, (0, false));
         let mut history = [0u64; 4];
         for &node in &scratch.order {
             let parent = scratch.parent[node as usize];
-            let parent_descriptor = if parent == 0 {
-                descriptor
-            } else {
-                obs_descriptor[start + parent as usize - 1]
-            };
+            let idx = start + node as usize - 1;
+            let parent_idx = (parent > 0).then(|| start + parent as usize - 1);
+            links.order.push(idx as u32);
+            links.parent[idx] = parent_idx.map_or(ROOT_PARENT, |q| q as u32);
+            links.point[idx] = p as u32;
+            let (above, parent_fresh) = scratch.fresh_ancestors[parent as usize];
+            let wave = above + parent_fresh as u32;
+            scratch.fresh_ancestors[node as usize] = (wave, false);
             if observation_contexts
                 && models
                     .residual
                     .decode_kind(&mut residuals, parent == 0, &history)
             {
-                let child =
-                    models
-                        .roots
-                        .decode_observation(&mut residuals, &parent_descriptor, &history);
-                add_to_history(&mut history, &xor(&child, &parent_descriptor));
-                obs_descriptor[start + node as usize - 1] = child;
+                scratch.fresh_ancestors[node as usize].1 = true;
+                links.is_fresh[idx] = true;
+                links.fresh.push(PendingFresh {
+                    idx: idx as u32,
+                    wave,
+                    history,
+                });
                 continue;
             }
             let residual = models
                 .residual
                 .decode(&mut residuals, parent == 0, &mut history)?;
-            obs_descriptor[start + node as usize - 1] = xor(&residual, &parent_descriptor);
+            // A residual until its parent is known.
+            obs_descriptor[idx] = residual;
+            match parent_idx {
+                None => {
+                    obs_descriptor[idx] = xor(&residual, &descriptor);
+                    links.known[idx] = true;
+                }
+                Some(q) if links.known[q] => {
+                    obs_descriptor[idx] = xor(&residual, &obs_descriptor[q]);
+                    links.known[idx] = true;
+                }
+                Some(_) => {}
+            }
         }
 
         // Keypoints.
@@ -1358,9 +1424,25 @@ pub fn decode(bytes: &[u8]) -> Result<Submap, DecodeError> {
             }
         }
     }
+    let fresh_model = match (&root_model, links.fresh.is_empty()) {
+        (_, true) => None,
+        (Some(roots), false) => Some(FreshLanes::read(&structure, roots, &mut residuals)?),
+        (None, false) => {
+            return Err(residuals.error(DecodeErrorKind::Inconsistent(
+                "observations coded bit by bit without root contexts",
+            )));
+        }
+    };
     for reader in [&positions, &observations, &residuals, &keypoints] {
         reader.finish()?;
     }
+    decode_fresh(
+        fresh_model.as_ref(),
+        &mut links,
+        &mut obs_descriptor,
+        &root_descriptors,
+        residual_tail,
+    )?;
     if obs_keyframe.len() != n_obs {
         return Err(observations.error(DecodeErrorKind::Inconsistent(
             "observation count differs from the meta section",
@@ -1390,6 +1472,148 @@ pub fn decode(bytes: &[u8]) -> Result<Submap, DecodeError> {
     })
 }
 
+/// `parent` of an observation whose tree parent is its point's own descriptor.
+const ROOT_PARENT: u32 = u32::MAX;
+
+/// An observation coded bit by bit, waiting for its wave.
+struct PendingFresh {
+    idx: u32,
+    wave: u32,
+    history: [u64; 4],
+}
+
+/// What the decoder knows of every observation's descriptor while some are coded bit by bit
+/// (decoded after every residual, see `fresh_lanes`).
+struct DescriptorLinks {
+    /// Whether `obs_descriptor[i]` holds the descriptor (else: its residual, or nothing yet
+    /// if it is coded bit by bit).
+    known: Vec<bool>,
+    /// Tree parent (an observation index, or [`ROOT_PARENT`]) and point of each observation.
+    parent: Vec<u32>,
+    point: Vec<u32>,
+    /// Every observation in breadth-first order within its point, points in order.
+    order: Vec<u32>,
+    /// Whether an observation is coded bit by bit.
+    is_fresh: Vec<bool>,
+    fresh: Vec<PendingFresh>,
+}
+
+impl DescriptorLinks {
+    fn with_capacity(n: usize) -> Self {
+        DescriptorLinks {
+            known: Vec::with_capacity(n),
+            parent: Vec::with_capacity(n),
+            point: Vec::with_capacity(n),
+            order: Vec::with_capacity(n),
+            is_fresh: Vec::with_capacity(n),
+            fresh: Vec::new(),
+        }
+    }
+
+    fn grow(&mut self, n: usize) {
+        self.known.resize(n, false);
+        self.is_fresh.resize(n, false);
+        self.parent.resize(n, ROOT_PARENT);
+        self.point.resize(n, 0);
+    }
+
+    /// The descriptor of observation `i`'s parent, if known.
+    fn parent_descriptor(
+        &self,
+        i: usize,
+        obs: &[Descriptor],
+        roots: &[Descriptor],
+    ) -> Option<Descriptor> {
+        match self.parent[i] {
+            ROOT_PARENT => Some(roots[self.point[i] as usize]),
+            q => self.known[q as usize].then(|| obs[q as usize]),
+        }
+    }
+}
+
+/// Decodes the observations coded bit by bit, wave after wave (each wave's parents are known
+/// once the waves before it and the residuals below them are), from `tail`: per wave the
+/// length of its lanes (u32) and the lanes.
+fn decode_fresh(
+    model: Option<&FreshLanes>,
+    links: &mut DescriptorLinks,
+    obs: &mut [Descriptor],
+    roots: &[Descriptor],
+    tail: RootStream<'_>,
+) -> Result<(), DecodeError> {
+    let error = |offset, kind| DecodeError {
+        section: "residuals",
+        offset,
+        kind,
+    };
+    let (mut rest, mut offset) = (tail.bytes, tail.offset);
+    let fresh = std::mem::take(&mut links.fresh);
+    let mut wave = 0u32;
+    let mut done = 0usize;
+    if let Some(model) = model {
+        while done < fresh.len() {
+            let members: Vec<&PendingFresh> = fresh.iter().filter(|f| f.wave == wave).collect();
+            if members.is_empty() {
+                return Err(error(offset, DecodeErrorKind::Inconsistent("empty wave")));
+            }
+            let mut batch = Vec::with_capacity(members.len());
+            for f in &members {
+                let parent = links
+                    .parent_descriptor(f.idx as usize, obs, roots)
+                    .ok_or(error(offset, DecodeErrorKind::BadTree))?;
+                batch.push(FreshObservation {
+                    child: [0; 32],
+                    parent,
+                    history: f.history,
+                });
+            }
+            let len = match rest.get(..4) {
+                Some(b) => u32::from_le_bytes([b[0], b[1], b[2], b[3]]) as usize,
+                None => return Err(error(offset, DecodeErrorKind::Truncated { needed: 4 })),
+            };
+            let stream = rest.get(4..4 + len).ok_or(error(
+                offset,
+                DecodeErrorKind::Truncated {
+                    needed: (4 + len).saturating_sub(rest.len()),
+                },
+            ))?;
+            let decoded = model.decode(&batch, stream, offset + 4)?;
+            for (f, d) in members.iter().zip(decoded) {
+                obs[f.idx as usize] = d;
+                links.known[f.idx as usize] = true;
+            }
+            rest = &rest[4 + len..];
+            offset += 4 + len;
+            done += members.len();
+            wave += 1;
+            resolve_descriptors(links, obs, roots);
+        }
+    }
+    if !rest.is_empty() {
+        return Err(error(offset, DecodeErrorKind::TrailingBytes(rest.len())));
+    }
+    resolve_descriptors(links, obs, roots);
+    if links.known.iter().any(|&k| !k) {
+        return Err(error(offset, DecodeErrorKind::BadTree));
+    }
+    Ok(())
+}
+
+/// Residuals whose parent became known become descriptors (breadth-first order: one pass
+/// resolves every chain of them below a known node).
+fn resolve_descriptors(links: &mut DescriptorLinks, obs: &mut [Descriptor], roots: &[Descriptor]) {
+    for k in 0..links.order.len() {
+        let i = links.order[k] as usize;
+        if links.known[i] || links.is_fresh[i] {
+            continue;
+        }
+        if let Some(parent) = links.parent_descriptor(i, obs, roots) {
+            obs[i] = xor(&obs[i], &parent);
+            links.known[i] = true;
+        }
+    }
+}
+
 fn section_reader<'a>(c: &Container<'a>, kind: SectionKind) -> Result<Reader<'a>, DecodeError> {
     let s = c.section(kind)?;
     Reader::new(s.bytes, kind.name(), s.offset)
@@ -1410,6 +1634,23 @@ fn root_section(model: Vec<u8>, lanes: &[u8]) -> Result<Vec<u8>, EncodeError> {
     Ok(out)
 }
 
+/// `residuals` (format 7): the length of its range-coded part (u32), that part (per
+/// observation its kind, then its residual; at the end the table of the observations coded
+/// bit by bit, if any), then per wave of those the length of its lanes (u32) and the lanes
+/// (see `fresh_lanes`).
+fn residual_section(coded: Vec<u8>, waves: &[Vec<u8>]) -> Result<Vec<u8>, EncodeError> {
+    let mut out = root_section(coded, &[])?;
+    for wave in waves {
+        let len = u32::try_from(wave.len()).map_err(|_| EncodeError::TooLarge {
+            what: "bytes in a section",
+            count: wave.len(),
+        })?;
+        out.extend_from_slice(&len.to_le_bytes());
+        out.extend_from_slice(wave);
+    }
+    Ok(out)
+}
+
 /// The lanes of `root_descriptors`, and where they start in the input.
 struct RootStream<'a> {
     bytes: &'a [u8],
@@ -1417,11 +1658,19 @@ struct RootStream<'a> {
 }
 
 fn root_section_parts<'a>(c: &Container<'a>) -> Result<(Reader<'a>, RootStream<'a>), DecodeError> {
-    let s = c.section(SectionKind::RootDescriptors)?;
-    let error = |kind| DecodeError {
-        section: "root_descriptors",
+    split_section(c, SectionKind::RootDescriptors)
+}
+
+/// A section made of a length-prefixed range-coded part and a tail of lanes.
+fn split_section<'a>(
+    c: &Container<'a>,
+    kind: SectionKind,
+) -> Result<(Reader<'a>, RootStream<'a>), DecodeError> {
+    let s = c.section(kind)?;
+    let error = |e| DecodeError {
+        section: kind.name(),
         offset: s.offset,
-        kind,
+        kind: e,
     };
     let len = match s.bytes.get(..4) {
         Some(b) => u32::from_le_bytes([b[0], b[1], b[2], b[3]]) as usize,
@@ -1433,7 +1682,7 @@ fn root_section_parts<'a>(c: &Container<'a>) -> Result<(Reader<'a>, RootStream<'
             needed: len - rest.len(),
         }));
     }
-    let reader = Reader::new(&rest[..len], "root_descriptors", s.offset + 4)?;
+    let reader = Reader::new(&rest[..len], kind.name(), s.offset + 4)?;
     Ok((
         reader,
         RootStream {

@@ -22,8 +22,10 @@
 //! window 1 for 3001 of 18873 observations (none of the synthetic generator's, whose bits are
 //! independent), which took that window from 409.9 to 388.5 kB (380.6 kB with a 24-bit margin,
 //! 373.6 kB with 16, each slower to decode).
-//! The price is decoding time, ≈ 4–6 ns per bit coded this way against ≈ 11 ns per set bit of
-//! a residual ([`crate::CodecConfig::descriptor_contexts`] chooses).
+//! Format 6 paid for it in decoding time, ≈ 4–6 ns per bit coded this way against ≈ 11 ns per
+//! set bit of a residual; format 7 decodes both roots and these observations in rANS lanes
+//! (`lanes.rs`, ≈ 1 ns per bit with AVX2), with static probabilities: this module keeps the
+//! structure and the adaptive estimate the encoder prices observations with.
 
 use crate::descriptors::words;
 use crate::entropy::{CountingBin, Reader, Writer};
@@ -78,20 +80,6 @@ fn spread(x: u64) -> u64 {
     const LANES: u64 = 0x0101_0101_0101_0101;
     let kept = ((x & 0xFF) * LANES) & 0x8040_2010_0804_0201;
     ((kept + 0x7F * LANES) >> 7) & LANES
-}
-
-/// Inverse of [`unpacked`].
-#[inline(always)]
-fn packed(b: &[u8; BITS + 1]) -> Descriptor {
-    let mut out = [0u8; 32];
-    for (byte, bits) in out.iter_mut().zip(b[1..].chunks_exact(8)) {
-        // Eight 0/1 bytes to one: the multiplication moves bit 8k of the word to bit 56 + k
-        // (the partial products all land on distinct bits, so nothing carries).
-        let mut w = [0u8; 8];
-        w.copy_from_slice(bits);
-        *byte = (u64::from_le_bytes(w).wrapping_mul(0x0102_0408_1020_4080) >> 56) as u8;
-    }
-    out
 }
 
 impl BitStructure {
@@ -352,13 +340,12 @@ impl DescriptorBitModel {
         true
     }
 
-    /// An observation descriptor bit by bit, each bit's probability estimated from its
-    /// structural context's (as for roots, frozen) together with the tree parent's bit and
-    /// whether the bit is in the point's flip history; that estimate learns from it. Its
-    /// contexts are those [`DescriptorBitModel::observation_cheaper_than`] found (they do not
-    /// change until it is coded: each bit has contexts of its own), or are found now if
-    /// pricing stopped.
-    pub(crate) fn encode_priced_observation(&mut self, w: &mut Writer, o: &mut PricedObservation) {
+    /// Counts a chosen observation into the adaptive estimate the encoder prices with (the
+    /// bits themselves go to [`crate::fresh_lanes`], whose static table is fitted to the
+    /// chosen observations afterwards); returns its cost under the estimate, in bits. Its
+    /// contexts are those [`DescriptorBitModel::observation_cheaper_than`] found, or are found
+    /// now if pricing stopped.
+    pub(crate) fn commit_priced_observation(&mut self, o: &mut PricedObservation) -> f32 {
         if !o.complete {
             for i in 0..BITS {
                 o.contexts[i] = (self.structure.context(i, &o.bits) & (CONTEXTS - 1)) as u16;
@@ -366,35 +353,15 @@ impl DescriptorBitModel {
             o.complete = true;
         }
         let levels = &self.levels;
+        let mut cost = 0f32;
         for i in 0..BITS {
             let level = levels[o.contexts[i] as usize & (CONTEXTS - 1)];
             let bin = &mut self.observation[observation_slot(level, o.parent_and_history[i])];
             let bit = o.bits[i + 1] == 1;
-            w.bit_prob(bin.p0(), bit);
+            cost += bin.cost_bits(bit);
             bin.update(bit);
         }
-    }
-
-    pub(crate) fn decode_observation(
-        &mut self,
-        r: &mut Reader<'_>,
-        parent: &Descriptor,
-        history: &[u64; 4],
-    ) -> Descriptor {
-        let ph = parent_and_history(parent, history);
-        let mut b = [0u8; BITS + 1];
-        // A local copy of the decoder state stays in registers.
-        let mut coded = r.coded;
-        let levels = &self.levels;
-        for i in 0..BITS {
-            let level = levels[self.structure.context(i, &b) & (CONTEXTS - 1)];
-            let bin = &mut self.observation[observation_slot(level, ph[i])];
-            let bit = coded.bit_prob(bin.p0());
-            bin.update(bit);
-            b[i + 1] = bit as u8;
-        }
-        r.coded = coded;
-        packed(&b)
+        cost
     }
 }
 
@@ -458,9 +425,9 @@ mod tests {
     }
 
     #[test]
-    fn observations_round_trip_and_learn_their_parents_bits() {
-        // Children that keep 90 % of their parent's bits: coded bit by bit they cost far
-        // below 256 once the model has seen a few.
+    fn pricing_learns_the_parents_bits() {
+        // Children that keep 90 % of their parent's bits: priced bit by bit they cost far
+        // below 256 once the estimate has seen a few.
         let parents = correlated(600);
         let mut x = 99u64;
         let children: Vec<Descriptor> = parents
@@ -484,28 +451,20 @@ mod tests {
         let history = [0x00FF_00FF_00FF_00FFu64; 4];
         let mut model = DescriptorBitModel::new(s.clone());
         model.set_levels(&roots);
-        let mut w = Writer::new("t", true);
+        let mut total = 0.0;
         for (p, c) in parents.iter().zip(&children) {
             let mut o = PricedObservation::new(c, p, &history);
-            // Half priced to the end, half stopped at once (contexts found when coded).
+            // Half priced to the end, half stopped at once (contexts found when committed).
             let budget = if c[0] % 2 == 0 { f32::INFINITY } else { 0.0 };
             assert_eq!(model.observation_cheaper_than(&mut o, budget), budget > 0.0);
-            model.encode_priced_observation(&mut w, &mut o);
+            total += model.commit_priced_observation(&mut o);
         }
-        // ≈ 256 × H(0.1) bits each once learnt, far below their 256 bits.
-        let per = w.cost_bits() / children.len() as f64;
+        // ≈ 256 × H(0.1) ≈ 120 bits each once learnt.
+        let per = total / children.len() as f32;
         assert!(per < 150.0, "{per} bits per observation");
         let mut o = PricedObservation::new(&children[0], &parents[0], &history);
         assert!(model.observation_cheaper_than(&mut o, 200.0));
         assert!(!model.observation_cheaper_than(&mut o, 20.0));
-        let bytes = w.finish().unwrap();
-        let mut r = Reader::new(&bytes, "t", 0).unwrap();
-        let mut model = DescriptorBitModel::new(s);
-        model.set_levels(&roots);
-        for (p, c) in parents.iter().zip(&children) {
-            assert_eq!(&model.decode_observation(&mut r, p, &history), c);
-        }
-        r.finish().unwrap();
     }
 
     #[test]
@@ -528,7 +487,6 @@ mod tests {
                 (bit << 1) | ((history[i / 64] >> (i % 64)) & 1) as u8
             );
         }
-        assert_eq!(packed(&b), d);
     }
 
     #[test]

@@ -135,14 +135,6 @@ fn golomb_for(count: u32, space: u32) -> Golomb {
     Golomb::new(numerator.div_ceil(1024 * count))
 }
 
-/// Adds an observation's residual to its point's flip history.
-#[inline]
-pub(crate) fn add_to_history(history: &mut [u64; 4], residual: &Descriptor) {
-    for (h, w) in history.iter_mut().zip(words(residual)) {
-        *h |= w;
-    }
-}
-
 /// Buckets of the history size (bits that already flipped on this point's tree).
 const HISTORY_BUCKETS: usize = 6;
 

@@ -16,8 +16,9 @@
 //!    point the same way agree on smooth patches); the encoder learns which bits those are and
 //!    sends them with the section. An observation far from its parent is coded the same way
 //!    instead of as a residual when that saves ≥ 32 bits, each bit's probability then also
-//!    depending on its parent's bit and the flip history, against the roots' probabilities
-//!    frozen once every root is coded ([`DescriptorContexts`] trades this size for speed).
+//!    depending on its parent's bit and the flip history ([`DescriptorContexts`] trades this
+//!    size for speed). Both are decoded in 16 interleaved rANS lanes with static
+//!    probabilities (eight per AVX2 register), the observations after every residual.
 //! 3. Keypoints, positions and poses are lossless by default (f32 / f32 / f64). Keypoints that
 //!    lie on the ORB pyramid lattice (integer position × level scale) are coded as level and
 //!    integer, predicted by projecting their point with pinhole intrinsics the encoder fits to
@@ -52,9 +53,11 @@ mod descriptor_bits;
 mod descriptors;
 mod entropy;
 pub mod error;
+mod fresh_lanes;
 #[cfg(feature = "map")]
 mod from_map;
 pub mod keypoints;
+mod lanes;
 pub mod model;
 mod projection;
 pub mod raw;

@@ -24,16 +24,9 @@
 use crate::descriptor_bits::{BitStructure, MAX_PARENTS, unpacked};
 use crate::entropy::{Reader, Writer};
 use crate::error::{DecodeError, DecodeErrorKind};
+use crate::lanes::{self, BITS, CONTEXTS, LANES, M, PROB_BITS, Source};
 use crate::model::Descriptor;
 
-const BITS: usize = 256;
-pub(crate) const CONTEXTS: usize = 1 << MAX_PARENTS;
-/// Probability precision of the lanes (bits).
-const PROB_BITS: u32 = 12;
-const M: u32 = 1 << PROB_BITS;
-/// rANS state interval [2^16, 2^32), renormalised by 16-bit words.
-const STATE_LOW: u32 = 1 << 16;
-pub(crate) const LANES: usize = 16;
 /// Weights are sent in units of 1/8, as i8.
 const WEIGHT_SCALE: f64 = 8.0;
 /// Newton steps of the logistic fit (it converges in 4–6 on real roots; a few more for safety).
@@ -96,8 +89,8 @@ pub(crate) struct RootLanes {
     parents: [[u8; MAX_PARENTS]; BITS],
     counts: [u8; BITS],
     weights: Vec<[i8; MAX_PARENTS + 1]>,
-    /// P(0) in 1/2^12 per (bit, context); contexts beyond a bit's parents repeat unused.
-    rows: Vec<[u32; CONTEXTS]>,
+    /// P(0) in 1/2^12 per (bit, context); contexts beyond a bit's parents unused.
+    rows: Vec<[i32; CONTEXTS]>,
 }
 
 /// Context of bit `i` of `d` (parents as column indices: 0 is the always-zero bit).
@@ -126,27 +119,49 @@ const CONTEXT_MASK: u8 = (CONTEXTS - 1) as u8;
 pub(crate) struct RootDecisions {
     roots: usize,
     coded: Vec<u8>,
+    /// Per (bit, context), how many roots have the bit 0 and 1.
+    counts: Vec<[[u32; 2]; CONTEXTS]>,
 }
 
 impl RootDecisions {
     pub(crate) fn new(structure: &BitStructure, roots: &[&Descriptor]) -> Self {
-        let mut coded = Vec::with_capacity(roots.len() * BITS);
+        let n = roots.len();
+        let mut coded = vec![0u8; n * BITS];
+        let mut counts = vec![[[0u32; 2]; CONTEXTS]; BITS];
         let parents: Vec<[u8; MAX_PARENTS]> = (0..BITS).map(|i| structure.parents_of(i)).collect();
-        for batch in roots.chunks(LANES) {
-            let bits: Vec<[u8; BITS + 1]> = batch.iter().map(|d| unpacked(d)).collect();
-            for (i, p) in parents.iter().enumerate() {
-                for b in &bits {
-                    let mut ctx = 0u8;
-                    for (k, &pk) in p.iter().enumerate() {
-                        ctx |= b[pk as usize] << k;
+        // The batch's bits lane-interleaved (`columns[j][lane]` = bit j − 1 of the lane's root,
+        // row 0 always zero), so that a bit's contexts for the 16 lanes are a few vector ops.
+        let mut columns = [[0u8; LANES]; BITS + 1];
+        for (batch_index, batch) in roots.chunks(LANES).enumerate() {
+            let lanes = batch.len();
+            for (l, d) in batch.iter().enumerate() {
+                for (column, bit) in columns.iter_mut().zip(unpacked(d)) {
+                    column[l] = bit;
+                }
+            }
+            let out = &mut coded[batch_index * LANES * BITS..][..lanes * BITS];
+            for (i, ((p, c), row)) in parents
+                .iter()
+                .zip(counts.iter_mut())
+                .zip(out.chunks_exact_mut(lanes))
+                .enumerate()
+            {
+                let mut ctx = [0u8; LANES];
+                for (k, &pk) in p.iter().enumerate() {
+                    for (x, &b) in ctx.iter_mut().zip(&columns[pk as usize]) {
+                        *x |= b << k;
                     }
-                    coded.push(ctx | b[i + 1] << 5);
+                }
+                for ((d, &x), &b) in row.iter_mut().zip(&ctx).zip(&columns[i + 1]) {
+                    *d = x | b << 5;
+                    c[(x & CONTEXT_MASK) as usize][b as usize & 1] += 1;
                 }
             }
         }
         RootDecisions {
-            roots: roots.len(),
+            roots: n,
             coded,
+            counts,
         }
     }
 }
@@ -157,7 +172,7 @@ impl RootLanes {
             parents: [[0; MAX_PARENTS]; BITS],
             counts: [0; BITS],
             weights,
-            rows: vec![[M / 2; CONTEXTS]; BITS],
+            rows: vec![[M as i32 / 2; CONTEXTS]; BITS],
         };
         for i in 0..BITS {
             lanes.parents[i] = structure.parents_of(i);
@@ -169,7 +184,7 @@ impl RootLanes {
                 for j in 0..k {
                     z += w[j + 1] as i32 * ((ctx >> j) & 1) as i32;
                 }
-                lanes.rows[i][ctx] = SIGMOID[(z + SIGMOID_OFFSET) as usize] as u32;
+                lanes.rows[i][ctx] = SIGMOID[(z + SIGMOID_OFFSET) as usize] as i32;
             }
         }
         lanes
@@ -178,23 +193,15 @@ impl RootLanes {
     /// Fits each bit's logistic model to the roots (encoder side): Newton's method on the
     /// log-likelihood of the counts per context, weights then rounded to 1/8.
     pub(crate) fn fit(structure: &BitStructure, decisions: &RootDecisions) -> Self {
-        let mut counts = vec![[[0u32; 2]; CONTEXTS]; BITS];
-        for batch in decisions.coded.chunks(LANES * BITS) {
-            for (c, bit_decisions) in counts.iter_mut().zip(batch.chunks(batch.len() / BITS)) {
-                for &d in bit_decisions {
-                    c[(d & CONTEXT_MASK) as usize][(d >> 5) as usize] += 1;
-                }
-            }
-        }
         let weights = (0..BITS)
-            .map(|i| fit_bit(&counts[i], structure.count_of(i)))
+            .map(|i| fit_bit(&decisions.counts[i], structure.count_of(i)))
             .collect();
         Self::with_weights(structure, weights)
     }
 
     /// P(0) of bit `i` in context `ctx`, in 1/2^16 (the observation model's structural level).
     pub(crate) fn p0_16(&self, i: usize, ctx: usize) -> u32 {
-        self.rows[i][ctx & (CONTEXTS - 1)] << (16 - PROB_BITS)
+        (self.rows[i][ctx & (CONTEXTS - 1)] as u32) << (16 - PROB_BITS)
     }
 
     /// Information content of `d` under the model (bits; encoder-side estimates).
@@ -229,103 +236,63 @@ impl RootLanes {
         Ok(Self::with_weights(structure, weights))
     }
 
-    /// The roots' stream, as little-endian 16-bit words. Root `r` is on lane `r % 16` of batch
-    /// `r / 16`, each batch bit-major. The decoder reads the 16 initial states (two words
-    /// each, low first), then per step (batch, bit, eight lanes) one word for each lane of the
-    /// step whose state fell below 2^16, in lane order; the encoder walks that backwards and
-    /// reverses its output.
+    /// The roots' lanes (see [`lanes`]): root `r` on lane `r % 16` of batch `r / 16`.
     pub(crate) fn encode(&self, decisions: &RootDecisions) -> Vec<u8> {
-        let recip = reciprocals();
-        let n = decisions.roots;
-        let mut x = [STATE_LOW; LANES];
-        // At most one word per decision, and the final states.
-        let mut words = vec![0u16; decisions.coded.len() + 2 * LANES];
-        let mut out = 0usize;
-        let mut at = decisions.coded.len();
-        for batch in (0..n.div_ceil(LANES)).rev() {
-            let lanes = (n - batch * LANES).min(LANES);
-            for i in (0..BITS).rev() {
-                let row = &self.rows[i];
-                for s in x[..lanes].iter_mut().rev() {
-                    at -= 1;
-                    let d = decisions.coded[at];
-                    let p0 = row[(d & CONTEXT_MASK) as usize];
-                    let b = d >> 5 == 1;
-                    let (freq, start) = if b { (M - p0, p0) } else { (p0, 0) };
-                    // Keeps the state below 2^32 after encoding: x / freq < 2^20. The word is
-                    // written either way and kept only when due (the test is unpredictable).
-                    let renormalise = *s >= freq << 20;
-                    words[out] = *s as u16;
-                    out += renormalise as usize;
-                    if renormalise {
-                        *s >>= 16;
-                    }
-                    // x / freq exactly, without a division (see `reciprocals`).
-                    let q = ((*s as u128 * recip[freq as usize] as u128) >> 44) as u32;
-                    *s = (q << PROB_BITS) + (*s - q * freq) + start;
+        let mut coded = Vec::with_capacity(decisions.coded.len());
+        for batch in decisions.coded.chunks(LANES * BITS) {
+            let lanes = batch.len() / BITS;
+            for (row, bit_decisions) in self.rows.iter().zip(batch.chunks_exact(lanes)) {
+                for &d in bit_decisions {
+                    let p0 = row[(d & CONTEXT_MASK) as usize] as u32;
+                    coded.push(lanes::decision(p0, d >> 5 == 1));
                 }
             }
         }
-        for s in x.iter().rev() {
-            words[out] = (s >> 16) as u16;
-            words[out + 1] = *s as u16;
-            out += 2;
-        }
-        words.truncate(out);
-        words.reverse();
-        words.iter().flat_map(|w| w.to_le_bytes()).collect()
+        lanes::encode(&batch_sizes(decisions.roots), &coded)
     }
 
-    /// Inverse of [`RootLanes::encode`] for `n` roots: the stream must be consumed exactly and
-    /// end in the encoder's initial states (else the section is corrupt).
+    /// Inverse of [`RootLanes::encode`] for `n` roots.
     pub(crate) fn decode(
         &self,
         stream: &[u8],
         n: usize,
         offset: usize,
     ) -> Result<Vec<Descriptor>, DecodeError> {
-        let error = |kind| DecodeError {
-            section: "root_descriptors",
+        lanes::decode(
+            self,
+            &self.parents,
+            &batch_sizes(n),
+            stream,
+            "root_descriptors",
             offset,
-            kind,
-        };
-        if !stream.len().is_multiple_of(2) {
-            return Err(error(DecodeErrorKind::InvalidEntropyData));
-        }
-        let valid = stream.len() / 2;
-        if valid < 2 * LANES {
-            return Err(error(DecodeErrorKind::Truncated {
-                needed: 4 * LANES - stream.len(),
-            }));
-        }
-        // Words plus padding: the vector decoder loads eight words at a time.
-        let mut words: Vec<u16> = Vec::with_capacity(valid + 8);
-        words.extend(
-            stream
-                .chunks_exact(2)
-                .map(|c| u16::from_le_bytes([c[0], c[1]])),
-        );
-        words.extend_from_slice(&[0; 8]);
-        let mut out = vec![[0u8; 32]; n];
-        let consumed = self.decode_words(&words, valid, &mut out);
-        match consumed {
-            Some(used) if used == valid => Ok(out),
-            Some(used) if used < valid => {
-                Err(error(DecodeErrorKind::TrailingBytes(2 * (valid - used))))
-            }
-            _ => Err(error(DecodeErrorKind::InvalidEntropyData)),
-        }
+        )
+    }
+}
+
+/// Batches of 16 roots, the last one shorter.
+fn batch_sizes(n: usize) -> Vec<usize> {
+    (0..n.div_ceil(LANES))
+        .map(|b| (n - b * LANES).min(LANES))
+        .collect()
+}
+
+impl Source for RootLanes {
+    #[inline(always)]
+    fn p0(&self, _batch: usize, i: usize, _lane: usize, ctx: usize) -> u32 {
+        self.rows[i][ctx & (CONTEXTS - 1)] as u32
     }
 
-    /// Decodes into `out`; the words consumed if the lanes ended in their initial states and
-    /// no read went past `valid`, else `None`.
-    fn decode_words(&self, words: &[u16], valid: usize, out: &mut [Descriptor]) -> Option<usize> {
-        #[cfg(target_arch = "x86_64")]
-        if std::arch::is_x86_feature_detected!("avx2") {
-            // SAFETY: AVX2 is available; `words` holds 8 words of padding after `valid`.
-            return unsafe { avx2::decode(self, words, valid, out) };
-        }
-        decode_scalar(self, words, valid, out)
+    #[cfg(target_arch = "x86_64")]
+    #[inline(always)]
+    unsafe fn p0_vector(
+        &self,
+        _batch: usize,
+        i: usize,
+        _g: usize,
+        ctx: std::arch::x86_64::__m256i,
+    ) -> std::arch::x86_64::__m256i {
+        // SAFETY: AVX2, as the caller guarantees.
+        unsafe { lanes::avx2::row_entry(&self.rows[i], ctx) }
     }
 }
 
@@ -425,230 +392,6 @@ fn solve(
     Some(x)
 }
 
-/// `⌈2^44 / f⌉` for f < 2^12: then ⌊x·r / 2^44⌋ = ⌊x / f⌋ for every x < 2^32, since the error
-/// x·(r·f − 2^44) / (f·2^44) stays below 1/f (r·f − 2^44 < f < 2^12). A division per decision
-/// would be most of the encoder's root time.
-fn reciprocals() -> Vec<u64> {
-    (0..M as u64)
-        .map(|f| if f == 0 { 0 } else { (1u64 << 44).div_ceil(f) })
-        .collect()
-}
-
-/// Columns of a batch to its roots: `cols[g][i + 1]` holds bit `i` of lanes `8g..8g + 8`.
-fn columns_to_roots(cols: &[[u8; BITS + 1]; 2], roots: &mut [Descriptor]) {
-    for (lane, d) in roots.iter_mut().enumerate() {
-        let col = &cols[lane / 8];
-        let shift = lane % 8;
-        for (byte, o) in d.iter_mut().enumerate() {
-            let mut v = 0u8;
-            for b in 0..8 {
-                v |= ((col[1 + 8 * byte + b] >> shift) & 1) << b;
-            }
-            *o = v;
-        }
-    }
-}
-
-/// The lanes one decision at a time (without AVX2, and the reference the vector decoder is
-/// tested against).
-fn decode_scalar(
-    lanes_model: &RootLanes,
-    words: &[u16],
-    valid: usize,
-    out: &mut [Descriptor],
-) -> Option<usize> {
-    let mut pos = 0usize;
-    let mut x = [0u32; LANES];
-    for s in &mut x {
-        *s = words[pos] as u32 | (words[pos + 1] as u32) << 16;
-        pos += 2;
-    }
-    let mut cols = [[0u8; BITS + 1]; 2];
-    let n = out.len();
-    for batch in 0..n.div_ceil(LANES) {
-        let lanes = (n - batch * LANES).min(LANES);
-        for i in 0..BITS {
-            if pos > valid {
-                return None;
-            }
-            let parents = &lanes_model.parents[i];
-            let row = &lanes_model.rows[i];
-            let mut bits = [0u8; 2];
-            for (lane, s) in x.iter_mut().enumerate().take(lanes) {
-                let (g, l) = (lane / 8, lane % 8);
-                let mut ctx = 0;
-                for (k, &p) in parents.iter().enumerate() {
-                    ctx |= (((cols[g][p as usize] >> l) & 1) as usize) << k;
-                }
-                let p0 = row[ctx];
-                let slot = *s & (M - 1);
-                let b = slot >= p0;
-                let (freq, start) = if b { (M - p0, p0) } else { (p0, 0) };
-                *s = freq * (*s >> PROB_BITS) + slot - start;
-                if *s < STATE_LOW {
-                    *s = (*s << 16) | *words.get(pos)? as u32;
-                    pos += 1;
-                }
-                bits[g] |= (b as u8) << l;
-            }
-            cols[0][i + 1] = bits[0];
-            cols[1][i + 1] = bits[1];
-        }
-        columns_to_roots(&cols, &mut out[batch * LANES..batch * LANES + lanes]);
-    }
-    (x.iter().all(|&s| s == STATE_LOW) && pos <= valid).then_some(pos)
-}
-
-#[cfg(target_arch = "x86_64")]
-mod avx2 {
-    use super::*;
-    use std::arch::x86_64::*;
-
-    /// `REFILL[mask][l]`: for a lane `l` in `mask`, how many lanes of `mask` are below it (the
-    /// index of its word among the step's).
-    static REFILL: [[i32; 8]; 256] = {
-        let mut t = [[0i32; 8]; 256];
-        let mut mask = 0;
-        while mask < 256 {
-            let mut l = 0;
-            while l < 8 {
-                t[mask][l] = (mask & ((1 << l) - 1)).count_ones() as i32;
-                l += 1;
-            }
-            mask += 1;
-        }
-        t
-    };
-
-    /// # Safety
-    /// Needs AVX2, and `words.len() ≥ valid + 8`.
-    #[target_feature(enable = "avx2")]
-    pub(super) unsafe fn decode(
-        model: &RootLanes,
-        words: &[u16],
-        valid: usize,
-        out: &mut [Descriptor],
-    ) -> Option<usize> {
-        let mut init = [0u32; LANES];
-        for (k, s) in init.iter_mut().enumerate() {
-            *s = words[2 * k] as u32 | (words[2 * k + 1] as u32) << 16;
-        }
-        let mut pos = 2 * LANES;
-        let rows: Vec<[i32; CONTEXTS]> = model
-            .rows
-            .iter()
-            .map(|r| std::array::from_fn(|k| r[k] as i32))
-            .collect();
-        let mut cols = [[0u8; BITS + 1]; 2];
-        let n = out.len();
-        // SAFETY (the block): every pointer read is within an array of the right length
-        // (`init`, a row of 32, `REFILL[mask]` of 8, `words[pos..pos + 8]` with pos ≤ valid,
-        // checked before each step) and AVX2 is enabled.
-        unsafe {
-            let mut x = [
-                _mm256_loadu_si256(init.as_ptr() as *const __m256i),
-                _mm256_loadu_si256(init.as_ptr().add(8) as *const __m256i),
-            ];
-            let lane_bits = _mm256_setr_epi32(1, 2, 4, 8, 16, 32, 64, 128);
-            let mask12 = _mm256_set1_epi32((M - 1) as i32);
-            let m_all = _mm256_set1_epi32(M as i32);
-            let zero = _mm256_setzero_si256();
-            for batch in 0..n.div_ceil(LANES) {
-                let lanes = (n - batch * LANES).min(LANES);
-                let active = [
-                    (1i32 << lanes.min(8)) - 1,
-                    (1i32 << lanes.saturating_sub(8)) - 1,
-                ];
-                let active = active.map(|a| {
-                    _mm256_cmpeq_epi32(_mm256_and_si256(_mm256_set1_epi32(a), lane_bits), lane_bits)
-                });
-                for i in 0..BITS {
-                    let row = rows[i].as_ptr();
-                    let t = [
-                        _mm256_loadu_si256(row as *const __m256i),
-                        _mm256_loadu_si256(row.add(8) as *const __m256i),
-                        _mm256_loadu_si256(row.add(16) as *const __m256i),
-                        _mm256_loadu_si256(row.add(24) as *const __m256i),
-                    ];
-                    let parents = &model.parents[i];
-                    for g in 0..2 {
-                        if pos > valid {
-                            return None;
-                        }
-                        let col = &cols[g];
-                        let mut ctx = zero;
-                        for (k, &p) in parents.iter().enumerate() {
-                            let v = _mm256_set1_epi32(col[p as usize] as i32);
-                            let set = _mm256_cmpeq_epi32(_mm256_and_si256(v, lane_bits), lane_bits);
-                            ctx = _mm256_or_si256(
-                                ctx,
-                                _mm256_and_si256(set, _mm256_set1_epi32(1 << k)),
-                            );
-                        }
-                        // Entry ctx of the row: vpermd takes the low 3 bits, bits 3 and 4
-                        // (moved to the sign) choose among the four registers.
-                        let b3 = _mm256_castsi256_ps(_mm256_slli_epi32(ctx, 28));
-                        let b4 = _mm256_castsi256_ps(_mm256_slli_epi32(ctx, 27));
-                        let pick =
-                            |a: __m256i| _mm256_castsi256_ps(_mm256_permutevar8x32_epi32(a, ctx));
-                        let lo = _mm256_blendv_ps(pick(t[0]), pick(t[1]), b3);
-                        let hi = _mm256_blendv_ps(pick(t[2]), pick(t[3]), b3);
-                        let p0 = _mm256_castps_si256(_mm256_blendv_ps(lo, hi, b4));
-                        let s = x[g];
-                        let slot = _mm256_and_si256(s, mask12);
-                        // slot ≥ p0 (both below 2^12: the signed compare is exact).
-                        let is0 = _mm256_cmpgt_epi32(p0, slot);
-                        let is1 = _mm256_andnot_si256(is0, active[g]);
-                        let freq = _mm256_blendv_epi8(p0, _mm256_sub_epi32(m_all, p0), is1);
-                        let start = _mm256_and_si256(is1, p0);
-                        let decoded = _mm256_sub_epi32(
-                            _mm256_add_epi32(
-                                _mm256_mullo_epi32(freq, _mm256_srli_epi32(s, PROB_BITS as i32)),
-                                slot,
-                            ),
-                            start,
-                        );
-                        let decoded = _mm256_blendv_epi8(s, decoded, active[g]);
-                        let need = _mm256_cmpeq_epi32(_mm256_srli_epi32(decoded, 16), zero);
-                        let need_mask = _mm256_movemask_ps(_mm256_castsi256_ps(need)) as usize;
-                        let fresh = _mm256_cvtepu16_epi32(_mm_loadu_si128(
-                            words.as_ptr().add(pos) as *const __m128i
-                        ));
-                        let perm = _mm256_loadu_si256(REFILL[need_mask].as_ptr() as *const __m256i);
-                        let fresh = _mm256_permutevar8x32_epi32(fresh, perm);
-                        let refilled = _mm256_or_si256(_mm256_slli_epi32(decoded, 16), fresh);
-                        x[g] = _mm256_blendv_epi8(decoded, refilled, need);
-                        pos += need_mask.count_ones() as usize;
-                        cols[g][i + 1] = _mm256_movemask_ps(_mm256_castsi256_ps(is1)) as u8;
-                    }
-                }
-                let roots = &mut out[batch * LANES..batch * LANES + lanes];
-                // Columns to roots, 32 bits at a time: lane l's bit of each column byte shifted
-                // to the byte's top bit, the tops collected.
-                for (g, col) in cols.iter().enumerate() {
-                    let in_group = lanes.saturating_sub(8 * g).min(8);
-                    if in_group == 0 {
-                        continue;
-                    }
-                    for chunk in 0..BITS / 32 {
-                        let v =
-                            _mm256_loadu_si256(col.as_ptr().add(1 + 32 * chunk) as *const __m256i);
-                        for (l, d) in roots[8 * g..8 * g + in_group].iter_mut().enumerate() {
-                            let top = _mm256_sll_epi16(v, _mm_cvtsi32_si128(7 - l as i32));
-                            let bits = _mm256_movemask_epi8(top) as u32;
-                            d[4 * chunk..4 * chunk + 4].copy_from_slice(&bits.to_le_bytes());
-                        }
-                    }
-                }
-            }
-            let mut fin = [0u32; LANES];
-            _mm256_storeu_si256(fin.as_mut_ptr() as *mut __m256i, x[0]);
-            _mm256_storeu_si256(fin.as_mut_ptr().add(8) as *mut __m256i, x[1]);
-            (fin.iter().all(|&s| s == STATE_LOW) && pos <= valid).then_some(pos)
-        }
-    }
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -705,27 +448,6 @@ mod tests {
     }
 
     #[test]
-    fn reciprocals_divide_exactly() {
-        let r = reciprocals();
-        for f in [1u32, 2, 3, 7, 100, 2047, 2049, 4093, 4095] {
-            for x in [
-                0u32,
-                1,
-                f - 1,
-                f,
-                65535,
-                65536,
-                1 << 31,
-                u32::MAX - 1,
-                u32::MAX,
-            ] {
-                let q = ((x as u128 * r[f as usize] as u128) >> 44) as u32;
-                assert_eq!(q, x / f, "{x} / {f}");
-            }
-        }
-    }
-
-    #[test]
     fn round_trips_every_batch_shape_and_learns_the_correlation() {
         for n in [0usize, 1, 7, 8, 9, 15, 16, 17, 40, 333] {
             let roots = correlated(n.max(70), n as u64 + 1)[..n].to_vec();
@@ -733,15 +455,13 @@ mod tests {
             let stream = encode(&s, &lanes, &roots);
             assert_eq!(lanes.decode(&stream, n, 0).unwrap(), roots, "{n} roots");
             // Scalar and vector decoders agree (the second is what `decode` ran, with AVX2).
-            let mut words: Vec<u16> = stream
-                .chunks_exact(2)
-                .map(|c| u16::from_le_bytes([c[0], c[1]]))
-                .collect();
-            let valid = words.len();
-            words.extend_from_slice(&[0; 8]);
-            let mut out = vec![[0u8; 32]; n];
-            assert_eq!(decode_scalar(&lanes, &words, valid, &mut out), Some(valid));
-            assert_eq!(out, roots);
+            let scalar = crate::lanes::tests::decode_scalar_only(
+                &lanes,
+                &lanes.parents,
+                &batch_sizes(n),
+                &stream,
+            );
+            assert_eq!(scalar, Some(roots));
         }
         // 128 free bits + 128 × H(0.1) ≈ 188 bits per root (plus the lanes' final states).
         let roots = correlated(3000, 5);
