@@ -353,7 +353,7 @@ pub(crate) fn encode_canonical(
         (Vec::new(), None)
     };
     // Observations coded bit by bit, by wave (how many of their ancestors are coded so).
-    let mut fresh: Vec<Vec<FreshObservation>> = Vec::new();
+    let mut fresh: Vec<Vec<[u8; 256]>> = Vec::new();
     let mut scratch = PointScratch::default();
     let mut prev = PointState::default();
 
@@ -479,7 +479,8 @@ pub(crate) fn encode_canonical(
                     &history,
                 );
                 if let Some(mut o) = priced {
-                    fresh_bits += models.roots.commit_priced_observation(&mut o);
+                    let (bits, decisions) = models.roots.commit_priced_observation(&mut o);
+                    fresh_bits += bits;
                     scratch.fresh_ancestors[node as usize].1 = true;
                     if fresh.len() <= wave as usize {
                         fresh.resize(wave as usize + 1, Vec::new());
@@ -487,11 +488,7 @@ pub(crate) fn encode_canonical(
                     // Its residual stays out of the history (format 7: the decoder decodes it
                     // after every residual; measured on the KITTI 07 windows, ICL-NUIM and the
                     // rendered submaps: −0.07 to +0.02 % bytes).
-                    fresh[wave as usize].push(FreshObservation {
-                        child: *child,
-                        parent: *parent_descriptor,
-                        history,
-                    });
+                    fresh[wave as usize].push(decisions);
                     continue;
                 }
             }
@@ -1562,7 +1559,6 @@ fn decode_fresh(
                     .parent_descriptor(f.idx as usize, obs, roots)
                     .ok_or(error(offset, DecodeErrorKind::BadTree))?;
                 batch.push(FreshObservation {
-                    child: [0; 32],
                     parent,
                     history: f.history,
                 });

@@ -11,7 +11,7 @@
 //! they go in waves: wave `w` holds those with `w` such ancestors, each wave its own stream, so
 //! that every parent is known before its children's lanes start.
 
-use crate::descriptor_bits::{BitStructure, MAX_PARENTS, unpacked};
+use crate::descriptor_bits::{BitStructure, MAX_PARENTS};
 use crate::entropy::{Reader, Writer};
 use crate::error::{DecodeError, DecodeErrorKind};
 use crate::lanes::{self, BITS, CONTEXTS, LANES, M, Source};
@@ -21,11 +21,10 @@ use crate::root_lanes::RootLanes;
 /// Structural levels × (parent bit, history bit).
 pub(crate) const SLOTS: usize = 32 * 4;
 
-/// One observation coded bit by bit: its bits (encoder side), its tree parent's and the
-/// point's flip history when it was coded.
+/// What the decoder knows of an observation coded bit by bit before decoding it: its tree
+/// parent's descriptor and the point's flip history when it was coded.
 #[derive(Debug, Clone, Copy)]
 pub(crate) struct FreshObservation {
-    pub(crate) child: Descriptor,
     pub(crate) parent: Descriptor,
     pub(crate) history: [u64; 4],
 }
@@ -66,73 +65,37 @@ impl FreshLanes {
         }
     }
 
-    /// Every decision of the waves (encoder side), in each wave's decoding order (batch, bit,
-    /// lane): the slot in the low 7 bits, the bit in bit 7; and the counts per slot.
-    fn decisions(&self, waves: &[Vec<FreshObservation>]) -> (Vec<Vec<u8>>, [[u32; 2]; SLOTS]) {
-        let mut counts = [[0u32; 2]; SLOTS];
-        // A batch's bits lane-interleaved (`columns[j][lane]` = bit j − 1 of the lane's
-        // child, row 0 always zero), with its parents' and histories' bits.
-        let mut columns = [[0u8; LANES]; BITS + 1];
-        let mut side = [[0u8; LANES]; BITS];
-        let coded = waves
-            .iter()
-            .map(|wave| {
-                let mut coded = vec![0u8; wave.len() * BITS];
-                for (batch, out) in wave.chunks(LANES).zip(coded.chunks_mut(LANES * BITS)) {
-                    let lanes = batch.len();
-                    for (l, o) in batch.iter().enumerate() {
-                        let parent = words(&o.parent);
-                        for (column, bit) in columns.iter_mut().zip(unpacked(&o.child)) {
-                            column[l] = bit;
-                        }
-                        for (i, s) in side.iter_mut().enumerate() {
-                            s[l] = bit_of(&parent, i) << 1 | bit_of(&o.history, i);
-                        }
-                    }
-                    for (i, row) in out.chunks_exact_mut(lanes).enumerate() {
-                        let mut ctx = [0u8; LANES];
-                        for (k, &pk) in self.parents[i].iter().enumerate() {
-                            for (x, &b) in ctx.iter_mut().zip(&columns[pk as usize]) {
-                                *x |= b << k;
-                            }
-                        }
-                        let levels = &self.levels[i];
-                        for (l, d) in row.iter_mut().enumerate() {
-                            let slot =
-                                (levels[ctx[l] as usize & (CONTEXTS - 1)] as u8) << 2 | side[i][l];
-                            let b = columns[i + 1][l];
-                            *d = slot | b << 7;
-                            counts[slot as usize & (SLOTS - 1)][b as usize & 1] += 1;
-                        }
-                    }
-                }
-                coded
-            })
-            .collect();
-        (coded, counts)
-    }
-
-    /// The table fitted to the waves, and each wave's lanes (encoder side): observation `k`
-    /// of a wave on lane `k % 16` of batch `k / 16`.
+    /// The table fitted to the waves' decisions, and each wave's lanes (encoder side):
+    /// observation `k` of a wave on lane `k % 16` of batch `k / 16`. A decision is a slot
+    /// (structural level × 4 + parent bit × 2 + history bit) in the low 7 bits and the bit in
+    /// bit 7, as the encoder's pricing found them
+    /// ([`crate::descriptor_bits::DescriptorBitModel::commit_priced_observation`]).
     pub(crate) fn fit_and_encode(
         structure: &BitStructure,
         roots: &RootLanes,
-        waves: &[Vec<FreshObservation>],
+        waves: &[Vec<[u8; BITS]>],
     ) -> (Self, Vec<Vec<u8>>) {
         let mut model = Self::with_table(structure, roots, [M as i32 / 2; SLOTS]);
-        let (decisions, counts) = model.decisions(waves);
+        let mut counts = [[0u32; 2]; SLOTS];
+        for d in waves.iter().flatten().flatten() {
+            counts[(d & 0x7F) as usize][(d >> 7) as usize] += 1;
+        }
         for (p, c) in model.table.iter_mut().zip(counts) {
             let p0 = (c[0] as f64 + 0.4) / ((c[0] + c[1]) as f64 + 0.8);
             *p = ((p0 * M as f64).round() as i32).clamp(1, M as i32 - 1);
         }
         let streams = waves
             .iter()
-            .zip(&decisions)
-            .map(|(wave, coded)| {
-                let coded: Vec<u16> = coded
-                    .iter()
-                    .map(|&d| lanes::decision(model.table[(d & 0x7F) as usize] as u32, d >> 7 == 1))
-                    .collect();
+            .map(|wave| {
+                let mut coded = Vec::with_capacity(wave.len() * BITS);
+                for batch in wave.chunks(LANES) {
+                    for i in 0..BITS {
+                        coded.extend(batch.iter().map(|o| {
+                            let d = o[i];
+                            lanes::decision(model.table[(d & 0x7F) as usize] as u32, d >> 7 == 1)
+                        }));
+                    }
+                }
                 lanes::encode(&batch_sizes(wave.len()), &coded)
             })
             .collect();
@@ -168,8 +131,8 @@ impl FreshLanes {
         Ok(Self::with_table(structure, roots, table))
     }
 
-    /// Inverse of [`FreshLanes::fit_and_encode`]: the observations of one wave, given their parents
-    /// and histories (the `child` fields are ignored).
+    /// Inverse of [`FreshLanes::fit_and_encode`]: the observations of one wave, given their
+    /// parents and histories.
     pub(crate) fn decode(
         &self,
         wave: &[FreshObservation],
@@ -243,6 +206,7 @@ impl Source for WaveSource<'_> {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::descriptor_bits::unpacked;
     use crate::root_lanes::RootDecisions;
 
     fn random(n: usize, seed: u64) -> Vec<Descriptor> {
@@ -263,6 +227,20 @@ mod tests {
             .collect()
     }
 
+    /// The decisions of `o` under `model`'s levels (what the encoder's pricing computes).
+    fn decisions_of(model: &FreshLanes, child: &Descriptor, o: &FreshObservation) -> [u8; BITS] {
+        let bits = unpacked(child);
+        let parent = words(&o.parent);
+        std::array::from_fn(|i| {
+            let mut ctx = 0usize;
+            for (k, &p) in model.parents[i].iter().enumerate() {
+                ctx |= (bits[p as usize] as usize) << k;
+            }
+            let ph = bit_of(&parent, i) << 1 | bit_of(&o.history, i);
+            (model.levels[i][ctx] as u8) << 2 | ph | bits[i + 1] << 7
+        })
+    }
+
     #[test]
     fn waves_round_trip_and_the_table_learns_the_parents_bits() {
         let roots = random(2000, 1);
@@ -271,7 +249,7 @@ mod tests {
         let root_model = RootLanes::fit(&s, &RootDecisions::new(&s, &refs));
         // Children that keep 90 % of their parent's bits, flips concentrated in the history.
         let mut x = 7u64;
-        let observations: Vec<FreshObservation> = roots[..300]
+        let pairs: Vec<(Descriptor, FreshObservation)> = roots[..300]
             .iter()
             .map(|p| {
                 let mut c = *p;
@@ -285,15 +263,24 @@ mod tests {
                         c[i / 8] ^= 1 << (i % 8);
                     }
                 }
-                FreshObservation {
-                    child: c,
-                    parent: *p,
-                    history,
-                }
+                (
+                    c,
+                    FreshObservation {
+                        parent: *p,
+                        history,
+                    },
+                )
             })
             .collect();
-        let all = vec![observations.clone()];
-        let (model, streams) = FreshLanes::fit_and_encode(&s, &root_model, &all);
+        let observations: Vec<FreshObservation> = pairs.iter().map(|p| p.1).collect();
+        let children: Vec<Descriptor> = pairs.iter().map(|p| p.0).collect();
+        let levels_only = FreshLanes::with_table(&s, &root_model, [1; SLOTS]);
+        let decisions: Vec<[u8; BITS]> = pairs
+            .iter()
+            .map(|(c, o)| decisions_of(&levels_only, c, o))
+            .collect();
+        let (model, streams) =
+            FreshLanes::fit_and_encode(&s, &root_model, std::slice::from_ref(&decisions));
         let mut w = Writer::new("t", false);
         model.write(&mut w);
         let table = w.finish().unwrap();
@@ -301,20 +288,20 @@ mod tests {
         let read = FreshLanes::read(&s, &root_model, &mut r).unwrap();
         r.finish().unwrap();
         assert_eq!(read.table, model.table);
-        let encode = |wave: &[FreshObservation]| {
-            FreshLanes::fit_and_encode(&s, &root_model, &[wave.to_vec()]).1[0].clone()
+        let encode = |n: usize| {
+            FreshLanes::fit_and_encode(&s, &root_model, &[decisions[..n].to_vec()]).1[0].clone()
         };
         for n in [1usize, 8, 16, 17, 300] {
             let wave = &observations[..n];
-            let (model, streams) = FreshLanes::fit_and_encode(&s, &root_model, &[wave.to_vec()]);
+            let (model, streams) =
+                FreshLanes::fit_and_encode(&s, &root_model, &[decisions[..n].to_vec()]);
             let stream = &streams[0];
             let read = FreshLanes {
                 table: model.table,
                 ..read.clone()
             };
             let decoded = read.decode(wave, stream, 0).unwrap();
-            let children: Vec<Descriptor> = wave.iter().map(|o| o.child).collect();
-            assert_eq!(decoded, children, "{n} observations");
+            assert_eq!(decoded, children[..n], "{n} observations");
             let scalar = crate::lanes::tests::decode_scalar_only(
                 &WaveSource {
                     model: &read,
@@ -339,13 +326,13 @@ mod tests {
                 &batch_sizes(n),
                 stream,
             );
-            assert_eq!(scalar, Some(children));
+            assert_eq!(scalar, Some(children[..n].to_vec()));
         }
         // ≈ 128 × H(0.2) + 128 × H(0.04) ≈ 124 bits each, far below 256.
         let bits = 8.0 * streams[0].len() as f64 / observations.len() as f64;
         assert!(bits < 140.0, "{bits} bits per observation");
         // A damaged stream is an error, not a panic.
-        let stream = encode(&observations[..40]);
+        let stream = encode(40);
         for cut in [0, 10, stream.len() / 2, stream.len() - 2] {
             assert!(read.decode(&observations[..40], &stream[..cut], 0).is_err());
         }
