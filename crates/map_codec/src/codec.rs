@@ -219,25 +219,29 @@ pub enum DescriptorContexts {
 
 /// Observations whose residual is estimated below this are coded as residuals without trying
 /// the bits (encoder time: pricing is ≈ a quarter of it). Chosen with [`FRESH_MARGIN_BITS`].
-const MIN_FRESH_ESTIMATE_BITS: f32 = 150.0;
+const MIN_FRESH_ESTIMATE_BITS: f32 = 170.0;
 /// An observation is coded bit by bit only if that saves at least this many bits against its
-/// residual: each such observation costs ≈ 256 decisions to decode. Both constants trade the
-/// size target's slack for speed. Measured over the 4 KITTI 07 windows, ICL-NUIM and the 2
-/// rendered submaps (zstd-19/ours, lowest of the 7; KITTI 07 window 1 decode / encode
-/// instructions, cachegrind):
+/// residual. Both constants trade the size target's slack for speed, now mostly the encoder's
+/// (pricing candidates): in format 7 an observation coded bit by bit decodes in ≈ 256 lane
+/// decisions (≈ 1 ns each), no slower than a residual of 25 set bits. Measured over the 4 KITTI
+/// 07 windows, ICL-NUIM and the 2 rendered submaps (zstd-19/ours, lowest of the 7; KITTI 07
+/// window 1 decode / encode instructions, cachegrind, the encode figures with ≈ 29 M of
+/// experiment overhead):
 ///
 /// | margin, min. estimate | zstd/ours | decode | encode |
 /// |---|---|---|---|
-/// | 24, 110 (before) | 2.094 | 223 M | 402 M |
-/// | 24, 130 | 2.083 | 218 M | 365 M |
-/// | 32, 130 | 2.058 | 202 M | 350 M |
-/// | **32, 150** | 2.045 | 197 M | 318 M |
-/// | 40, 150 | 2.030 | 187 M | 309 M |
-/// | 48, 140 | 2.016 | 180 M | 313 M |
+/// | 0, 110 | 2.161 | 155.0 M | 649 M |
+/// | 16, 110 | 2.136 | 142.3 M | 573 M |
+/// | 0, 150 | 2.081 | 132.8 M | 457 M |
+/// | 16, 150 | 2.076 | 131.4 M | 446 M |
+/// | 32, 150 (format 6's) | 2.054 | 127.6 M | 413 M |
+/// | 40, 150 | 2.038 | 126.1 M | 392 M |
+/// | 48, 150 | 2.024 | 125.3 M | 377 M |
+/// | **48, 170** | 2.020 | 124.7 M | 353 M |
+/// | 64, 150 | 2.001 | 124.4 M | 355 M |
 ///
-/// 32 and 150 against 24 and 110, alternated best-of-10 CPU time: decode 1.13–1.15×, encode
-/// 1.22× faster, 1.9–2.5 % more bytes (every submap still ≥ 2.04× smaller than zstd-19).
-const FRESH_MARGIN_BITS: f32 = 32.0;
+/// The encoder is the furthest from its speed target, the size target keeps ≥ 1 % slack.
+const FRESH_MARGIN_BITS: f32 = 48.0;
 
 impl Default for CodecConfig {
     fn default() -> Self {
