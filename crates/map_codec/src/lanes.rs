@@ -55,8 +55,21 @@ pub(crate) fn decision(p0: u32, bit: bool) -> u16 {
 }
 
 /// The stream of `decisions`, given in decoding order (batch, bit, lane), batches of the given
-/// sizes (each at most 16), as little-endian words.
+/// sizes (each at most 16, summing to `decisions.len() / 256`), as little-endian words.
 pub(crate) fn encode(sizes: &[usize], decisions: &[u16]) -> Vec<u8> {
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx2")
+        && sizes.iter().all(|&s| (1..=LANES).contains(&s))
+        && sizes.iter().sum::<usize>() * BITS == decisions.len()
+    {
+        // SAFETY: AVX2 is available; the sizes and the decisions agree (checked).
+        return unsafe { avx2::encode(sizes, decisions) };
+    }
+    encode_scalar(sizes, decisions)
+}
+
+/// [`encode`] one decision at a time (without AVX2, and the reference for the vector one).
+fn encode_scalar(sizes: &[usize], decisions: &[u16]) -> Vec<u8> {
     let recip = reciprocals();
     let mut x = [STATE_LOW; LANES];
     // At most one word per decision, and the final states.
@@ -294,6 +307,137 @@ pub(crate) mod avx2 {
         }
     }
 
+    /// `COMPRESS[mask]`: the lanes of `mask` from the highest down, then zeros (the order in
+    /// which the encoder, walking a step backwards, emits their words).
+    static COMPRESS: [[i32; 8]; 256] = {
+        let mut t = [[0i32; 8]; 256];
+        let mut mask = 0;
+        while mask < 256 {
+            let (mut l, mut k) = (8, 0);
+            while l > 0 {
+                l -= 1;
+                if mask & (1 << l) != 0 {
+                    t[mask][k] = l as i32;
+                    k += 1;
+                }
+            }
+            mask += 1;
+        }
+        t
+    };
+
+    /// [`super::encode`] eight lanes per register: per step (backwards) the lanes' decisions
+    /// at once, the quotient x / freq in f64 (exact: x < 2^32 and freq < 2^12, so the
+    /// correctly rounded quotient is never rounded across an integer), the words of the lanes
+    /// that renormalise compressed in descending lane order.
+    ///
+    /// # Safety
+    /// Needs AVX2; every size in 1..=16 and `decisions.len() = 256 · Σ sizes`.
+    #[target_feature(enable = "avx2")]
+    pub(super) unsafe fn encode(sizes: &[usize], decisions: &[u16]) -> Vec<u8> {
+        // Words as u32 (low halves used), 8 of slack for the unconditional stores.
+        let mut words = vec![0u32; decisions.len() + 2 * LANES + 8];
+        let mut out = 0usize;
+        let mut end = decisions.len();
+        // One batch's decisions, bit-major, 16 per bit (inactive lanes zero).
+        let mut padded = [[0u16; LANES]; BITS];
+        let mut state = [STATE_LOW; LANES];
+        // SAFETY (the block): loads from `padded` rows of 16 (two halves of 8), stores of 8
+        // words at `out` ≤ decisions.len() + 2·LANES (one word per decision at most, and
+        // `words` has 8 more); AVX2 is enabled.
+        unsafe {
+            let mut x = [
+                _mm256_loadu_si256(state.as_ptr() as *const __m256i),
+                _mm256_loadu_si256(state.as_ptr().add(8) as *const __m256i),
+            ];
+            let lane_bits = _mm256_setr_epi32(1, 2, 4, 8, 16, 32, 64, 128);
+            let mask12 = _mm256_set1_epi32(0xFFF);
+            let m_all = _mm256_set1_epi32(M as i32);
+            let two31 = _mm256_set1_pd(2147483648.0);
+            let flip = _mm256_set1_epi32(i32::MIN);
+            for &lanes in sizes.iter().rev() {
+                let start = end - lanes * BITS;
+                for (row, bit_decisions) in padded
+                    .iter_mut()
+                    .zip(decisions[start..end].chunks_exact(lanes))
+                {
+                    row[..lanes].copy_from_slice(bit_decisions);
+                    row[lanes..].fill(0);
+                }
+                end = start;
+                let active = [
+                    (1i32 << lanes.min(8)) - 1,
+                    (1i32 << lanes.saturating_sub(8)) - 1,
+                ]
+                .map(|a| {
+                    _mm256_cmpeq_epi32(_mm256_and_si256(_mm256_set1_epi32(a), lane_bits), lane_bits)
+                });
+                for row in padded.iter().rev() {
+                    for g in (0..2).rev() {
+                        let d = _mm256_cvtepu16_epi32(_mm_loadu_si128(
+                            row.as_ptr().add(8 * g) as *const __m128i
+                        ));
+                        let p0 = _mm256_and_si256(d, mask12);
+                        let is1 =
+                            _mm256_cmpeq_epi32(_mm256_srli_epi32(d, 15), _mm256_set1_epi32(1));
+                        let freq = _mm256_blendv_epi8(p0, _mm256_sub_epi32(m_all, p0), is1);
+                        let begin = _mm256_and_si256(is1, p0);
+                        let s = x[g];
+                        // x ≥ freq · 2^20, unsigned.
+                        let limit = _mm256_slli_epi32(freq, 20);
+                        let need = _mm256_and_si256(
+                            _mm256_cmpeq_epi32(_mm256_max_epu32(s, limit), s),
+                            active[g],
+                        );
+                        let need_mask = _mm256_movemask_ps(_mm256_castsi256_ps(need)) as usize;
+                        let perm =
+                            _mm256_loadu_si256(COMPRESS[need_mask].as_ptr() as *const __m256i);
+                        _mm256_storeu_si256(
+                            words.as_mut_ptr().add(out) as *mut __m256i,
+                            _mm256_permutevar8x32_epi32(s, perm),
+                        );
+                        out += need_mask.count_ones() as usize;
+                        let s = _mm256_blendv_epi8(s, _mm256_srli_epi32(s, 16), need);
+                        // q = ⌊s / freq⌋ in f64, four lanes at a time (s as unsigned).
+                        let signed = _mm256_xor_si256(s, flip);
+                        let quotient = |half: __m128i, f: __m128i| {
+                            let xs = _mm256_add_pd(_mm256_cvtepi32_pd(half), two31);
+                            _mm256_cvttpd_epi32(_mm256_div_pd(xs, _mm256_cvtepi32_pd(f)))
+                        };
+                        let q = _mm256_setr_m128i(
+                            quotient(_mm256_castsi256_si128(signed), _mm256_castsi256_si128(freq)),
+                            quotient(
+                                _mm256_extracti128_si256(signed, 1),
+                                _mm256_extracti128_si256(freq, 1),
+                            ),
+                        );
+                        let encoded = _mm256_add_epi32(
+                            _mm256_add_epi32(
+                                _mm256_slli_epi32(q, PROB_BITS as i32),
+                                _mm256_sub_epi32(s, _mm256_mullo_epi32(q, freq)),
+                            ),
+                            begin,
+                        );
+                        x[g] = _mm256_blendv_epi8(s, encoded, active[g]);
+                    }
+                }
+            }
+            _mm256_storeu_si256(state.as_mut_ptr() as *mut __m256i, x[0]);
+            _mm256_storeu_si256(state.as_mut_ptr().add(8) as *mut __m256i, x[1]);
+        }
+        for s in state.iter().rev() {
+            words[out] = s >> 16;
+            words[out + 1] = *s & 0xFFFF;
+            out += 2;
+        }
+        words.truncate(out);
+        words
+            .iter()
+            .rev()
+            .flat_map(|&w| (w as u16).to_le_bytes())
+            .collect()
+    }
+
     /// # Safety
     /// Needs AVX2; `words.len() ≥ valid + 8` and `valid ≥ 2 · LANES`; every size in 1..=16.
     #[target_feature(enable = "avx2")]
@@ -426,6 +570,40 @@ pub(crate) mod tests {
         words.extend_from_slice(&[0; 8]);
         let mut out = vec![[0u8; 32]; sizes.iter().sum()];
         (decode_scalar(source, parents, sizes, &words, valid, &mut out)? == valid).then_some(out)
+    }
+
+    #[test]
+    fn vector_encoder_writes_the_scalar_encoders_bytes() {
+        let mut x = 0x853C_49E6_748F_EA9Bu64;
+        let mut next = || {
+            x ^= x << 13;
+            x ^= x >> 7;
+            x ^= x << 17;
+            x
+        };
+        for sizes in [vec![16], vec![1], vec![16, 16, 3], vec![8, 9, 15, 7, 16]] {
+            let n: usize = sizes.iter().sum();
+            // Every probability from the extremes to the middle, bits mostly as predicted.
+            let decisions: Vec<u16> = (0..n * BITS)
+                .map(|k| {
+                    let r = next();
+                    let p0 = match k % 5 {
+                        0 => 1,
+                        1 => M - 1,
+                        _ => 1 + (r % (M as u64 - 1)) as u32,
+                    };
+                    let likely_one = p0 < M / 2;
+                    let bit = if (r >> 20) % 8 == 0 {
+                        !likely_one
+                    } else {
+                        likely_one
+                    };
+                    decision(p0, bit)
+                })
+                .collect();
+            let scalar = encode_scalar(&sizes, &decisions);
+            assert_eq!(encode(&sizes, &decisions), scalar, "sizes {sizes:?}");
+        }
     }
 
     #[test]
