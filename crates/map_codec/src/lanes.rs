@@ -313,11 +313,11 @@ pub(crate) mod avx2 {
         let mut t = [[0i32; 8]; 256];
         let mut mask = 0;
         while mask < 256 {
-            let (mut l, mut k) = (8, 0);
+            let (mut l, mut k) = (8i32, 0usize);
             while l > 0 {
                 l -= 1;
                 if mask & (1 << l) != 0 {
-                    t[mask][k] = l as i32;
+                    t[mask][k] = l;
                     k += 1;
                 }
             }
