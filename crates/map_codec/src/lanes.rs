@@ -29,6 +29,19 @@ pub(crate) const M: u32 = 1 << PROB_BITS;
 const STATE_LOW: u32 = 1 << 16;
 pub(crate) const LANES: usize = 16;
 
+/// Whether the AVX2 coders may be used (where the CPU has AVX2); off only for differential
+/// tests and fuzzing, which compare them with the scalar ones ([`crate::testing::use_vector_lanes`]).
+static VECTOR: std::sync::atomic::AtomicBool = std::sync::atomic::AtomicBool::new(true);
+
+pub(crate) fn set_vector(on: bool) {
+    VECTOR.store(on, std::sync::atomic::Ordering::Relaxed);
+}
+
+#[cfg(target_arch = "x86_64")]
+fn vector() -> bool {
+    VECTOR.load(std::sync::atomic::Ordering::Relaxed) && std::arch::is_x86_feature_detected!("avx2")
+}
+
 /// The probability of 0 (in 1/2^12, within [1, 2^12 − 1]) of a lane's bit `i` in context
 /// `ctx`. `batch` and `lane` let a source look up what it knows about the lane's descriptor.
 pub(crate) trait Source {
@@ -58,7 +71,7 @@ pub(crate) fn decision(p0: u32, bit: bool) -> u16 {
 /// sizes (each at most 16, summing to `decisions.len() / 256`), as little-endian words.
 pub(crate) fn encode(sizes: &[usize], decisions: &[u16]) -> Vec<u8> {
     #[cfg(target_arch = "x86_64")]
-    if std::arch::is_x86_feature_detected!("avx2")
+    if vector()
         && sizes.iter().all(|&s| (1..=LANES).contains(&s))
         && sizes.iter().sum::<usize>() * BITS == decisions.len()
     {
@@ -165,7 +178,7 @@ fn decode_words<S: Source>(
     out: &mut [Descriptor],
 ) -> Option<usize> {
     #[cfg(target_arch = "x86_64")]
-    if std::arch::is_x86_feature_detected!("avx2") {
+    if vector() {
         // SAFETY: AVX2 is available; `words` holds 8 words of padding after `valid`, at least
         // 2 · LANES of them valid (checked by `decode`); every size is 1..=16.
         return unsafe { avx2::decode(source, parents, sizes, words, valid, out) };

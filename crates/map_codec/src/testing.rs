@@ -480,3 +480,10 @@ pub fn summarise(submap: &Submap) -> SubmapSummary {
         mean_distance_between_observations: between as f64 / pairs.max(1) as f64,
     }
 }
+
+/// Lets the codec use its AVX2 lane coders (the default, where the CPU has AVX2) or only the
+/// scalar ones, which are plain safe Rust and produce the same bytes and submaps: for tests
+/// and the fuzz target, which decode every input both ways and compare. Process-wide.
+pub fn use_vector_lanes(on: bool) {
+    crate::lanes::set_vector(on);
+}

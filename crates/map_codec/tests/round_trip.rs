@@ -1,6 +1,8 @@
 //! Round trips on synthetic submaps and property tests on random ones.
 
-use map_codec::testing::{SyntheticConfig, summarise, synthetic_submap, with_correlated_bits};
+use map_codec::testing::{
+    SyntheticConfig, summarise, synthetic_submap, use_vector_lanes, with_correlated_bits,
+};
 use map_codec::{
     CodecConfig, CovisibilityEdge, DescriptorContexts, Feature, Keyframe, MapPoint, Precision,
     QuantisationSteps, Submap, TrimConfig, TrimMethod, decode, encode, encode_trimmed, hamming,
@@ -87,6 +89,55 @@ fn every_descriptor_mode_round_trips_and_contexts_pay_on_correlated_bits() {
     // Half the bits are copies: the roots in context cost about half.
     assert!(sizes[1] < sizes[0], "{sizes:?}");
     assert!(sizes[2] <= sizes[1], "{sizes:?}");
+}
+
+/// Correlated bits, with every other observation of some points replaced by a new random
+/// descriptor: far from its point, so coded bit by bit (in waves when its parent is too).
+fn with_far_observations(seed: u64) -> Submap {
+    let mut s = small_synthetic(seed);
+    let mut x = seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) | 1;
+    for (k, kf) in s.keyframes.iter_mut().enumerate() {
+        for f in &mut kf.features {
+            if k % 2 == 1 && f.point_id.is_some_and(|p| p % 3 == 0) {
+                for b in f.descriptor.iter_mut() {
+                    x ^= x << 13;
+                    x ^= x >> 7;
+                    x ^= x << 17;
+                    *b = x as u8;
+                }
+            }
+        }
+    }
+    with_correlated_bits(s)
+}
+
+#[test]
+fn scalar_and_vector_lanes_agree_and_far_observations_go_bit_by_bit() {
+    let s = with_far_observations(5);
+    let canonical = s.streamlined().unwrap();
+    let default = encode(&s, &CodecConfig::default()).unwrap();
+    let residuals_only = encode(
+        &s,
+        &CodecConfig {
+            descriptor_contexts: DescriptorContexts::Roots,
+            ..CodecConfig::default()
+        },
+    )
+    .unwrap();
+    // Far observations of correlated bits: cheaper bit by bit than as residuals.
+    assert!(
+        (default.len() as f64) < 0.97 * residuals_only.len() as f64,
+        "{} vs {}",
+        default.len(),
+        residuals_only.len()
+    );
+    use_vector_lanes(false);
+    let scalar = encode(&s, &CodecConfig::default()).unwrap();
+    let scalar_decoded = decode(&default).unwrap();
+    use_vector_lanes(true);
+    assert_eq!(scalar, default, "the scalar encoder writes the same bytes");
+    assert_eq!(scalar_decoded, canonical);
+    assert_eq!(decode(&default).unwrap(), canonical);
 }
 
 #[test]

@@ -1,10 +1,13 @@
 //! Feeds arbitrary bytes to the decoder. Any panic, hang or oversized allocation is a bug.
 //! Each input is decoded as is (almost always stopped by the checksum) and with its checksum
 //! recomputed, so that mutations reach the section parsers. Whatever decodes must survive a
-//! lossless re-encode: `decode(encode(d)) == d.streamlined()`.
+//! lossless re-encode: `decode(encode(d)) == d.streamlined()`. Every input is also decoded with
+//! the scalar lane decoders only (plain safe Rust), which must give the same result as the
+//! AVX2 ones: without a sanitizer this is what would show a vector decoder reading wrong data.
 #![no_main]
 
 use libfuzzer_sys::fuzz_target;
+use map_codec::testing::use_vector_lanes;
 use map_codec::{CodecConfig, decode, encode, stats};
 
 /// Offset of the CRC-32 in the container header (see `map_codec::codec`).
@@ -12,14 +15,23 @@ const CRC_OFFSET: usize = 8;
 
 fn check(data: &[u8]) {
     let _ = stats(data);
-    if let Ok(submap) = decode(data)
+    use_vector_lanes(false);
+    let scalar = decode(data);
+    use_vector_lanes(true);
+    let vector = decode(data);
+    // Debug form: NaN keypoints compare unequal with `==`.
+    assert_eq!(format!("{scalar:?}"), format!("{vector:?}"));
+    if let Ok(submap) = vector
         && let Ok(s) = stats(data)
         && !s.quantised
     {
         let canonical = submap.streamlined().expect("decoded submaps are consistent");
         let again = encode(&submap, &CodecConfig::default()).expect("decoded submaps encode");
+        use_vector_lanes(false);
+        let again_scalar = encode(&submap, &CodecConfig::default());
+        use_vector_lanes(true);
+        assert_eq!(again_scalar.as_ref(), Ok(&again), "scalar and vector encoders differ");
         let redecoded = decode(&again).expect("re-encoded container must decode");
-        // Debug form: NaN keypoints compare unequal with `==`.
         assert_eq!(format!("{redecoded:?}"), format!("{canonical:?}"));
     }
 }
