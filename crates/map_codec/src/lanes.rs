@@ -348,16 +348,18 @@ pub(crate) mod avx2 {
     /// Needs AVX2; every size in 1..=16 and `decisions.len() = 256 · Σ sizes`.
     #[target_feature(enable = "avx2")]
     pub(super) unsafe fn encode(sizes: &[usize], decisions: &[u16]) -> Vec<u8> {
-        // Words as u32 (low halves used), 8 of slack for the unconditional stores.
-        let mut words = vec![0u32; decisions.len() + 2 * LANES + 8];
+        // Words as u32 (low halves used), grown as needed with 8 of slack for the
+        // unconditional stores (a word per decision at most; ≈ 0.1 on real submaps, and
+        // zeroing the worst case was 2 % of the encoder).
+        let mut words = vec![0u32; decisions.len() / 8 + 2 * LANES + 16];
         let mut out = 0usize;
         let mut end = decisions.len();
         // One batch's decisions, bit-major, 16 per bit (inactive lanes zero).
         let mut padded = [[0u16; LANES]; BITS];
         let mut state = [STATE_LOW; LANES];
         // SAFETY (the block): loads from `padded` rows of 16 (two halves of 8), stores of 8
-        // words at `out` ≤ decisions.len() + 2·LANES (one word per decision at most, and
-        // `words` has 8 more); AVX2 is enabled.
+        // words at `out`, with 16 + 2·LANES words free before each step (the two stores and
+        // the final states); AVX2 is enabled.
         unsafe {
             let mut x = [
                 _mm256_loadu_si256(state.as_ptr() as *const __m256i),
@@ -386,6 +388,9 @@ pub(crate) mod avx2 {
                     _mm256_cmpeq_epi32(_mm256_and_si256(_mm256_set1_epi32(a), lane_bits), lane_bits)
                 });
                 for row in padded.iter().rev() {
+                    if out + 2 * 8 + 2 * LANES > words.len() {
+                        words.resize(2 * words.len(), 0);
+                    }
                     for g in (0..2).rev() {
                         let d = _mm256_cvtepu16_epi32(_mm_loadu_si128(
                             row.as_ptr().add(8 * g) as *const __m128i

@@ -238,13 +238,22 @@ impl RootLanes {
 
     /// The roots' lanes (see [`lanes`]): root `r` on lane `r % 16` of batch `r / 16`.
     pub(crate) fn encode(&self, decisions: &RootDecisions) -> Vec<u8> {
-        let mut coded = Vec::with_capacity(decisions.coded.len());
-        for batch in decisions.coded.chunks(LANES * BITS) {
+        let mut coded = vec![0u16; decisions.coded.len()];
+        for (batch, out) in decisions
+            .coded
+            .chunks(LANES * BITS)
+            .zip(coded.chunks_mut(LANES * BITS))
+        {
             let lanes = batch.len() / BITS;
-            for (row, bit_decisions) in self.rows.iter().zip(batch.chunks_exact(lanes)) {
-                for &d in bit_decisions {
+            for ((row, bit_decisions), out) in self
+                .rows
+                .iter()
+                .zip(batch.chunks_exact(lanes))
+                .zip(out.chunks_exact_mut(lanes))
+            {
+                for (o, &d) in out.iter_mut().zip(bit_decisions) {
                     let p0 = row[(d & CONTEXT_MASK) as usize] as u32;
-                    coded.push(lanes::decision(p0, d >> 5 == 1));
+                    *o = lanes::decision(p0, d >> 5 == 1);
                 }
             }
         }
