@@ -49,12 +49,47 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         seed: 7,
         keyframes: 2,
         margin_keyframes: 1,
-        scene_points: 120,
+        scene_points: 800,
         features_per_keyframe: 0,
         ..SyntheticConfig::default()
     }));
     let bytes = encode(&s, &CodecConfig::default())?;
-    println!("seed-correlated: {} bytes", bytes.len());
+    println!(
+        "seed-correlated: {} bytes, {} points",
+        bytes.len(),
+        s.streamlined()?.points.len()
+    );
     std::fs::write(format!("{dir}/seed-correlated"), bytes)?;
+    // The same with some observations far from every other of their point (new random
+    // descriptors), so that they are coded bit by bit and the fuzzer reaches those lanes.
+    let mut s = synthetic_submap(&SyntheticConfig {
+        seed: 8,
+        keyframes: 2,
+        margin_keyframes: 1,
+        scene_points: 800,
+        features_per_keyframe: 0,
+        ..SyntheticConfig::default()
+    });
+    let mut x = 0x2545_F491_4F6C_DD1Du64;
+    for (k, kf) in s.keyframes.iter_mut().enumerate() {
+        for f in &mut kf.features {
+            if k % 2 == 1 && f.point_id.is_some_and(|p| p % 2 == 0) {
+                for b in f.descriptor.iter_mut() {
+                    x ^= x << 13;
+                    x ^= x >> 7;
+                    x ^= x << 17;
+                    *b = x as u8;
+                }
+            }
+        }
+    }
+    let s = with_correlated_bits(s);
+    let bytes = encode(&s, &CodecConfig::default())?;
+    println!(
+        "seed-fresh: {} bytes, {} points",
+        bytes.len(),
+        s.streamlined()?.points.len()
+    );
+    std::fs::write(format!("{dir}/seed-fresh"), bytes)?;
     Ok(())
 }
