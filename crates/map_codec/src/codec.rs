@@ -716,9 +716,9 @@ impl Counts {
         use std::mem::size_of;
         // Per observation: the feature plus the decoder's working arrays (keyframe index,
         // parent, descriptor, keypoint, the links of format 7: known, bit by bit, parent,
-        // point, order), and if it is coded bit by bit its place in a wave (pending entry,
-        // parent and history for the lanes, the lanes' side columns and output).
-        let per_observation = (size_of::<Feature>() + 4 + 4 + 32 + 8 + 14) as u64
+        // point, children), and if it is coded bit by bit its place in a wave (pending
+        // entry, parent and history for the lanes, the lanes' side columns and output).
+        let per_observation = (size_of::<Feature>() + 4 + 4 + 32 + 8 + 18) as u64
             + (size_of::<PendingFresh>() + size_of::<FreshObservation>() + 64 + 32) as u64;
         // Per point: the point plus the decoder's working arrays, and its root descriptor,
         // decoded before any point (format 6).
@@ -1357,7 +1357,6 @@ pub fn decode(bytes: &[u8]) -> Result<Submap, DecodeError> {
             let parent = scratch.parent[node as usize];
             let idx = start + node as usize - 1;
             let parent_idx = (parent > 0).then(|| start + parent as usize - 1);
-            links.order.push(idx as u32);
             links.parent[idx] = parent_idx.map_or(ROOT_PARENT, |q| q as u32);
             links.point[idx] = p as u32;
             let (above, parent_fresh) = scratch.fresh_ancestors[parent as usize];
@@ -1492,8 +1491,6 @@ struct DescriptorLinks {
     /// Tree parent (an observation index, or [`ROOT_PARENT`]) and point of each observation.
     parent: Vec<u32>,
     point: Vec<u32>,
-    /// Every observation in breadth-first order within its point, points in order.
-    order: Vec<u32>,
     /// Whether an observation is coded bit by bit.
     is_fresh: Vec<bool>,
     fresh: Vec<PendingFresh>,
@@ -1505,7 +1502,6 @@ impl DescriptorLinks {
             known: Vec::with_capacity(n),
             parent: Vec::with_capacity(n),
             point: Vec::with_capacity(n),
-            order: Vec::with_capacity(n),
             is_fresh: Vec::with_capacity(n),
             fresh: Vec::new(),
         }
@@ -1534,7 +1530,9 @@ impl DescriptorLinks {
 
 /// Decodes the observations coded bit by bit, wave after wave (each wave's parents are known
 /// once the waves before it and the residuals below them are), from `tail`: per wave the
-/// length of its lanes (u32) and the lanes.
+/// length of its lanes (u32) and the lanes. The work is linear in the observations however
+/// deep the waves go (a forged container can ask for as many waves as a point has
+/// observations): each wave touches its members and the residuals below them.
 fn decode_fresh(
     model: Option<&FreshLanes>,
     links: &mut DescriptorLinks,
@@ -1548,17 +1546,26 @@ fn decode_fresh(
         kind,
     };
     let (mut rest, mut offset) = (tail.bytes, tail.offset);
-    let fresh = std::mem::take(&mut links.fresh);
-    let mut wave = 0u32;
-    let mut done = 0usize;
+    let mut fresh = std::mem::take(&mut links.fresh);
     if let Some(model) = model {
-        while done < fresh.len() {
-            let members: Vec<&PendingFresh> = fresh.iter().filter(|f| f.wave == wave).collect();
-            if members.is_empty() {
+        // Children lists, for resolving the residuals below each decoded observation.
+        let n = links.parent.len();
+        let (mut first_child, mut next_sibling) = (vec![u32::MAX; n], vec![u32::MAX; n]);
+        for i in (0..n).rev() {
+            let p = links.parent[i];
+            if p != ROOT_PARENT {
+                next_sibling[i] = first_child[p as usize];
+                first_child[p as usize] = i as u32;
+            }
+        }
+        fresh.sort_by_key(|f| f.wave);
+        let mut below = Vec::new();
+        for (expected, members) in fresh.chunk_by(|a, b| a.wave == b.wave).enumerate() {
+            if members[0].wave as usize != expected {
                 return Err(error(offset, DecodeErrorKind::Inconsistent("empty wave")));
             }
             let mut batch = Vec::with_capacity(members.len());
-            for f in &members {
+            for f in members {
                 let parent = links
                     .parent_descriptor(f.idx as usize, obs, roots)
                     .ok_or(error(offset, DecodeErrorKind::BadTree))?;
@@ -1579,39 +1586,36 @@ fn decode_fresh(
             ))?;
             let decoded = model.decode(&batch, stream, offset + 4)?;
             for (f, d) in members.iter().zip(decoded) {
-                obs[f.idx as usize] = d;
-                links.known[f.idx as usize] = true;
+                let i = f.idx as usize;
+                obs[i] = d;
+                links.known[i] = true;
+                // The residuals below it (down to the next observations coded bit by bit).
+                below.push(first_child[i]);
+                while let Some(c) = below.pop() {
+                    let mut c = c;
+                    while c != u32::MAX {
+                        let k = c as usize;
+                        if !links.is_fresh[k] && !links.known[k] {
+                            let p = links.parent[k] as usize;
+                            obs[k] = xor(&obs[k], &obs[p]);
+                            links.known[k] = true;
+                            below.push(first_child[k]);
+                        }
+                        c = next_sibling[k];
+                    }
+                }
             }
             rest = &rest[4 + len..];
             offset += 4 + len;
-            done += members.len();
-            wave += 1;
-            resolve_descriptors(links, obs, roots);
         }
     }
     if !rest.is_empty() {
         return Err(error(offset, DecodeErrorKind::TrailingBytes(rest.len())));
     }
-    resolve_descriptors(links, obs, roots);
     if links.known.iter().any(|&k| !k) {
         return Err(error(offset, DecodeErrorKind::BadTree));
     }
     Ok(())
-}
-
-/// Residuals whose parent became known become descriptors (breadth-first order: one pass
-/// resolves every chain of them below a known node).
-fn resolve_descriptors(links: &mut DescriptorLinks, obs: &mut [Descriptor], roots: &[Descriptor]) {
-    for k in 0..links.order.len() {
-        let i = links.order[k] as usize;
-        if links.known[i] || links.is_fresh[i] {
-            continue;
-        }
-        if let Some(parent) = links.parent_descriptor(i, obs, roots) {
-            obs[i] = xor(&obs[i], &parent);
-            links.known[i] = true;
-        }
-    }
 }
 
 fn section_reader<'a>(c: &Container<'a>, kind: SectionKind) -> Result<Reader<'a>, DecodeError> {
