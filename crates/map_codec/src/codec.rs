@@ -546,7 +546,7 @@ pub(crate) fn encode_canonical(
         (SectionKind::Observations, observations.finish()?),
         (
             SectionKind::RootDescriptors,
-            root_section(roots.finish()?, &root_stream)?,
+            lanes_section(roots.finish()?, &root_stream)?,
         ),
         (SectionKind::Residuals, {
             let waves = match (&root_model, fresh.is_empty()) {
@@ -1218,7 +1218,7 @@ pub fn decode(bytes: &[u8]) -> Result<Submap, DecodeError> {
     }
     ids.finish()?;
 
-    let (mut roots, root_stream) = root_section_parts(&c)?;
+    let (mut roots, root_stream) = split_section(&c, SectionKind::RootDescriptors)?;
     let mut positions = section_reader(&c, SectionKind::Positions)?;
     let mut observations = section_reader(&c, SectionKind::Observations)?;
     let (mut residuals, residual_tail) = split_section(&c, SectionKind::Residuals)?;
@@ -1538,7 +1538,7 @@ fn decode_fresh(
     links: &mut DescriptorLinks,
     obs: &mut [Descriptor],
     roots: &[Descriptor],
-    tail: RootStream<'_>,
+    tail: SectionTail<'_>,
 ) -> Result<(), DecodeError> {
     let error = |offset, kind| DecodeError {
         section: "residuals",
@@ -1623,10 +1623,10 @@ fn section_reader<'a>(c: &Container<'a>, kind: SectionKind) -> Result<Reader<'a>
     Reader::new(s.bytes, kind.name(), s.offset)
 }
 
-/// `root_descriptors` (format 7): the length of its range-coded part (u32), that part (the
-/// bit structure, the observation flag, the roots' weights or plain roots), the roots' rANS
-/// lanes (see `root_lanes`).
-fn root_section(model: Vec<u8>, lanes: &[u8]) -> Result<Vec<u8>, EncodeError> {
+/// A section of format 7 with lanes: the length of its range-coded part (u32), that part,
+/// then `lanes` (`root_descriptors`: the roots' lanes after the bit structure, the
+/// observation flag and the roots' weights or plain roots; see `root_lanes`).
+fn lanes_section(model: Vec<u8>, lanes: &[u8]) -> Result<Vec<u8>, EncodeError> {
     let len = u32::try_from(model.len()).map_err(|_| EncodeError::TooLarge {
         what: "bytes in a section",
         count: model.len(),
@@ -1643,7 +1643,7 @@ fn root_section(model: Vec<u8>, lanes: &[u8]) -> Result<Vec<u8>, EncodeError> {
 /// bit by bit, if any), then per wave of those the length of its lanes (u32) and the lanes
 /// (see `fresh_lanes`).
 fn residual_section(coded: Vec<u8>, waves: &[Vec<u8>]) -> Result<Vec<u8>, EncodeError> {
-    let mut out = root_section(coded, &[])?;
+    let mut out = lanes_section(coded, &[])?;
     for wave in waves {
         let len = u32::try_from(wave.len()).map_err(|_| EncodeError::TooLarge {
             what: "bytes in a section",
@@ -1655,21 +1655,17 @@ fn residual_section(coded: Vec<u8>, waves: &[Vec<u8>]) -> Result<Vec<u8>, Encode
     Ok(out)
 }
 
-/// The lanes of `root_descriptors`, and where they start in the input.
-struct RootStream<'a> {
+/// The lanes after a section's range-coded part, and where they start in the input.
+struct SectionTail<'a> {
     bytes: &'a [u8],
     offset: usize,
-}
-
-fn root_section_parts<'a>(c: &Container<'a>) -> Result<(Reader<'a>, RootStream<'a>), DecodeError> {
-    split_section(c, SectionKind::RootDescriptors)
 }
 
 /// A section made of a length-prefixed range-coded part and a tail of lanes.
 fn split_section<'a>(
     c: &Container<'a>,
     kind: SectionKind,
-) -> Result<(Reader<'a>, RootStream<'a>), DecodeError> {
+) -> Result<(Reader<'a>, SectionTail<'a>), DecodeError> {
     let s = c.section(kind)?;
     let error = |e| DecodeError {
         section: kind.name(),
@@ -1689,7 +1685,7 @@ fn split_section<'a>(
     let reader = Reader::new(&rest[..len], kind.name(), s.offset + 4)?;
     Ok((
         reader,
-        RootStream {
+        SectionTail {
             bytes: &rest[len..],
             offset: s.offset + 4 + len,
         },

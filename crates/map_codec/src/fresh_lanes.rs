@@ -12,9 +12,10 @@
 //! that every parent is known before its children's lanes start.
 
 use crate::descriptor_bits::{BitStructure, MAX_PARENTS};
+use crate::descriptors::words;
 use crate::entropy::{Reader, Writer};
 use crate::error::{DecodeError, DecodeErrorKind};
-use crate::lanes::{self, BITS, CONTEXTS, LANES, M, Source};
+use crate::lanes::{self, BITS, CONTEXTS, LANES, M, Source, batch_sizes};
 use crate::model::Descriptor;
 use crate::root_lanes::RootLanes;
 
@@ -42,10 +43,6 @@ pub(crate) struct FreshLanes {
 #[inline(always)]
 fn bit_of(words: &[u64; 4], i: usize) -> u8 {
     ((words[i / 64] >> (i % 64)) & 1) as u8
-}
-
-fn words(d: &Descriptor) -> [u64; 4] {
-    crate::descriptors::words(d)
 }
 
 impl FreshLanes {
@@ -155,12 +152,6 @@ impl FreshLanes {
         let source = WaveSource { model: self, side };
         lanes::decode(&source, &self.parents, &sizes, stream, "residuals", offset)
     }
-}
-
-fn batch_sizes(n: usize) -> Vec<usize> {
-    (0..n.div_ceil(LANES))
-        .map(|b| (n - b * LANES).min(LANES))
-        .collect()
 }
 
 struct WaveSource<'a> {

@@ -61,6 +61,13 @@ pub(crate) trait Source {
     ) -> std::arch::x86_64::__m256i;
 }
 
+/// `n` descriptors as batches of 16, the last one shorter.
+pub(crate) fn batch_sizes(n: usize) -> Vec<usize> {
+    (0..n.div_ceil(LANES))
+        .map(|b| (n - b * LANES).min(LANES))
+        .collect()
+}
+
 /// A decision for the encoder: P(0) in the low 12 bits, the bit in bit 15.
 #[inline(always)]
 pub(crate) fn decision(p0: u32, bit: bool) -> u16 {

@@ -24,7 +24,7 @@
 use crate::descriptor_bits::{BitStructure, MAX_PARENTS, unpacked};
 use crate::entropy::{Reader, Writer};
 use crate::error::{DecodeError, DecodeErrorKind};
-use crate::lanes::{self, BITS, CONTEXTS, LANES, M, PROB_BITS, Source};
+use crate::lanes::{self, BITS, CONTEXTS, LANES, M, PROB_BITS, Source, batch_sizes};
 use crate::model::Descriptor;
 
 /// Weights are sent in units of 1/8, as i8.
@@ -276,13 +276,6 @@ impl RootLanes {
             offset,
         )
     }
-}
-
-/// Batches of 16 roots, the last one shorter.
-fn batch_sizes(n: usize) -> Vec<usize> {
-    (0..n.div_ceil(LANES))
-        .map(|b| (n - b * LANES).min(LANES))
-        .collect()
 }
 
 impl Source for RootLanes {
