@@ -1,31 +1,29 @@
-//! A context model of descriptor bits: the roots (the map points' own descriptors) and the
-//! observations that are cheaper coded bit by bit than as residuals.
+//! The context structure of descriptor bits, and the encoder's estimate for observations that
+//! are cheaper coded bit by bit than as residuals. (The bits themselves are coded in rANS
+//! lanes: roots in `root_lanes.rs`, those observations in `fresh_lanes.rs`.)
 //!
 //! The bits of an ORB descriptor are far from independent: each is the sign of an intensity
 //! difference between two pattern points, and patches are mostly smooth, so tests whose point
-//! pairs point the same way agree (correlations up to 0.64 on the KITTI 07 windows). Each
-//! bit is therefore range-coded with an adaptive probability per combination of its
-//! [`MAX_PARENTS`] most correlated lower bits. Measured on KITTI 07 window 1 (3301 roots): the
-//! root section went from 83.0 kB (format 4: plain bits, or the XOR to a near earlier
-//! descriptor found by multi-index hashing) to 68.6 kB, 166 bits per root including the
-//! structure; the references then saved only 0.8 kB more and cost a third of the encoding
-//! time, so they are gone. The structure (which bits are each bit's context) is learnt by the
-//! encoder from the submap's own roots and sent at the head of the section (≈ 1.2 kB), so
-//! nothing is tuned to one dataset, and descriptors without such correlations (random ones)
-//! get no contexts and cost their 256 plain bits.
+//! pairs point the same way agree (correlations up to 0.64 on the KITTI 07 windows). Each bit
+//! is therefore coded in the context of its [`MAX_PARENTS`] most correlated lower bits. Measured
+//! on KITTI 07 window 1 (3301 roots), format 6's adaptive range coder: the root section went
+//! from 83.0 kB (format 4: plain bits, or the XOR to a near earlier descriptor found by
+//! multi-index hashing) to 68.6 kB, 166 bits per root including the structure; format 7's
+//! static logistic model per bit, 68.0 kB. The structure (which bits are each bit's context) is
+//! learnt by the encoder from the submap's own roots and sent at the head of the section
+//! (≈ 1.2 kB), so nothing is tuned to one dataset, and descriptors without such correlations
+//! (random ones) get no contexts and cost their 256 plain bits.
 //!
 //! An observation far from its tree parent (d bits apart) costs ≈ log2 C(256, d) bits as a
-//! residual; coded bit by bit, each bit's probability is a secondary estimate from its
-//! structural context's probability, its parent's bit and whether it is in the point's flip
-//! history. It is chosen where it saves at least 32 bits against the residual (see
-//! `FRESH_MARGIN_BITS` in `codec.rs` for how that margin trades bytes for speed): on KITTI 07
-//! window 1 for 3001 of 18873 observations (none of the synthetic generator's, whose bits are
-//! independent), which took that window from 409.9 to 388.5 kB (380.6 kB with a 24-bit margin,
-//! 373.6 kB with 16, each slower to decode).
-//! Format 6 paid for it in decoding time, ≈ 4–6 ns per bit coded this way against ≈ 11 ns per
-//! set bit of a residual; format 7 decodes both roots and these observations in rANS lanes
-//! (`lanes.rs`, ≈ 1 ns per bit with AVX2), with static probabilities: this module keeps the
-//! structure and the adaptive estimate the encoder prices observations with.
+//! residual; coded bit by bit, each bit's probability comes from its structural context's
+//! probability, its parent's bit and whether it is in the point's flip history. The encoder
+//! prices candidates with an adaptive estimate of that ([`DescriptorBitModel`]) and codes one
+//! bit by bit where that saves at least `FRESH_MARGIN_BITS` (see `codec.rs` for how the margin
+//! trades bytes for speed; format 6, 32 bits: on KITTI 07 window 1 3001 of 18873 observations,
+//! none of the synthetic generator's, whose bits are independent, took that window from 409.9
+//! to 388.5 kB). Format 6 paid for it in decoding time, ≈ 4–6 ns per bit coded this way against
+//! ≈ 11 ns per set bit of a residual; format 7 decodes both roots and these observations in
+//! rANS lanes (`lanes.rs`, ≈ 1 ns per bit with AVX2) with static probabilities.
 
 use crate::descriptors::words;
 use crate::entropy::{CountingBin, Reader, Writer};
