@@ -387,24 +387,27 @@ impl ResidualModels {
         let mut inside = [0u8; DESCRIPTOR_BITS as usize];
         let mut outside = [0u8; DESCRIPTOR_BITS as usize];
         let (mut n_in, mut n_out) = (0usize, 0usize);
-        let mut rank = 0u32;
+        // History bits in the words before the current one.
+        let mut below = 0u32;
         for i in 0..4 {
-            // Walk the union of history and residual bits in ascending order; the stores are
-            // unconditional (the slot is overwritten unless its count advances), as the
-            // branches on the two bits mispredict half the time.
-            let mut m = h[i] | bits[i];
+            // Only the residual's bits: each one's rank among the history bits below it is a
+            // popcount. (Walking the union of history and residual bits measured 15 % of the
+            // encoder's instructions on KITTI 07 window 1, as histories grow to 100+ bits.)
+            // The stores are unconditional (the slot is overwritten unless its count
+            // advances): a branch on the history bit mispredicts half the time.
+            let mut m = bits[i];
             while m != 0 {
                 let b = m.trailing_zeros();
                 m &= m - 1;
-                let in_history = ((h[i] >> b) & 1) as u32;
-                let set = ((bits[i] >> b) & 1) as u32;
+                let rank = below + (h[i] & ((1u64 << b) - 1)).count_ones();
+                let in_history = ((h[i] >> b) & 1) as usize;
                 inside[n_in] = rank as u8;
-                n_in += (in_history & set) as usize;
+                n_in += in_history;
                 // Rank among the bits outside the history: `rank` history bits lie below.
                 outside[n_out] = (64 * i as u32 + b - rank) as u8;
-                n_out += (in_history ^ 1) as usize;
-                rank += in_history;
+                n_out += in_history ^ 1;
             }
+            below += h[i].count_ones();
         }
         let ctx = !parent_is_root as usize + 2 * (history_size > 0) as usize;
         self.outside_count[ctx].encode(w, n_out as u64)?;
