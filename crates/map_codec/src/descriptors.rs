@@ -24,28 +24,34 @@ pub(crate) fn spanning_tree(
     // (best distance to the tree, best parent, in tree) for node j + 1.
     scratch.clear();
     scratch.extend(observations.iter().map(|d| (hamming(root, d), 0u32, false)));
+    // Selections and updates by comparisons, not branches (which node is nearest is data:
+    // those branches measured ≈ 1/6 of the encoder's mispredictions on KITTI 07 window 1).
     for _ in 0..n {
-        let mut best = usize::MAX;
-        let mut best_distance = u32::MAX;
-        for (j, &(dist, _, in_tree)) in scratch.iter().enumerate() {
-            if !in_tree && dist < best_distance {
-                best_distance = dist;
-                best = j;
-            }
-        }
-        if best == usize::MAX {
+        // The nearest node outside the tree, the first of equals.
+        let nearest = scratch
+            .iter()
+            .enumerate()
+            .map(|(j, &(dist, _, in_tree))| {
+                if in_tree {
+                    u64::MAX
+                } else {
+                    (dist as u64) << 32 | j as u64
+                }
+            })
+            .min()
+            .unwrap_or(u64::MAX);
+        if nearest == u64::MAX {
             break;
         }
+        let best = (nearest & 0xFFFF_FFFF) as usize;
         scratch[best].2 = true;
         parent[best + 1] = scratch[best].1;
         let added = observations[best];
-        for (k, entry) in scratch.iter_mut().enumerate() {
-            if !entry.2 {
-                let d = hamming(&added, &observations[k]);
-                if d < entry.0 {
-                    *entry = (d, best as u32 + 1, false);
-                }
-            }
+        for (entry, observation) in scratch.iter_mut().zip(observations) {
+            let d = hamming(&added, observation);
+            let closer = !entry.2 & (d < entry.0);
+            entry.0 = std::hint::select_unpredictable(closer, d, entry.0);
+            entry.1 = std::hint::select_unpredictable(closer, best as u32 + 1, entry.1);
         }
     }
 }
@@ -211,21 +217,25 @@ fn history_bucket(size: u32) -> usize {
 
 /// Positions (ascending, below `space`) as Golomb-coded run lengths. The count is coded by the
 /// caller.
-fn encode_positions(w: &mut Writer, positions: &[u8], space: u32) -> Result<(), EncodeError> {
+fn encode_positions(w: &mut Writer, positions: &[u8], space: u32) {
     let g = golomb_for(positions.len() as u32, space);
-    let mut next = 0u32;
-    let mut ones = positions.len() as u32;
-    for &pos in positions {
-        let pos = pos as u32;
-        // The remaining positions are all set: nothing left to code.
-        if space - next == ones {
-            return Ok(());
+    // Each code: its quotient's ones (≤ space in all), a closing zero and ≤ 8 bits of
+    // remainder.
+    let max_bits = space as usize + 10 * positions.len();
+    w.with_plain(max_bits / 32 + 2, |plain| {
+        let mut next = 0u32;
+        let mut ones = positions.len() as u32;
+        for &pos in positions {
+            let pos = pos as u32;
+            // The remaining positions are all set: nothing left to code.
+            if space - next == ones {
+                return;
+            }
+            plain.golomb(pos - next, g, g.quotient(space - next - ones));
+            next = pos + 1;
+            ones -= 1;
         }
-        w.golomb(pos - next, g, g.quotient(space - next - ones));
-        next = pos + 1;
-        ones -= 1;
-    }
-    Ok(())
+    })
 }
 
 /// Inverse of [`encode_positions`]: `count ≤ space` positions into `out[..count]`.
@@ -411,10 +421,10 @@ impl ResidualModels {
         }
         let ctx = !parent_is_root as usize + 2 * (history_size > 0) as usize;
         self.outside_count[ctx].encode(w, n_out as u64)?;
-        encode_positions(w, &outside[..n_out], DESCRIPTOR_BITS - history_size)?;
+        encode_positions(w, &outside[..n_out], DESCRIPTOR_BITS - history_size);
         if history_size > 0 {
             self.inside_count[history_bucket(history_size)].encode(w, n_in as u64)?;
-            encode_positions(w, &inside[..n_in], history_size)?;
+            encode_positions(w, &inside[..n_in], history_size);
         }
         for i in 0..4 {
             history[i] |= bits[i];

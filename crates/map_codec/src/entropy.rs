@@ -168,10 +168,8 @@ pub(crate) struct Writer {
     cache: u8,
     cache_size: u64,
     out: Vec<u8>,
-    /// Equiprobable bits go to a plain bit stream after the range-coded bytes (LSB first).
-    raw: Vec<u8>,
-    raw_acc: u64,
-    raw_bits: u32,
+    /// Equiprobable bits go to a plain bit stream after the range-coded bytes.
+    plain: PlainWriter,
     /// Information content of everything coded so far (bits), when metering is on.
     cost_bits: Option<f64>,
 }
@@ -184,9 +182,7 @@ impl Writer {
             cache: 0,
             cache_size: 1,
             out: Vec::new(),
-            raw: Vec::new(),
-            raw_acc: 0,
-            raw_bits: 0,
+            plain: PlainWriter::default(),
             cost_bits: metered.then_some(0.0),
         }
     }
@@ -250,21 +246,119 @@ impl Writer {
     /// which costs a shift and an or instead of a division per chunk in the decoder.
     #[inline(always)]
     pub(crate) fn bypass(&mut self, value: u64, bits: u32) {
+        self.plain.run(2, |c| c.bypass(value, bits));
+        if let Some(cost) = &mut self.cost_bits {
+            *cost += bits as f64;
+        }
+    }
+
+    /// Plain bits written by `f`, which writes at most `max_words` words of them.
+    #[inline(always)]
+    pub(crate) fn with_plain<R>(
+        &mut self,
+        max_words: usize,
+        f: impl FnOnce(&mut PlainCursor<'_>) -> R,
+    ) -> R {
+        let before = self.plain.written_bits();
+        let result = self.plain.run(max_words, f);
+        if let Some(cost) = &mut self.cost_bits {
+            *cost += (self.plain.written_bits() - before) as f64;
+        }
+        result
+    }
+
+    /// The section bytes.
+    /// Layout: length of the range-coded part (u32), the range-coded bytes, the plain bits.
+    pub(crate) fn finish(mut self) -> Result<Vec<u8>, EncodeError> {
+        for _ in 0..5 {
+            self.shift_low();
+        }
+        let raw = self.plain.finish();
+        let mut section = Vec::with_capacity(4 + self.out.len() + raw.len());
+        let len = u32::try_from(self.out.len()).map_err(|_| EncodeError::TooLarge {
+            what: "bytes in a section",
+            count: self.out.len(),
+        })?;
+        section.extend_from_slice(&len.to_le_bytes());
+        section.extend_from_slice(&self.out);
+        section.extend_from_slice(&raw);
+        Ok(section)
+    }
+}
+
+/// The plain bit stream of a [`Writer`] (LSB first), as little-endian words: `words[..len]`.
+#[derive(Debug, Default)]
+pub(crate) struct PlainWriter {
+    words: Vec<u32>,
+    len: usize,
+    acc: u64,
+    bits: u32,
+}
+
+impl PlainWriter {
+    fn written_bits(&self) -> u64 {
+        32 * self.len as u64 + self.bits as u64
+    }
+
+    /// Runs `f` on a cursor with room for `max_words` more words, whose fields are locals (in
+    /// registers: with the writer's own fields, the golomb loop stored and reloaded them on
+    /// every code, a third of its time).
+    #[inline(always)]
+    fn run<R>(&mut self, max_words: usize, f: impl FnOnce(&mut PlainCursor<'_>) -> R) -> R {
+        // The slot after the last full word is written on every code.
+        let needed = self.len + max_words + 1;
+        if needed > self.words.len() {
+            self.words.resize(needed.max(2 * self.words.len()) + 256, 0);
+        }
+        let mut cursor = PlainCursor {
+            words: &mut self.words,
+            len: self.len,
+            acc: self.acc,
+            bits: self.bits,
+        };
+        let result = f(&mut cursor);
+        (self.len, self.acc, self.bits) = (cursor.len, cursor.acc, cursor.bits);
+        result
+    }
+
+    fn finish(mut self) -> Vec<u8> {
+        let mut raw: Vec<u8> = Vec::with_capacity(4 * self.len + 4);
+        for w in &self.words[..self.len] {
+            raw.extend_from_slice(&w.to_le_bytes());
+        }
+        while self.bits > 0 {
+            raw.push(self.acc as u8);
+            self.acc >>= 8;
+            self.bits = self.bits.saturating_sub(8);
+        }
+        raw
+    }
+}
+
+/// Writes plain bits into room a [`PlainWriter`] reserved (see [`Writer::with_plain`]).
+pub(crate) struct PlainCursor<'a> {
+    words: &'a mut [u32],
+    len: usize,
+    acc: u64,
+    bits: u32,
+}
+
+impl PlainCursor<'_> {
+    /// The low `bits` bits of `value` (at most 64).
+    #[inline(always)]
+    fn bypass(&mut self, value: u64, bits: u32) {
         if bits > 32 {
             self.bypass_32(value as u32, 32);
             self.bypass_32((value >> 32) as u32, bits - 32);
         } else {
             self.bypass_32(value as u32, bits);
         }
-        if let Some(cost) = &mut self.cost_bits {
-            *cost += bits as f64;
-        }
     }
 
     /// `q` as plain unary bits: `q` ones and a closing zero, which is left out when `q` equals
     /// `max` (the decoder knows the largest possible value).
     #[inline(always)]
-    pub(crate) fn unary(&mut self, q: u32, max: u32) {
+    fn unary(&mut self, q: u32, max: u32) {
         let mut left = q;
         while left >= 32 {
             self.bypass_32(u32::MAX, 32);
@@ -274,9 +368,6 @@ impl Writer {
             self.bypass_32((1u32 << left) - 1, left + 1);
         } else {
             self.bypass_32((1u32 << left).wrapping_sub(1), left);
-        }
-        if let Some(cost) = &mut self.cost_bits {
-            *cost += (q + (q < max) as u32) as f64;
         }
     }
 
@@ -291,63 +382,37 @@ impl Writer {
             value / g.m
         };
         let r = value - q * g.m;
-        let (code, code_bits) = if r < g.t {
-            (r, g.short_bits)
-        } else {
-            let d = r - g.t;
-            (
-                (g.t + (d >> 1)) | ((d & 1) << g.short_bits),
-                g.short_bits + 1,
-            )
-        };
+        // Short or long remainder code by masks: which one it is, is as good as a coin toss
+        // (the branch measured ≈ 15 % of the encoder's mispredicted branches).
+        let long = (r >= g.t) as u32;
+        let d = r.wrapping_sub(g.t);
+        let long_code = (g.t + (d >> 1)) | ((d & 1) << g.short_bits);
+        let code = r ^ ((r ^ long_code) & long.wrapping_neg());
+        let code_bits = g.short_bits + long;
         let stop = (q < q_max) as u32;
         let len = q + stop + code_bits;
         if len <= 32 {
             // q ones, the closing zero (if any), the remainder code.
             let ones = ((1u64 << q) - 1) as u32;
             self.bypass_32(ones | ((code as u64) << (q + stop)) as u32, len);
-            if let Some(cost) = &mut self.cost_bits {
-                *cost += len as f64;
-            }
         } else {
             self.unary(q, q_max);
-            self.bypass(code as u64, code_bits);
+            self.bypass_32(code, code_bits);
         }
     }
 
     #[inline(always)]
     fn bypass_32(&mut self, value: u32, bits: u32) {
         let v = (value as u64) & ((1u64 << bits) - 1);
-        self.raw_acc |= v << self.raw_bits;
-        self.raw_bits += bits;
-        if self.raw_bits >= 32 {
-            self.raw
-                .extend_from_slice(&(self.raw_acc as u32).to_le_bytes());
-            self.raw_acc >>= 32;
-            self.raw_bits -= 32;
-        }
-    }
-
-    /// The section bytes.
-    /// Layout: length of the range-coded part (u32), the range-coded bytes, the plain bits.
-    pub(crate) fn finish(mut self) -> Result<Vec<u8>, EncodeError> {
-        for _ in 0..5 {
-            self.shift_low();
-        }
-        while self.raw_bits > 0 {
-            self.raw.push(self.raw_acc as u8);
-            self.raw_acc >>= 8;
-            self.raw_bits = self.raw_bits.saturating_sub(8);
-        }
-        let mut section = Vec::with_capacity(4 + self.out.len() + self.raw.len());
-        let len = u32::try_from(self.out.len()).map_err(|_| EncodeError::TooLarge {
-            what: "bytes in a section",
-            count: self.out.len(),
-        })?;
-        section.extend_from_slice(&len.to_le_bytes());
-        section.extend_from_slice(&self.out);
-        section.extend_from_slice(&self.raw);
-        Ok(section)
+        self.acc |= v << self.bits;
+        self.bits += bits;
+        // The low word is stored every time and kept only when full: flushing on a branch
+        // mispredicted every few codes.
+        self.words[self.len] = self.acc as u32;
+        let full = (self.bits >= 32) as u32;
+        self.len += full as usize;
+        self.acc >>= 32 * full;
+        self.bits -= 32 * full;
     }
 }
 
@@ -846,7 +911,7 @@ mod tests {
         let mut ctx = Bin::default();
         for &(q, max) in &values {
             let q = q.min(max);
-            w.unary(q, max);
+            w.with_plain(4, |c| c.unary(q, max));
             w.bit(&mut ctx, q % 2 == 0);
             w.bypass(q as u64 * 0x1_0000_0001, 40);
         }
@@ -891,7 +956,7 @@ mod tests {
         }
         let mut w = Writer::new("test", false);
         for &(g, value, q_max) in &cases {
-            w.golomb(value, g, q_max);
+            w.with_plain(10, |c| c.golomb(value, g, q_max));
         }
         let bytes = w.finish().unwrap();
         let mut r = Reader::new(&bytes, "test", 0).unwrap();

@@ -312,24 +312,27 @@ fn fit_bit(counts: &[[u32; 2]; CONTEXTS], k: usize) -> [i8; MAX_PARENTS + 1] {
     for _ in 0..FIT_ITERATIONS {
         let mut grad = [0f64; MAX_PARENTS + 1];
         let mut hess = [[0f64; MAX_PARENTS + 1]; MAX_PARENTS + 1];
+        // Dense over all six features (those beyond the bit's parents are 0 in every
+        // context, so they add exact zeros): branches on which features a context has
+        // measured ≈ 1/3 of the encoder's mispredicted branches on KITTI 07 window 1. Empty
+        // contexts add zeros too.
         for (ctx, c) in counts.iter().enumerate().take(cells) {
             let n = (c[0] + c[1]) as f64;
-            if n == 0.0 {
-                continue;
-            }
-            let z: f64 = w[0]
-                + (0..k)
-                    .filter(|&j| (ctx >> j) & 1 == 1)
-                    .map(|j| w[j + 1])
-                    .sum::<f64>();
+            let x: [f64; MAX_PARENTS + 1] = std::array::from_fn(|a| {
+                if a == 0 {
+                    1.0
+                } else {
+                    ((ctx >> (a - 1)) & 1) as f64
+                }
+            });
+            let z = w[0] + (1..=MAX_PARENTS).map(|a| w[a] * x[a]).sum::<f64>();
             let p = 1.0 / (1.0 + (-z).exp());
             let curvature = n * p * (1.0 - p);
             let residual = c[0] as f64 - n * p;
-            // Only the features set in this context contribute (x is 0/1).
-            for a in (0..dim).filter(|&a| a == 0 || (ctx >> (a - 1)) & 1 == 1) {
-                grad[a] += residual;
-                for b in (0..=a).filter(|&b| b == 0 || (ctx >> (b - 1)) & 1 == 1) {
-                    hess[a][b] += curvature;
+            for a in 0..=MAX_PARENTS {
+                grad[a] += residual * x[a];
+                for b in 0..=a {
+                    hess[a][b] += curvature * x[a] * x[b];
                 }
             }
         }
