@@ -140,12 +140,7 @@ impl RootDecisions {
                 }
             }
             let out = &mut coded[batch_index * LANES * BITS..][..lanes * BITS];
-            for (i, ((p, c), row)) in parents
-                .iter()
-                .zip(counts.iter_mut())
-                .zip(out.chunks_exact_mut(lanes))
-                .enumerate()
-            {
+            for (i, (p, row)) in parents.iter().zip(out.chunks_exact_mut(lanes)).enumerate() {
                 let mut ctx = [0u8; LANES];
                 for (k, &pk) in p.iter().enumerate() {
                     for (x, &b) in ctx.iter_mut().zip(&columns[pk as usize]) {
@@ -154,7 +149,32 @@ impl RootDecisions {
                 }
                 for ((d, &x), &b) in row.iter_mut().zip(&ctx).zip(&columns[i + 1]) {
                     *d = x | b << 5;
-                    c[(x & CONTEXT_MASK) as usize][b as usize & 1] += 1;
+                }
+            }
+        }
+        // The counts in a second pass, four bits (a cache line of a full batch) at a time and
+        // four histograms per bit by lane: incrementing one histogram as the contexts were
+        // made chained each increment to the previous one whenever lanes shared a context
+        // (measured: 40 % of this function's time, in that one instruction).
+        for block in (0..BITS).step_by(4) {
+            let mut histograms = [[[0u32; 2 * CONTEXTS]; 4]; 4];
+            for (batch_index, batch) in roots.chunks(LANES).enumerate() {
+                let lanes = batch.len();
+                let base = batch_index * LANES * BITS + block * lanes;
+                for (bit_histograms, row) in histograms
+                    .iter_mut()
+                    .zip(coded[base..base + 4 * lanes].chunks_exact(lanes))
+                {
+                    for (l, &d) in row.iter().enumerate() {
+                        bit_histograms[l & 3][(d & 0x3F) as usize] += 1;
+                    }
+                }
+            }
+            for (bit_counts, bit_histograms) in counts[block..block + 4].iter_mut().zip(&histograms)
+            {
+                for (value, h) in bit_histograms[0].iter().enumerate() {
+                    let total = h + (1..4).map(|k| bit_histograms[k][value]).sum::<u32>();
+                    bit_counts[value & (CONTEXTS - 1)][value >> 5] = total;
                 }
             }
         }
