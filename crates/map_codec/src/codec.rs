@@ -255,7 +255,7 @@ impl Default for CodecConfig {
 
 /// Encodes a submap. The decoded submap equals `submap.streamlined()` (lossless mode).
 pub fn encode(submap: &Submap, config: &CodecConfig) -> Result<Vec<u8>, EncodeError> {
-    let canonical = submap.streamlined()?;
+    let canonical = submap.streamlined_cow()?;
     let index = canonical.observation_index()?;
     Ok(encode_canonical(&canonical, &index, config, false, false)?.0)
 }

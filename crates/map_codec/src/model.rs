@@ -1,6 +1,8 @@
 //! The submap that goes on the wire, and its canonical ("streamlined") form.
 
-use std::collections::HashMap;
+// Point ids → indices on the encoder's path: SipHash lookups measured ≈ 3 % of encoding
+// KITTI 07 window 1 (two indexes of 3301 points, 19k lookups each).
+use rustc_hash::FxHashMap as HashMap;
 
 use nalgebra::Isometry3;
 
@@ -107,19 +109,8 @@ impl Submap {
         out.points.sort_by_key(|p| p.id);
         check_unique_sorted(out.keyframes.iter().map(|kf| kf.id), "keyframe")?;
         check_unique_sorted(out.points.iter().map(|p| p.id), "map point")?;
-        let point_index = point_index(&out.points);
+        out.check_point_ids()?;
         for kf in &mut out.keyframes {
-            for (feature_index, f) in kf.features.iter().enumerate() {
-                if let Some(pid) = f.point_id
-                    && !point_index.contains_key(&pid)
-                {
-                    return Err(ModelError::UnknownPoint {
-                        keyframe_id: kf.id,
-                        feature_index,
-                        point_id: pid,
-                    });
-                }
-            }
             kf.features.retain(|f| f.point_id.is_some());
             kf.features.sort_by_key(|f| f.point_id);
             if let Some(w) = kf
@@ -135,6 +126,47 @@ impl Submap {
             kf.covisibility.sort();
         }
         Ok(out)
+    }
+
+    /// [`Submap::streamlined`] without the copy when the submap already is in that form (as
+    /// decoded submaps and the SLAM core's are): copying measured ≈ 3 % of encoding KITTI 07
+    /// window 1. Same checks, same errors.
+    pub(crate) fn streamlined_cow(&self) -> Result<std::borrow::Cow<'_, Submap>, ModelError> {
+        let canonical = self.keyframes.windows(2).all(|w| w[0].id < w[1].id)
+            && self.points.windows(2).all(|w| w[0].id < w[1].id)
+            && self.keyframes.iter().all(|kf| {
+                kf.features.iter().all(|f| f.point_id.is_some())
+                    && kf
+                        .features
+                        .windows(2)
+                        .all(|w| w[0].point_id < w[1].point_id)
+                    && kf.covisibility.is_sorted()
+            });
+        if canonical {
+            self.check_point_ids()?;
+            Ok(std::borrow::Cow::Borrowed(self))
+        } else {
+            self.streamlined().map(std::borrow::Cow::Owned)
+        }
+    }
+
+    /// Every feature's point is in the submap.
+    fn check_point_ids(&self) -> Result<(), ModelError> {
+        let point_index = point_index(&self.points);
+        for kf in &self.keyframes {
+            for (feature_index, f) in kf.features.iter().enumerate() {
+                if let Some(pid) = f.point_id
+                    && !point_index.contains_key(&pid)
+                {
+                    return Err(ModelError::UnknownPoint {
+                        keyframe_id: kf.id,
+                        feature_index,
+                        point_id: pid,
+                    });
+                }
+            }
+        }
+        Ok(())
     }
 
     /// Observations grouped by point. Requires a streamlined submap (see [`Submap::streamlined`]);

@@ -243,6 +243,20 @@ fn encoder_rejects_inconsistent_submaps() {
         .clone();
     s.keyframes[0].features.push(f);
     assert!(encode(&s, &CodecConfig::default()).is_err());
+    // The same checks when the submap is already in canonical order (the encoder then does
+    // not copy it): an unknown point, two observations of one point in a keyframe.
+    let canonical = small_synthetic(6).streamlined().unwrap();
+    let mut s = canonical.clone();
+    let pid = s.keyframes[0].features[0].point_id.unwrap();
+    s.points.retain(|p| p.id != pid);
+    assert!(matches!(
+        encode(&s, &CodecConfig::default()),
+        Err(map_codec::EncodeError::Model(map_codec::ModelError::UnknownPoint { point_id, .. })) if point_id == pid
+    ));
+    let mut s = canonical;
+    let f = s.keyframes[0].features[0].clone();
+    s.keyframes[0].features.insert(0, f);
+    assert!(encode(&s, &CodecConfig::default()).is_err());
 }
 
 #[test]
@@ -352,6 +366,8 @@ proptest! {
         let d = decode(&bytes).unwrap();
         let expected = s.streamlined().unwrap();
         prop_assert!(same(&d, &expected));
+        // Already canonical: the same bytes.
+        prop_assert_eq!(&encode(&expected, &CodecConfig::default()).unwrap(), &bytes);
         // Descriptors of every observation are bit-exact and at the expected distance.
         for (ka, kb) in expected.keyframes.iter().zip(&d.keyframes) {
             for (fa, fb) in ka.features.iter().zip(&kb.features) {
