@@ -330,30 +330,42 @@ fn fit_bit(counts: &[[u32; 2]; CONTEXTS], k: usize) -> [i8; MAX_PARENTS + 1] {
     let p = (zeros as f64 + 0.5) / (total as f64 + 1.0);
     w[0] = (p / (1.0 - p)).ln();
     for _ in 0..FIT_ITERATIONS {
+        // Per context its logit (the one without its lowest set feature, plus that feature's
+        // weight), the residual and curvature of its counts. The gradient and Hessian entries
+        // are then sums over the contexts holding one or two given features: superset sums
+        // (k passes over the 2^k cells) instead of accumulating every entry per context,
+        // which measured 5 % of the encoder's time.
+        let mut residual = [0f64; CONTEXTS];
+        let mut curvature = [0f64; CONTEXTS];
+        let mut z = [0f64; CONTEXTS];
+        z[0] = w[0];
+        for ctx in 0..cells {
+            if ctx > 0 {
+                let low = ctx.trailing_zeros() as usize;
+                z[ctx] = z[ctx & (ctx - 1)] + w[low + 1];
+            }
+            let c = counts[ctx];
+            let n = (c[0] + c[1]) as f64;
+            let p = 1.0 / (1.0 + (-z[ctx]).exp());
+            curvature[ctx] = n * p * (1.0 - p);
+            residual[ctx] = c[0] as f64 - n * p;
+        }
+        for j in 0..k {
+            for ctx in 0..cells {
+                if ctx & (1 << j) == 0 {
+                    residual[ctx] += residual[ctx | 1 << j];
+                    curvature[ctx] += curvature[ctx | 1 << j];
+                }
+            }
+        }
+        // Feature a ≥ 1 is parent bit a − 1; feature 0 is the constant.
+        let feature_mask = |a: usize| if a == 0 { 0 } else { 1 << (a - 1) };
         let mut grad = [0f64; MAX_PARENTS + 1];
         let mut hess = [[0f64; MAX_PARENTS + 1]; MAX_PARENTS + 1];
-        // Dense over all six features (those beyond the bit's parents are 0 in every
-        // context, so they add exact zeros): branches on which features a context has
-        // measured ≈ 1/3 of the encoder's mispredicted branches on KITTI 07 window 1. Empty
-        // contexts add zeros too.
-        for (ctx, c) in counts.iter().enumerate().take(cells) {
-            let n = (c[0] + c[1]) as f64;
-            let x: [f64; MAX_PARENTS + 1] = std::array::from_fn(|a| {
-                if a == 0 {
-                    1.0
-                } else {
-                    ((ctx >> (a - 1)) & 1) as f64
-                }
-            });
-            let z = w[0] + (1..=MAX_PARENTS).map(|a| w[a] * x[a]).sum::<f64>();
-            let p = 1.0 / (1.0 + (-z).exp());
-            let curvature = n * p * (1.0 - p);
-            let residual = c[0] as f64 - n * p;
-            for a in 0..=MAX_PARENTS {
-                grad[a] += residual * x[a];
-                for b in 0..=a {
-                    hess[a][b] += curvature * x[a] * x[b];
-                }
+        for a in 0..dim {
+            grad[a] = residual[feature_mask(a)];
+            for b in 0..=a {
+                hess[a][b] = curvature[feature_mask(a) | feature_mask(b)];
             }
         }
         for a in 0..dim {
