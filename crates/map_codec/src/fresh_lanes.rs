@@ -81,20 +81,20 @@ impl FreshLanes {
             let p0 = (c[0] as f64 + 0.4) / ((c[0] + c[1]) as f64 + 0.8);
             *p = ((p0 * M as f64).round() as i32).clamp(1, M as i32 - 1);
         }
+        struct Wave<'a>(&'a [i32; SLOTS], &'a [[u8; BITS]]);
+        impl lanes::Decisions for Wave<'_> {
+            #[inline(always)]
+            fn fill(&self, batch: usize, bit: usize, out: &mut [u16]) {
+                let observations = &self.1[batch * LANES..batch * LANES + out.len()];
+                for (o, observation) in out.iter_mut().zip(observations) {
+                    let d = observation[bit];
+                    *o = lanes::decision(self.0[(d & 0x7F) as usize] as u32, d >> 7 == 1);
+                }
+            }
+        }
         let streams = waves
             .iter()
-            .map(|wave| {
-                let mut coded = Vec::with_capacity(wave.len() * BITS);
-                for batch in wave.chunks(LANES) {
-                    for i in 0..BITS {
-                        coded.extend(batch.iter().map(|o| {
-                            let d = o[i];
-                            lanes::decision(model.table[(d & 0x7F) as usize] as u32, d >> 7 == 1)
-                        }));
-                    }
-                }
-                lanes::encode(&batch_sizes(wave.len()), &coded)
-            })
+            .map(|wave| lanes::encode(&batch_sizes(wave.len()), &Wave(&model.table, wave)))
             .collect();
         (model, streams)
     }

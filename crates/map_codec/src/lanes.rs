@@ -74,31 +74,58 @@ pub(crate) fn decision(p0: u32, bit: bool) -> u16 {
     p0 as u16 | (bit as u16) << 15
 }
 
-/// The stream of `decisions`, given in decoding order (batch, bit, lane), batches of the given
-/// sizes (each at most 16, summing to `decisions.len() / 256`), as little-endian words.
-pub(crate) fn encode(sizes: &[usize], decisions: &[u16]) -> Vec<u8> {
+/// What the encoder codes: per batch and bit, its lanes' [`decision`]s (made as the encoder
+/// walks them, so that no array of every decision is written and read back: for the roots of
+/// KITTI 07 window 1 that was 1.7 MB).
+pub(crate) trait Decisions {
+    /// The decisions of bit `bit` of batch `batch`, one per lane, into `out` (as long as the
+    /// batch).
+    fn fill(&self, batch: usize, bit: usize, out: &mut [u16]);
+}
+
+/// Decisions given in decoding order (batch, bit, lane).
+#[cfg(test)]
+pub(crate) struct InOrder<'a> {
+    pub(crate) sizes: &'a [usize],
+    pub(crate) decisions: &'a [u16],
+}
+
+#[cfg(test)]
+impl Decisions for InOrder<'_> {
+    fn fill(&self, batch: usize, bit: usize, out: &mut [u16]) {
+        let start = self.sizes[..batch].iter().sum::<usize>() * BITS + bit * out.len();
+        out.copy_from_slice(&self.decisions[start..start + out.len()]);
+    }
+}
+
+/// The stream of the decisions of batches of the given sizes (each in 1..=16), as
+/// little-endian words.
+pub(crate) fn encode(sizes: &[usize], decisions: &impl Decisions) -> Vec<u8> {
+    assert!(
+        sizes.iter().all(|&s| (1..=LANES).contains(&s)),
+        "batches of 1 to {LANES} lanes"
+    );
     #[cfg(target_arch = "x86_64")]
-    if vector()
-        && sizes.iter().all(|&s| (1..=LANES).contains(&s))
-        && sizes.iter().sum::<usize>() * BITS == decisions.len()
-    {
-        // SAFETY: AVX2 is available; the sizes and the decisions agree (checked).
+    if vector() {
+        // SAFETY: AVX2 is available; every size is in 1..=16 (checked).
         return unsafe { avx2::encode(sizes, decisions) };
     }
     encode_scalar(sizes, decisions)
 }
 
 /// [`encode`] one decision at a time (without AVX2, and the reference for the vector one).
-fn encode_scalar(sizes: &[usize], decisions: &[u16]) -> Vec<u8> {
+fn encode_scalar(sizes: &[usize], decisions: &impl Decisions) -> Vec<u8> {
     let recip = reciprocals();
     let mut x = [STATE_LOW; LANES];
     // At most one word per decision, and the final states.
-    let mut words = vec![0u16; decisions.len() + 2 * LANES];
+    let mut words = vec![0u16; sizes.iter().sum::<usize>() * BITS + 2 * LANES];
     let mut out = 0usize;
-    let mut backwards = decisions.iter().rev();
-    for &lanes in sizes.iter().rev() {
-        for _ in 0..BITS {
-            for (s, &d) in x[..lanes.min(LANES)].iter_mut().rev().zip(&mut backwards) {
+    let mut row = [0u16; LANES];
+    for (batch, &lanes) in sizes.iter().enumerate().rev() {
+        let lanes = lanes.min(LANES);
+        for bit in (0..BITS).rev() {
+            decisions.fill(batch, bit, &mut row[..lanes]);
+            for (s, &d) in x[..lanes].iter_mut().zip(&row[..lanes]).rev() {
                 let p0 = (d & 0xFFF) as u32;
                 let b = d >> 15 == 1;
                 let (freq, start) = if b { (M - p0, p0) } else { (p0, 0) };
@@ -352,15 +379,15 @@ pub(crate) mod avx2 {
     /// that renormalise compressed in descending lane order.
     ///
     /// # Safety
-    /// Needs AVX2; every size in 1..=16 and `decisions.len() = 256 · Σ sizes`.
+    /// Needs AVX2; every size in 1..=16.
     #[target_feature(enable = "avx2")]
-    pub(super) unsafe fn encode(sizes: &[usize], decisions: &[u16]) -> Vec<u8> {
+    pub(super) unsafe fn encode(sizes: &[usize], decisions: &impl Decisions) -> Vec<u8> {
+        let total = sizes.iter().sum::<usize>() * BITS;
         // Words as u32 (low halves used), grown as needed with 8 of slack for the
         // unconditional stores (a word per decision at most; ≈ 0.1 on real submaps, and
         // zeroing the worst case was 2 % of the encoder).
-        let mut words = vec![0u32; decisions.len() / 8 + 2 * LANES + 16];
+        let mut words = vec![0u32; total / 8 + 2 * LANES + 16];
         let mut out = 0usize;
-        let mut end = decisions.len();
         // One batch's decisions, bit-major, 16 per bit (inactive lanes zero).
         let mut padded = [[0u16; LANES]; BITS];
         let mut state = [STATE_LOW; LANES];
@@ -377,16 +404,11 @@ pub(crate) mod avx2 {
             let m_all = _mm256_set1_epi32(M as i32);
             let two31 = _mm256_set1_pd(2147483648.0);
             let flip = _mm256_set1_epi32(i32::MIN);
-            for &lanes in sizes.iter().rev() {
-                let start = end - lanes * BITS;
-                for (row, bit_decisions) in padded
-                    .iter_mut()
-                    .zip(decisions[start..end].chunks_exact(lanes))
-                {
-                    row[..lanes].copy_from_slice(bit_decisions);
+            for (batch, &lanes) in sizes.iter().enumerate().rev() {
+                for (bit, row) in padded.iter_mut().enumerate() {
+                    decisions.fill(batch, bit, &mut row[..lanes]);
                     row[lanes..].fill(0);
                 }
-                end = start;
                 let active = [
                     (1i32 << lanes.min(8)) - 1,
                     (1i32 << lanes.saturating_sub(8)) - 1,
@@ -626,6 +648,10 @@ pub(crate) mod tests {
                     decision(p0, bit)
                 })
                 .collect();
+            let decisions = InOrder {
+                sizes: &sizes,
+                decisions: &decisions,
+            };
             let scalar = encode_scalar(&sizes, &decisions);
             assert_eq!(encode(&sizes, &decisions), scalar, "sizes {sizes:?}");
         }

@@ -258,26 +258,19 @@ impl RootLanes {
 
     /// The roots' lanes (see [`lanes`]): root `r` on lane `r % 16` of batch `r / 16`.
     pub(crate) fn encode(&self, decisions: &RootDecisions) -> Vec<u8> {
-        let mut coded = vec![0u16; decisions.coded.len()];
-        for (batch, out) in decisions
-            .coded
-            .chunks(LANES * BITS)
-            .zip(coded.chunks_mut(LANES * BITS))
-        {
-            let lanes = batch.len() / BITS;
-            for ((row, bit_decisions), out) in self
-                .rows
-                .iter()
-                .zip(batch.chunks_exact(lanes))
-                .zip(out.chunks_exact_mut(lanes))
-            {
-                for (o, &d) in out.iter_mut().zip(bit_decisions) {
-                    let p0 = row[(d & CONTEXT_MASK) as usize] as u32;
-                    *o = lanes::decision(p0, d >> 5 == 1);
+        struct Coded<'a>(&'a RootLanes, &'a RootDecisions);
+        impl lanes::Decisions for Coded<'_> {
+            #[inline(always)]
+            fn fill(&self, batch: usize, bit: usize, out: &mut [u16]) {
+                let row = &self.0.rows[bit];
+                let lanes = out.len();
+                let start = batch * LANES * BITS + bit * lanes;
+                for (o, &d) in out.iter_mut().zip(&self.1.coded[start..start + lanes]) {
+                    *o = lanes::decision(row[(d & CONTEXT_MASK) as usize] as u32, d >> 5 == 1);
                 }
             }
         }
-        lanes::encode(&batch_sizes(decisions.roots), &coded)
+        lanes::encode(&batch_sizes(decisions.roots), &Coded(self, decisions))
     }
 
     /// Inverse of [`RootLanes::encode`] for `n` roots.
