@@ -483,7 +483,7 @@ pub(crate) fn encode_canonical(
                     &history,
                 );
                 if let Some(mut o) = priced {
-                    let (bits, decisions) = models.roots.commit_priced_observation(&mut o);
+                    let (bits, decisions) = models.roots.commit_priced_observation(&mut o, metered);
                     fresh_bits += bits;
                     scratch.fresh_ancestors[node as usize].1 = true;
                     if fresh.len() <= wave as usize {

@@ -340,14 +340,16 @@ impl DescriptorBitModel {
 
     /// Counts a chosen observation into the adaptive estimate the encoder prices with (the
     /// bits themselves go to [`crate::fresh_lanes`], whose static table is fitted to the
-    /// chosen observations afterwards). Returns its cost under the estimate (bits) and its
-    /// decisions for the lanes: per bit its slot (structural level × 4 + parent bit × 2 +
-    /// history bit) in the low 7 bits, the bit in bit 7. Its contexts are those
+    /// chosen observations afterwards). Returns its cost under the estimate (bits, 0 unless
+    /// `metered`: the trimming weights need it, plain encoding does not) and its decisions for
+    /// the lanes: per bit its slot (structural level × 4 + parent bit × 2 + history bit) in
+    /// the low 7 bits, the bit in bit 7. Its contexts are those
     /// [`DescriptorBitModel::observation_cheaper_than`] found, or are found now if pricing
     /// stopped.
     pub(crate) fn commit_priced_observation(
         &mut self,
         o: &mut PricedObservation,
+        metered: bool,
     ) -> (f32, [u8; BITS]) {
         if !o.complete {
             for i in 0..BITS {
@@ -363,7 +365,9 @@ impl DescriptorBitModel {
             let slot = observation_slot(level, o.parent_and_history[i]);
             let bin = &mut self.observation[slot];
             let bit = o.bits[i + 1] == 1;
-            cost += bin.cost_bits(bit);
+            if metered {
+                cost += bin.cost_bits(bit);
+            }
             bin.update(bit);
             *d = slot as u8 | (bit as u8) << 7;
         }
@@ -463,7 +467,7 @@ mod tests {
             // Half priced to the end, half stopped at once (contexts found when committed).
             let budget = if c[0] % 2 == 0 { f32::INFINITY } else { 0.0 };
             assert_eq!(model.observation_cheaper_than(&mut o, budget), budget > 0.0);
-            total += model.commit_priced_observation(&mut o).0;
+            total += model.commit_priced_observation(&mut o, true).0;
         }
         // ≈ 256 × H(0.1) ≈ 120 bits each once learnt.
         let per = total / children.len() as f32;
