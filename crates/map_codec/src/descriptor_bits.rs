@@ -69,6 +69,25 @@ pub(crate) fn unpacked(d: &Descriptor) -> [u8; BITS + 1] {
     b
 }
 
+/// Transposes a 64 × 64 bit matrix in place: bit `c` of row `r` becomes bit `r` of row `c`
+/// (rows as words, bit 0 first), by swapping ever smaller blocks across the diagonal.
+fn transpose_64(rows: &mut [u64; 64]) {
+    let mut width = 32;
+    let mut mask: u64 = 0x0000_0000_FFFF_FFFF;
+    while width != 0 {
+        let mut k = 0;
+        while k < 64 {
+            // Rows k and k + width: the high block of row k swaps with the low block of row k + width.
+            let t = ((rows[k] >> width) ^ rows[k + width]) & mask;
+            rows[k] ^= t << width;
+            rows[k + width] ^= t;
+            k = (k + width + 1) & !width;
+        }
+        width >>= 1;
+        mask ^= mask << width;
+    }
+}
+
 /// The low 8 bits of `x` as eight bytes 0/1 (byte k = bit k). Bit-at-a-time unpacking
 /// measured ≈ 10 % of the encoder's instructions (every observation the encoder prices is
 /// unpacked): copies of the byte in every lane, lane k keeps bit k, and adding 0x7F moves any
@@ -111,16 +130,21 @@ impl BitStructure {
         if n < 64 {
             return s;
         }
-        // Bit columns over the sample, as bit sets.
+        // Bit columns over the sample, as bit sets: 64 roots × 64 bits at a time, transposed
+        // (setting the bits one by one measured a quarter of this function's time).
         let column_words = n.div_ceil(64);
         let mut columns = vec![0u64; BITS * column_words];
-        for k in 0..n {
-            let d = roots[k * roots.len() / n];
-            for (w, mut m) in words(d).into_iter().enumerate() {
-                while m != 0 {
-                    let i = 64 * w + m.trailing_zeros() as usize;
-                    m &= m - 1;
-                    columns[i * column_words + k / 64] |= 1 << (k % 64);
+        for block in 0..column_words {
+            let rows = (n - 64 * block).min(64);
+            for w in 0..4 {
+                let mut tile = [0u64; 64];
+                for (r, t) in tile.iter_mut().take(rows).enumerate() {
+                    let k = 64 * block + r;
+                    *t = words(roots[k * roots.len() / n])[w];
+                }
+                transpose_64(&mut tile);
+                for (c, &t) in tile.iter().enumerate() {
+                    columns[(64 * w + c) * column_words + block] = t;
                 }
             }
         }
@@ -130,6 +154,8 @@ impl BitStructure {
             .collect();
         let nf = n as f64;
         let min_correlation = MIN_CORRELATION.max(4.5 / nf.sqrt());
+        // |corr| ≥ min ⟺ |n·both − ones_i·ones_j| ≥ min · spread_i · spread_j: no division per
+        // pair, the correlation computed only for the pairs that pass.
         let spread: Vec<f64> = ones.iter().map(|&c| (c * (nf - c)).sqrt()).collect();
         let mut candidates: Vec<(f64, u8)> = Vec::with_capacity(BITS);
         for i in 1..BITS {
@@ -138,14 +164,16 @@ impl BitStructure {
                 continue;
             }
             let ci = &columns[i * column_words..(i + 1) * column_words];
+            let threshold_i = min_correlation * spread[i];
             for j in 0..i {
                 if spread[j] == 0.0 {
                     continue;
                 }
                 let cj = &columns[j * column_words..(j + 1) * column_words];
                 let both: u32 = ci.iter().zip(cj).map(|(a, b)| (a & b).count_ones()).sum();
-                let corr = (nf * both as f64 - ones[i] * ones[j]) / (spread[i] * spread[j]);
-                if corr.abs() >= min_correlation {
+                let covariance = nf * both as f64 - ones[i] * ones[j];
+                if covariance.abs() >= threshold_i * spread[j] {
+                    let corr = covariance / (spread[i] * spread[j]);
                     candidates.push((corr.abs(), j as u8));
                 }
             }
@@ -475,6 +503,24 @@ mod tests {
         let mut o = PricedObservation::new(&children[0], &parents[0], &history);
         assert!(model.observation_cheaper_than(&mut o, 200.0));
         assert!(!model.observation_cheaper_than(&mut o, 20.0));
+    }
+
+    #[test]
+    fn transposes_bit_matrices() {
+        let mut x = 0x9E37_79B9_7F4A_7C15u64;
+        let rows: [u64; 64] = std::array::from_fn(|_| {
+            x ^= x << 13;
+            x ^= x >> 7;
+            x ^= x << 17;
+            x
+        });
+        let mut t = rows;
+        transpose_64(&mut t);
+        for r in 0..64 {
+            for c in 0..64 {
+                assert_eq!((t[c] >> r) & 1, (rows[r] >> c) & 1, "row {r}, bit {c}");
+            }
+        }
     }
 
     #[test]
