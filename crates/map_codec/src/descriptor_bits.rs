@@ -516,9 +516,9 @@ mod tests {
         });
         let mut t = rows;
         transpose_64(&mut t);
-        for r in 0..64 {
-            for c in 0..64 {
-                assert_eq!((t[c] >> r) & 1, (rows[r] >> c) & 1, "row {r}, bit {c}");
+        for (r, row) in rows.iter().enumerate() {
+            for (c, column) in t.iter().enumerate() {
+                assert_eq!((column >> r) & 1, (row >> c) & 1, "row {r}, bit {c}");
             }
         }
     }
