@@ -302,7 +302,7 @@ impl PlainWriter {
 
     /// Runs `f` on a cursor with room for `max_words` more words, whose fields are locals (in
     /// registers: with the writer's own fields, the golomb loop stored and reloaded them on
-    /// every code, a third of its time).
+    /// every code, and those were its most sampled instructions).
     #[inline(always)]
     fn run<R>(&mut self, max_words: usize, f: impl FnOnce(&mut PlainCursor<'_>) -> R) -> R {
         // The slot after the last full word is written on every code.
