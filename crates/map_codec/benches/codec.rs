@@ -8,7 +8,9 @@
 
 use std::time::Instant;
 
-use map_codec::testing::{SyntheticConfig, summarise, synthetic_submap};
+use map_codec::testing::{
+    DescriptorInformation, SyntheticConfig, summarise, synthetic_submap_with_information,
+};
 use map_codec::{
     CodecConfig, DescriptorContexts, Precision, QuantisationSteps, Submap, TrimConfig, TrimMethod,
     decode, encode, encode_trimmed, stats, to_raw_bytes,
@@ -97,12 +99,13 @@ fn main() {
         .and_then(|v| v.parse().ok())
         .unwrap_or(15);
 
-    let mut cases: Vec<(String, Submap)> = Vec::new();
+    let mut cases: Vec<(String, Submap, Option<DescriptorInformation>)> = Vec::new();
     for (spec, stride) in [("warehouse-loop", 8), ("yard-drive", 8)] {
         match orb_submap(spec, 24, stride) {
             Ok(s) => cases.push((
                 format!("ORB on rendered {spec}, 24 kf every {stride} frames"),
                 s,
+                None,
             )),
             Err(e) => println!("skipping ORB submap of {spec}: {e}"),
         }
@@ -112,9 +115,11 @@ fn main() {
             seed,
             ..SyntheticConfig::default()
         };
+        let (submap, information) = synthetic_submap_with_information(&cfg);
         cases.push((
             format!("synthetic seed {seed}, {} kf", cfg.keyframes),
-            synthetic_submap(&cfg),
+            submap,
+            Some(information),
         ));
     }
     let long = SyntheticConfig {
@@ -122,7 +127,8 @@ fn main() {
         keyframes: 40,
         ..SyntheticConfig::default()
     };
-    cases.push(("synthetic seed 4, 40 kf".into(), synthetic_submap(&long)));
+    let (submap, information) = synthetic_submap_with_information(&long);
+    cases.push(("synthetic seed 4, 40 kf".into(), submap, Some(information)));
     // Real runs: the sequential SLAM pipeline's final map, cut into windows of keyframes.
     for (kind, folder, features) in REAL_RUNS {
         if let Some(run) = support::run_slam(kind, folder, features) {
@@ -143,6 +149,7 @@ fn main() {
                         w.last().map_or(0, |k| k.0)
                     ),
                     support::window_submap(&run.map, w),
+                    None,
                 ));
             }
         }
@@ -182,7 +189,7 @@ fn main() {
         "raw = map_codec::to_raw_bytes (fixed-width, 60 B per observation); zstd = level {ZSTD_LEVEL} of raw"
     );
     println!();
-    for (name, submap) in &cases {
+    for (name, submap, information) in &cases {
         let s = submap.streamlined().expect("valid submap");
         let sum = summarise(&s);
         let raw = to_raw_bytes(&s).expect("raw");
@@ -274,6 +281,15 @@ fn main() {
             per_obs(section(&st, "keypoints")),
             per_obs(section(&st, "root_descriptors")),
         );
+        if let Some(info) = information {
+            let descriptors = section(&st, "root_descriptors") + section(&st, "residuals");
+            println!(
+                "generator's information in the observation descriptors: ≥ {:.0} B given each point's unstable bits, ≈ {:.0} B learning them; ours {descriptors} B for roots and residuals; zstd-{ZSTD_LEVEL}/2 = {:.0} B for everything",
+                info.given_unstable_bits / 8.0,
+                info.learning_unstable_bits / 8.0,
+                zstd.len() as f64 / 2.0
+            );
+        }
 
         let zenc = time(runs.min(5), || {
             std::hint::black_box(zstd::bulk::compress(&raw, ZSTD_LEVEL).expect("zstd"));

@@ -123,6 +123,25 @@ struct Sighting {
 
 /// Builds a synthetic submap (see the module docs).
 pub fn synthetic_submap(cfg: &SyntheticConfig) -> Submap {
+    synthetic_submap_with_information(cfg).0
+}
+
+/// What the generator's own model says the observation descriptors of a synthetic submap
+/// carry, in bits: how far below its bytes a descriptor model could go on this data.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct DescriptorInformation {
+    /// −log2 P(observation descriptors | each point's unstable bits and viewing angles): a lower
+    /// bound on any lossless code of them (conditioning does not raise entropy), before the
+    /// points' own descriptors, which are chosen from all of a point's observations.
+    pub given_unstable_bits: f64,
+    /// The same with each bit unstable with probability k/256 (k the point's count of unstable
+    /// bits) instead of known: what a model must pay that learns the unstable bits from the
+    /// observations themselves (an estimate, not a bound).
+    pub learning_unstable_bits: f64,
+}
+
+/// [`synthetic_submap`] and the information in its observation descriptors.
+pub fn synthetic_submap_with_information(cfg: &SyntheticConfig) -> (Submap, DescriptorInformation) {
     let mut rng = ChaCha8Rng::seed_from_u64(cfg.seed);
     let scales = crate::keypoints::KeypointLattice {
         scale_factor: cfg.pyramid_scale,
@@ -262,6 +281,10 @@ pub fn synthetic_submap(cfg: &SyntheticConfig) -> Submap {
         })
         .collect();
 
+    let mut information = DescriptorInformation {
+        given_unstable_bits: 0.0,
+        learning_unstable_bits: 0.0,
+    };
     let mut points = Vec::new();
     let mut point_id = 50_000u64 + rng.random_range(0..1000u64);
     let mut point_keyframes: Vec<Vec<usize>> = Vec::new();
@@ -293,6 +316,7 @@ pub fn synthetic_submap(cfg: &SyntheticConfig) -> Submap {
         };
         let mut descriptors = Vec::new();
         let mut in_submap = Vec::new();
+        let mut stable_flips_in_submap = Vec::new();
         for &j in &t.matched {
             let sg = &s[j];
             let angle = sg.direction.angle(&creator.direction);
@@ -321,10 +345,39 @@ pub fn synthetic_submap(cfg: &SyntheticConfig) -> Submap {
                     (pixel / scale as f64).round() as f32 * scale
                 });
                 in_submap.push((sg.keyframe - first, kp, descriptors.len() - 1));
+                stable_flips_in_submap.push(p_stable);
             }
         }
         if in_submap.is_empty() {
             continue;
+        }
+        // Each bit of a point's observations: flips of its true value (uniform) with a known
+        // probability per observation, 0.3 where the bit is unstable.
+        let p_unstable = sp.unstable.len() as f64 / 256.0;
+        for bit in 0..256u32 {
+            let column_likelihood = |unstable: bool| {
+                let (mut given_0, mut given_1) = (1.0f64, 1.0f64);
+                for (&(_, _, di), &p_stable) in in_submap.iter().zip(&stable_flips_in_submap) {
+                    let p = if unstable {
+                        cfg.unstable_flip_probability
+                    } else {
+                        p_stable
+                    };
+                    let set = descriptors[di][(bit / 8) as usize] >> (bit % 8) & 1 == 1;
+                    given_0 *= if set { p } else { 1.0 - p };
+                    given_1 *= if set { 1.0 - p } else { p };
+                }
+                0.5 * (given_0 + given_1)
+            };
+            let (stable, unstable) = (column_likelihood(false), column_likelihood(true));
+            information.given_unstable_bits -= if sp.unstable.contains(&bit) {
+                unstable
+            } else {
+                stable
+            }
+            .log2();
+            information.learning_unstable_bits -=
+                (p_unstable * unstable + (1.0 - p_unstable) * stable).log2();
         }
         // Medoid of all observation descriptors.
         let medoid = (0..descriptors.len())
@@ -403,13 +456,14 @@ pub fn synthetic_submap(cfg: &SyntheticConfig) -> Submap {
         }
     }
 
-    Submap {
+    let submap = Submap {
         agent_id: 1,
         map_id: 0,
         epoch: cfg.seed,
         keyframes,
         points,
-    }
+    };
+    (submap, information)
 }
 
 /// Summary figures of a submap, to check that synthetic data looks like a real map.

@@ -1,7 +1,8 @@
 //! Round trips on synthetic submaps and property tests on random ones.
 
 use map_codec::testing::{
-    SyntheticConfig, summarise, synthetic_submap, use_vector_lanes, with_correlated_bits,
+    SyntheticConfig, summarise, synthetic_submap, synthetic_submap_with_information,
+    use_vector_lanes, with_correlated_bits,
 };
 use map_codec::{
     CodecConfig, CovisibilityEdge, DescriptorContexts, Feature, Keyframe, MapPoint, Precision,
@@ -42,6 +43,36 @@ fn synthetic_submaps_look_like_orb_maps() {
             .iter()
             .any(|k| k.features.iter().any(|f| f.point_id.is_none()))
     );
+}
+
+#[test]
+fn descriptor_information_bounds_what_the_codec_spends() {
+    let cfg = SyntheticConfig {
+        seed: 2,
+        keyframes: 20,
+        scene_points: 4000,
+        ..SyntheticConfig::default()
+    };
+    let (s, info) = synthetic_submap_with_information(&cfg);
+    assert_eq!(s, small_synthetic(2), "same submap as synthetic_submap");
+    let st = stats(&encode(&s, &CodecConfig::default()).unwrap()).unwrap();
+    let spent: usize = st
+        .sections
+        .iter()
+        .filter(|x| x.name == "root_descriptors" || x.name == "residuals")
+        .map(|x| x.bytes)
+        .sum();
+    let observations = st.counts.observations as f64;
+    println!("{info:?}, codec {spent} B for {observations} observations");
+    // Knowing the unstable bits can only help; every observation carries at least the flips of
+    // its ≥ 24 unstable bits (24 · H(0.3) ≈ 21 bits); the codec, which knows neither the
+    // unstable bits nor the viewing angles, does not beat the estimate.
+    assert!(
+        info.given_unstable_bits < info.learning_unstable_bits,
+        "{info:?}"
+    );
+    assert!(info.given_unstable_bits > 30.0 * observations, "{info:?}");
+    assert!(info.learning_unstable_bits / 8.0 < spent as f64, "{info:?}");
 }
 
 #[test]
