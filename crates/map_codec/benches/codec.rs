@@ -2,8 +2,10 @@
 //!
 //! `cargo bench -p map_codec --bench codec` prints, per submap: raw bytes, zstd-19 bytes, ours
 //! with trimming off / greedy / LP, the ratios, the share of bytes per section, and encode /
-//! decode throughput in MB/s of raw submap (one thread, median and p90 of several runs).
-//! `MAP_CODEC_BENCH_RUNS` sets the number of timed runs (default 15);
+//! decode throughput in MB/s of raw submap (one thread, median and p90 of several runs), the
+//! speeds last, timed in passes over all submaps. `MAP_CODEC_BENCH_RUNS` sets the number of
+//! timed runs (default 15), `MAP_CODEC_BENCH_PASSES` how many passes they are spread over
+//! (default 5);
 //! `MAP_CODEC_BENCH_LOCALISATION=0` skips the (slow) localisation-after-trimming sweep.
 
 use std::time::Instant;
@@ -38,11 +40,64 @@ const TARGET_ENCODE_MBPS: f64 = 50.0;
 const TARGET_DECODE_MBPS: f64 = 100.0;
 const ZSTD_LEVEL: i32 = 19;
 
-struct Timing {
-    median_s: f64,
-    p90_s: f64,
-    /// Median CPU time of this thread (what the code costs on one core, whatever the load).
-    cpu_median_s: f64,
+/// What a submap's speeds are timed on, kept from the size pass for the timing passes.
+struct TimedCase {
+    name: String,
+    submap: Submap,
+    raw: Vec<u8>,
+    zstd: Vec<u8>,
+    /// Our bytes in each descriptor mode.
+    by_mode: Vec<Vec<u8>>,
+}
+
+/// Timed runs of one figure: wall and CPU seconds, and the CPU median of each pass.
+#[derive(Default)]
+struct Samples {
+    wall_s: Vec<f64>,
+    /// CPU time of this thread (what the code costs on one core, whatever the load).
+    cpu_s: Vec<f64>,
+    pass_cpu_medians_s: Vec<f64>,
+}
+
+fn median(v: &[f64]) -> f64 {
+    let mut v = v.to_vec();
+    v.sort_by(f64::total_cmp);
+    match v.len() {
+        0 => f64::NAN,
+        n if n % 2 == 1 => v[n / 2],
+        n => (v[n / 2 - 1] + v[n / 2]) / 2.0,
+    }
+}
+
+impl Samples {
+    fn add_pass(&mut self, (wall, cpu): (Vec<f64>, Vec<f64>)) {
+        self.pass_cpu_medians_s.push(median(&cpu));
+        self.wall_s.extend(wall);
+        self.cpu_s.extend(cpu);
+    }
+
+    fn cpu_mbps(&self, bytes: usize) -> f64 {
+        mbps(bytes, median(&self.cpu_s))
+    }
+
+    /// MB/s at the `q` quantile of the wall times (0.9: the slow tail).
+    fn wall_mbps(&self, bytes: usize, q: f64) -> f64 {
+        let mut v = self.wall_s.clone();
+        v.sort_by(f64::total_cmp);
+        let i = ((v.len() as f64 * q) as usize).min(v.len().saturating_sub(1));
+        mbps(bytes, v.get(i).copied().unwrap_or(f64::NAN))
+    }
+
+    /// "slowest–fastest" of the passes' CPU medians, in MB/s.
+    fn pass_range_mbps(&self, bytes: usize) -> String {
+        let slowest = self.pass_cpu_medians_s.iter().copied().fold(0.0, f64::max);
+        let fastest = self
+            .pass_cpu_medians_s
+            .iter()
+            .copied()
+            .fold(f64::INFINITY, f64::min);
+        format!("{:.0}–{:.0}", mbps(bytes, slowest), mbps(bytes, fastest))
+    }
 }
 
 /// CPU time of the calling thread (`CLOCK_THREAD_CPUTIME_ID`, ns resolution; schedstat
@@ -57,9 +112,10 @@ fn thread_cpu_s() -> Option<f64> {
     (rc == 0).then_some(t.tv_sec as f64 + t.tv_nsec as f64 * 1e-9)
 }
 
-fn time<F: FnMut()>(runs: usize, mut f: F) -> Timing {
+/// `runs` timed runs of `f` after a warm-up: (wall seconds, CPU seconds).
+fn sample<F: FnMut()>(runs: usize, mut f: F) -> (Vec<f64>, Vec<f64>) {
     f(); // warm-up
-    let (mut wall, mut cpu): (Vec<f64>, Vec<f64>) = (0..runs)
+    (0..runs)
         .map(|_| {
             let c0 = thread_cpu_s();
             let start = Instant::now();
@@ -71,14 +127,7 @@ fn time<F: FnMut()>(runs: usize, mut f: F) -> Timing {
             };
             (w, c)
         })
-        .unzip();
-    wall.sort_by(f64::total_cmp);
-    cpu.sort_by(f64::total_cmp);
-    Timing {
-        median_s: wall[wall.len() / 2],
-        p90_s: wall[(wall.len() * 9 / 10).min(wall.len() - 1)],
-        cpu_median_s: cpu[cpu.len() / 2],
-    }
+        .unzip()
 }
 
 /// The load average (`/proc/loadavg`), printed with the timings: the machine is shared.
@@ -98,6 +147,12 @@ fn main() {
         .ok()
         .and_then(|v| v.parse().ok())
         .unwrap_or(15);
+    let passes: usize = std::env::var("MAP_CODEC_BENCH_PASSES")
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(5)
+        .max(1);
+    let per_pass = runs.div_ceil(passes).max(1);
 
     let mut cases: Vec<(String, Submap, Option<DescriptorInformation>)> = Vec::new();
     for (spec, stride) in [("warehouse-loop", 8), ("yard-drive", 8)] {
@@ -184,11 +239,15 @@ fn main() {
     })
     .collect();
 
-    println!("map_codec benchmark: {runs} timed runs per figure, one thread");
+    println!(
+        "map_codec benchmark: {} timed runs per figure ({passes} passes of {per_pass}), one thread",
+        passes * per_pass
+    );
     println!(
         "raw = map_codec::to_raw_bytes (fixed-width, 60 B per observation); zstd = level {ZSTD_LEVEL} of raw"
     );
     println!();
+    let mut timed: Vec<TimedCase> = Vec::new();
     for (name, submap, information) in &cases {
         let s = submap.streamlined().expect("valid submap");
         let sum = summarise(&s);
@@ -291,38 +350,84 @@ fn main() {
             );
         }
 
-        let zenc = time(runs.min(5), || {
-            std::hint::black_box(zstd::bulk::compress(&raw, ZSTD_LEVEL).expect("zstd"));
+        timed.push(TimedCase {
+            name: name.clone(),
+            submap: s,
+            raw,
+            zstd,
+            by_mode,
         });
-        let zdec = time(runs, || {
-            std::hint::black_box(zstd::bulk::decompress(&zstd, raw.len()).expect("zstd"));
-        });
-        for ((label, cfg), bytes) in modes.iter().zip(&by_mode) {
-            let enc = time(runs, || {
-                std::hint::black_box(encode(std::hint::black_box(&s), cfg).expect("encode"));
-            });
-            let dec = time(runs, || {
-                std::hint::black_box(decode(std::hint::black_box(bytes)).expect("decode"));
-            });
+        println!();
+    }
+
+    // Speeds last, in passes over every submap and mode: this machine's speed drifts by tens
+    // of percent within minutes, and a row timed all at once sits in one phase of it.
+    // [case][0 = zstd compress, 1 = zstd decompress, 2 + 2m = encode mode m, 3 + 2m = decode].
+    let mut samples: Vec<Vec<Samples>> = timed
+        .iter()
+        .map(|_| {
+            (0..2 + 2 * modes.len())
+                .map(|_| Samples::default())
+                .collect()
+        })
+        .collect();
+    for pass in 0..passes {
+        eprintln!(
+            "timing pass {} of {passes} ({per_pass} runs per figure)",
+            pass + 1
+        );
+        for (case, out) in timed.iter().zip(samples.iter_mut()) {
+            out[0].add_pass(sample(per_pass.min(2), || {
+                std::hint::black_box(zstd::bulk::compress(&case.raw, ZSTD_LEVEL).expect("zstd"));
+            }));
+            out[1].add_pass(sample(per_pass, || {
+                std::hint::black_box(
+                    zstd::bulk::decompress(&case.zstd, case.raw.len()).expect("zstd"),
+                );
+            }));
+            for (m, ((_, cfg), bytes)) in modes.iter().zip(&case.by_mode).enumerate() {
+                out[2 + 2 * m].add_pass(sample(per_pass, || {
+                    std::hint::black_box(
+                        encode(std::hint::black_box(&case.submap), cfg).expect("encode"),
+                    );
+                }));
+                out[3 + 2 * m].add_pass(sample(per_pass, || {
+                    std::hint::black_box(decode(std::hint::black_box(bytes)).expect("decode"));
+                }));
+            }
+        }
+    }
+    println!(
+        "speeds: CPU medians of {passes} passes over all submaps × {per_pass} runs (zstd-{ZSTD_LEVEL} compress {} runs), MB/s of raw; in brackets the slowest and fastest pass's median",
+        per_pass.min(2)
+    );
+    for (case, t) in timed.iter().zip(&samples) {
+        let raw_len = case.raw.len();
+        println!(
+            "== {}: zstd-{ZSTD_LEVEL} compress {:.1}, decompress {:.0} [{}]; load average {}",
+            case.name,
+            t[0].cpu_mbps(raw_len),
+            t[1].cpu_mbps(raw_len),
+            t[1].pass_range_mbps(raw_len),
+            load_average()
+        );
+        for (m, ((label, _), bytes)) in modes.iter().zip(&case.by_mode).enumerate() {
+            let (enc, dec) = (&t[2 + 2 * m], &t[3 + 2 * m]);
             println!(
-                "speed ({label}), MB/s of raw (wall median / p90-slowest / CPU median): encode {:.0} / {:.0} / {:.0} (target {TARGET_ENCODE_MBPS}), decode {:.0} / {:.0} / {:.0} (target {TARGET_DECODE_MBPS}); zstd-{ZSTD_LEVEL} compress {:.1}, decompress {:.0} (CPU); load average {}",
-                mbps(raw.len(), enc.median_s),
-                mbps(raw.len(), enc.p90_s),
-                mbps(raw.len(), enc.cpu_median_s),
-                mbps(raw.len(), dec.median_s),
-                mbps(raw.len(), dec.p90_s),
-                mbps(raw.len(), dec.cpu_median_s),
-                mbps(raw.len(), zenc.cpu_median_s),
-                mbps(raw.len(), zdec.cpu_median_s),
-                load_average(),
+                "speed ({label}), MB/s of raw (wall median / p90-slowest / CPU median [pass range]): encode {:.0} / {:.0} / {:.0} [{}] (target {TARGET_ENCODE_MBPS}), decode {:.0} / {:.0} / {:.0} [{}] (target {TARGET_DECODE_MBPS})",
+                enc.wall_mbps(raw_len, 0.5),
+                enc.wall_mbps(raw_len, 0.9),
+                enc.cpu_mbps(raw_len),
+                enc.pass_range_mbps(raw_len),
+                dec.wall_mbps(raw_len, 0.5),
+                dec.wall_mbps(raw_len, 0.9),
+                dec.cpu_mbps(raw_len),
+                dec.pass_range_mbps(raw_len),
             );
-            let r_raw = raw.len() as f64 / bytes.len() as f64;
-            let r_zstd = zstd.len() as f64 / bytes.len() as f64;
+            let r_raw = raw_len as f64 / bytes.len() as f64;
+            let r_zstd = case.zstd.len() as f64 / bytes.len() as f64;
             let verdict = |ok: bool| if ok { "met" } else { "MISSED" };
-            let (enc_cpu, dec_cpu) = (
-                mbps(raw.len(), enc.cpu_median_s),
-                mbps(raw.len(), dec.cpu_median_s),
-            );
+            let (enc_cpu, dec_cpu) = (enc.cpu_mbps(raw_len), dec.cpu_mbps(raw_len));
             println!(
                 "targets ({label}, trim off, lossless): raw/ours {r_raw:.2} ≥ {TARGET_RATIO_RAW} {}, zstd/ours {r_zstd:.2} ≥ {TARGET_RATIO_ZSTD} {}, encode {enc_cpu:.0} MB/s CPU ≥ {TARGET_ENCODE_MBPS} {}, decode {dec_cpu:.0} MB/s CPU ≥ {TARGET_DECODE_MBPS} {}",
                 verdict(r_raw >= TARGET_RATIO_RAW),
@@ -331,8 +436,8 @@ fn main() {
                 verdict(dec_cpu >= TARGET_DECODE_MBPS),
             );
         }
-        println!();
     }
+    println!();
     if std::env::var("MAP_CODEC_BENCH_LOCALISATION").as_deref() == Ok("0") {
         println!("localisation sweep skipped (MAP_CODEC_BENCH_LOCALISATION=0)");
     } else {
