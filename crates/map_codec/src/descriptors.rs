@@ -162,6 +162,8 @@ pub(crate) struct ResidualModels {
     /// [`crate::descriptor_bits::DescriptorBitModel::encode_observation`]); context as for
     /// `outside_count`.
     fresh: [Bin; 4],
+    /// Whether [`deposit`] may use BMI2's `pdep` (decoder side).
+    bmi2: bool,
 }
 
 /// `LOG2_FACTORIAL[n]` = log2 n! for n ≤ 256 (encoder-side cost estimates).
@@ -188,6 +190,7 @@ impl Default for ResidualModels {
             outside_count: std::array::from_fn(|_| UIntModel::default()),
             inside_count: std::array::from_fn(|_| UIntModel::default()),
             fresh: [Bin::default(); 4],
+            bmi2: crate::lanes::bmi2(),
         }
     }
 }
@@ -238,27 +241,24 @@ fn encode_positions(w: &mut Writer, positions: &[u8], space: u32) {
     })
 }
 
-/// Inverse of [`encode_positions`]: `count ≤ space` positions into `out[..count]`.
+/// Inverse of [`encode_positions`]: `count ≤ space` positions, as set bits of `out` (zero on
+/// entry).
 fn decode_positions(
     r: &mut Reader<'_>,
     count: u32,
     space: u32,
-    out: &mut [u8; DESCRIPTOR_BITS as usize],
+    out: &mut [u64; 4],
 ) -> Result<(), DecodeError> {
     let g = golomb_for(count, space);
     let mut next = 0u32;
     let mut ones = count;
-    let mut i = 0usize;
     // A local copy of the plain-bit reader stays in registers (measured: the loop spent much of
     // its time storing the reader's fields back to memory).
     let mut plain = r.plain;
     while ones > 0 {
         let slots = space - next;
         if slots == ones {
-            for pos in next..space {
-                out[i] = pos as u8;
-                i += 1;
-            }
+            set_range(out, next, space);
             break;
         }
         let max_gap = slots - ones;
@@ -270,14 +270,25 @@ fn decode_positions(
                 value: gap as u64,
             }));
         }
+        // pos < space ≤ 256.
         let pos = next + gap;
-        out[i] = pos as u8;
-        i += 1;
+        out[(pos / 64) as usize & 3] |= 1 << (pos % 64);
         next = pos + 1;
         ones -= 1;
     }
     r.plain = plain;
     Ok(())
+}
+
+/// Sets bits `from..to` (≤ 256) of `bits`.
+fn set_range(bits: &mut [u64; 4], from: u32, to: u32) {
+    for (w, word) in bits.iter_mut().enumerate() {
+        let (lo, hi) = ((64 * w as u32).max(from), (64 * w as u32 + 64).min(to));
+        if lo < hi {
+            let ones = u64::MAX >> (64 - (hi - lo));
+            *word |= ones << (lo % 64);
+        }
+    }
 }
 
 /// `SELECT_IN_BYTE[v][k]`: position of the `k`-th (from 0) set bit of byte `v` (8 if none).
@@ -325,25 +336,62 @@ fn select64(x: u64, prefix: u64, r: u32) -> u32 {
     8 * byte + SELECT_IN_BYTE[in_byte][(r.wrapping_sub(before) & 7) as usize] as u32
 }
 
-/// Sets in `bits` the bits of `mask` with the given ranks (ascending, below the popcount of
-/// `mask`, as `decode_positions` returns them): one select per rank, the word only moving
-/// forward and its byte counts computed once. Walking every mask bit instead measured ≈ 15 %
-/// of decode time on KITTI windows.
+/// The bits of `mask` whose ranks (0 = its lowest set bit) are the set bits of `ranks` (all
+/// below the popcount of `mask`): a 256-bit parallel deposit. BMI2's `pdep` where `bmi2` (four
+/// instructions instead of a select per rank), else [`deposit_portable`].
 #[inline(always)]
-fn set_ranked_bits(mask: &[u64; 4], ranks: &[u8], bits: &mut [u64; 4]) {
+fn deposit(ranks: &[u64; 4], mask: &[u64; 4], bmi2: bool) -> [u64; 4] {
+    #[cfg(target_arch = "x86_64")]
+    if bmi2 {
+        // SAFETY: `bmi2` is only true where the CPU has BMI2 (`lanes::bmi2`).
+        return unsafe { deposit_bmi2(ranks, mask) };
+    }
+    let _ = bmi2;
+    deposit_portable(ranks, mask)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "bmi2,popcnt")]
+fn deposit_bmi2(ranks: &[u64; 4], mask: &[u64; 4]) -> [u64; 4] {
+    use std::arch::x86_64::_pdep_u64;
+    let r = [ranks[0], ranks[1], ranks[2], ranks[3], 0];
+    let mut out = [0u64; 4];
+    // Ranks taken by the words below: ≤ 192 before the last word, so `r[i + 1]` exists.
+    let mut taken = 0u32;
+    for (word, &m) in out.iter_mut().zip(mask) {
+        let (i, s) = ((taken / 64) as usize & 3, taken % 64);
+        // The 64 ranks from `taken` (the shift pair is 0 for s = 0, not a 64-bit shift).
+        let window = (r[i] >> s) | ((r[i + 1] << 1) << (63 - s));
+        *word = _pdep_u64(window, m);
+        taken += m.count_ones();
+    }
+    out
+}
+
+/// [`deposit`] by one broadword select per rank, the mask word only moving forward and its
+/// byte counts computed once. (Walking every mask bit instead measured ≈ 15 % of decode time
+/// on KITTI windows.)
+fn deposit_portable(ranks: &[u64; 4], mask: &[u64; 4]) -> [u64; 4] {
+    let mut bits = [0u64; 4];
     let mut word = 0usize;
     let mut base = 0u32;
     let mut prefix = byte_prefix_counts(mask[0]);
-    for &rank in ranks {
-        let rank = rank as u32;
-        // The wrapping and the mask never act on valid ranks; they keep garbage from panicking.
-        while word < 3 && rank.wrapping_sub(base) >= (prefix >> 56) as u32 {
-            base += (prefix >> 56) as u32;
-            word += 1;
-            prefix = byte_prefix_counts(mask[word]);
+    for (rank_word, &r) in ranks.iter().enumerate() {
+        let mut m = r;
+        while m != 0 {
+            let rank = 64 * rank_word as u32 + m.trailing_zeros();
+            m &= m - 1;
+            // The wrapping and the mask never act on valid ranks; they keep garbage from
+            // panicking.
+            while word < 3 && rank.wrapping_sub(base) >= (prefix >> 56) as u32 {
+                base += (prefix >> 56) as u32;
+                word += 1;
+                prefix = byte_prefix_counts(mask[word]);
+            }
+            bits[word] |= 1 << (select64(mask[word], prefix, rank.wrapping_sub(base)) & 63);
         }
-        bits[word] |= 1 << (select64(mask[word], prefix, rank.wrapping_sub(base)) & 63);
     }
+    bits
 }
 
 impl ResidualModels {
@@ -449,42 +497,46 @@ impl ResidualModels {
                 value: n_out as u64,
             }));
         }
-        let mut positions = [0u8; DESCRIPTOR_BITS as usize];
-        decode_positions(r, n_out, DESCRIPTOR_BITS - history_size, &mut positions)?;
-        let mut bits = [0u64; 4];
+        let mut ranks = [0u64; 4];
+        decode_positions(r, n_out, DESCRIPTOR_BITS - history_size, &mut ranks)?;
         if history_size == 0 {
-            for &pos in &positions[..n_out as usize] {
-                bits[(pos / 64) as usize] |= 1 << (pos % 64);
-            }
-        } else {
-            // Outside positions are ranks among the bits not in the history (they cannot fall
-            // in it): coding them in that smaller space measured −4.3 % residual bytes on
-            // KITTI 07 windows.
-            let outside = [!h[0], !h[1], !h[2], !h[3]];
-            set_ranked_bits(&outside, &positions[..n_out as usize], &mut bits);
+            // Positions among all 256 bits: the residual itself.
+            *history = ranks;
+            return Ok(descriptor_of(&ranks));
         }
-        if history_size > 0 {
-            let n_in =
-                self.inside_count[history_bucket(history_size)].decode(r, 9, "residual bits")?
-                    as u32;
-            if n_in > history_size {
-                return Err(r.error(DecodeErrorKind::OutOfRange {
-                    field: "residual bits in history",
-                    value: n_in as u64,
-                }));
-            }
-            decode_positions(r, n_in, history_size, &mut positions)?;
-            set_ranked_bits(&h, &positions[..n_in as usize], &mut bits);
+        // Outside positions are ranks among the bits not in the history (they cannot fall in
+        // it): coding them in that smaller space measured −4.3 % residual bytes on KITTI 07
+        // windows.
+        let mut bits = deposit(&ranks, &[!h[0], !h[1], !h[2], !h[3]], self.bmi2);
+        let n_in =
+            self.inside_count[history_bucket(history_size)].decode(r, 9, "residual bits")? as u32;
+        if n_in > history_size {
+            return Err(r.error(DecodeErrorKind::OutOfRange {
+                field: "residual bits in history",
+                value: n_in as u64,
+            }));
+        }
+        let mut ranks = [0u64; 4];
+        decode_positions(r, n_in, history_size, &mut ranks)?;
+        let inside = deposit(&ranks, &h, self.bmi2);
+        for i in 0..4 {
+            bits[i] |= inside[i];
         }
         for i in 0..4 {
             history[i] |= bits[i];
         }
-        let mut out = [0u8; 32];
-        for (i, w) in bits.iter().enumerate() {
-            out[i * 8..i * 8 + 8].copy_from_slice(&w.to_le_bytes());
-        }
-        Ok(out)
+        Ok(descriptor_of(&bits))
     }
+}
+
+/// Inverse of [`words`].
+#[inline(always)]
+fn descriptor_of(bits: &[u64; 4]) -> Descriptor {
+    let mut out = [0u8; 32];
+    for (i, w) in bits.iter().enumerate() {
+        out[i * 8..i * 8 + 8].copy_from_slice(&w.to_le_bytes());
+    }
+    out
 }
 
 #[cfg(test)]
@@ -602,6 +654,48 @@ mod tests {
                 &models.decode(&mut rd, i % 2 == 0, &mut history).unwrap(),
                 r
             );
+        }
+    }
+
+    #[test]
+    fn deposit_sets_the_ranked_bits_of_the_mask() {
+        let mut x = 0x2545_F491_4F6C_DD1Du64;
+        let mut next = || {
+            x ^= x << 13;
+            x ^= x >> 7;
+            x ^= x << 17;
+            x
+        };
+        for round in 0..3000 {
+            let mut mask: [u64; 4] = std::array::from_fn(|_| next());
+            match round % 4 {
+                0 => mask[1] = 0,
+                1 => mask = [u64::MAX, 0, u64::MAX, 1 << 63],
+                2 => mask[0] &= next() & next(),
+                _ => {}
+            }
+            let bits: Vec<usize> = (0..256)
+                .filter(|&i| mask[i / 64] >> (i % 64) & 1 == 1)
+                .collect();
+            // A random subset of the ranks.
+            let mut ranks = [0u64; 4];
+            let mut expected = [0u64; 4];
+            for (rank, &bit) in bits.iter().enumerate() {
+                if next() % 3 == 0 {
+                    ranks[rank / 64] |= 1 << (rank % 64);
+                    expected[bit / 64] |= 1 << (bit % 64);
+                }
+            }
+            assert_eq!(deposit_portable(&ranks, &mask), expected, "{mask:x?}");
+            #[cfg(target_arch = "x86_64")]
+            if std::arch::is_x86_feature_detected!("bmi2") {
+                // SAFETY: BMI2 detected.
+                assert_eq!(
+                    unsafe { deposit_bmi2(&ranks, &mask) },
+                    expected,
+                    "{mask:x?}"
+                );
+            }
         }
     }
 

@@ -29,12 +29,21 @@ pub(crate) const M: u32 = 1 << PROB_BITS;
 const STATE_LOW: u32 = 1 << 16;
 pub(crate) const LANES: usize = 16;
 
-/// Whether the AVX2 coders may be used (where the CPU has AVX2); off only for differential
-/// tests and fuzzing, which compare them with the scalar ones ([`crate::testing::use_vector_lanes`]).
+/// Whether the AVX2 coders (and BMI2 in the residual decoder) may be used where the CPU has
+/// them; off only for differential tests and fuzzing, which compare them with the scalar ones ([`crate::testing::use_vector_lanes`]).
 static VECTOR: std::sync::atomic::AtomicBool = std::sync::atomic::AtomicBool::new(true);
 
 pub(crate) fn set_vector(on: bool) {
     VECTOR.store(on, std::sync::atomic::Ordering::Relaxed);
+}
+
+/// Whether the residual decoder may use BMI2 (under the same switch as the AVX2 coders).
+pub(crate) fn bmi2() -> bool {
+    #[cfg(target_arch = "x86_64")]
+    return VECTOR.load(std::sync::atomic::Ordering::Relaxed)
+        && std::arch::is_x86_feature_detected!("bmi2");
+    #[cfg(not(target_arch = "x86_64"))]
+    false
 }
 
 #[cfg(target_arch = "x86_64")]

@@ -535,9 +535,10 @@ pub fn summarise(submap: &Submap) -> SubmapSummary {
     }
 }
 
-/// Lets the codec use its AVX2 lane coders (the default, where the CPU has AVX2) or only the
-/// scalar ones, which are plain safe Rust and produce the same bytes and submaps: for tests
-/// and the fuzz target, which decode every input both ways and compare. Process-wide.
+/// Lets the codec use its AVX2 lane coders and BMI2 residual decoding (the default, where the
+/// CPU has them) or only the scalar code, which is plain safe Rust and produces the same bytes
+/// and submaps: for tests and the fuzz target, which decode every input both ways and compare.
+/// Process-wide.
 pub fn use_vector_lanes(on: bool) {
     crate::lanes::set_vector(on);
 }
