@@ -37,13 +37,40 @@ pub(crate) fn set_vector(on: bool) {
     VECTOR.store(on, std::sync::atomic::Ordering::Relaxed);
 }
 
-/// Whether the residual decoder may use BMI2 (under the same switch as the AVX2 coders).
+/// Whether the residual decoder may use BMI2's `pdep` (under the same switch as the AVX2
+/// coders): where the CPU has BMI2 and `pdep` is not microcoded.
 pub(crate) fn bmi2() -> bool {
     #[cfg(target_arch = "x86_64")]
     return VECTOR.load(std::sync::atomic::Ordering::Relaxed)
-        && std::arch::is_x86_feature_detected!("bmi2");
+        && std::arch::is_x86_feature_detected!("bmi2")
+        && !slow_pdep();
     #[cfg(not(target_arch = "x86_64"))]
     false
+}
+
+/// AMD before Zen 3 (family 19h) runs `pdep` in microcode, at tens to hundreds of cycles
+/// depending on the mask (Zen 3, this machine: ≈ 3 cycles), far slower than the portable
+/// select it replaces.
+#[cfg(target_arch = "x86_64")]
+fn slow_pdep() -> bool {
+    // CPUID traps to the hypervisor in a VM: asked once.
+    static SLOW: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
+    *SLOW.get_or_init(amd_before_zen3)
+}
+
+#[cfg(target_arch = "x86_64")]
+fn amd_before_zen3() -> bool {
+    use std::arch::x86_64::__cpuid;
+    // Leaves 0 (vendor) and 1 (signature) exist on every x86-64 CPU.
+    let (vendor, signature) = (__cpuid(0), __cpuid(1).eax);
+    let amd = (vendor.ebx, vendor.edx, vendor.ecx) == (0x6874_7541, 0x6974_6E65, 0x444D_4163);
+    let base_family = (signature >> 8) & 0xF;
+    let family = if base_family == 0xF {
+        base_family + ((signature >> 20) & 0xFF)
+    } else {
+        base_family
+    };
+    amd && family < 0x19
 }
 
 #[cfg(target_arch = "x86_64")]
