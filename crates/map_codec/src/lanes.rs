@@ -48,9 +48,10 @@ pub(crate) fn bmi2() -> bool {
     false
 }
 
-/// AMD before Zen 3 (family 19h) runs `pdep` in microcode, at tens to hundreds of cycles
-/// depending on the mask (Zen 3, this machine: ≈ 3 cycles), far slower than the portable
-/// select it replaces.
+/// AMD (and Hygon) before Zen 3 (family 19h) runs `pdep` in microcode, by published latency
+/// tables tens to hundreds of cycles depending on the mask: far slower than the portable
+/// select it replaces. (Zen 3, this machine: a dependent chain of `pdep` and a few ALU
+/// operations measured 2.3 ns per step.)
 #[cfg(target_arch = "x86_64")]
 fn slow_pdep() -> bool {
     // CPUID traps to the hypervisor in a VM: asked once.
@@ -63,7 +64,10 @@ fn amd_before_zen3() -> bool {
     use std::arch::x86_64::__cpuid;
     // Leaves 0 (vendor) and 1 (signature) exist on every x86-64 CPU.
     let (vendor, signature) = (__cpuid(0), __cpuid(1).eax);
-    let amd = (vendor.ebx, vendor.edx, vendor.ecx) == (0x6874_7541, 0x6974_6E65, 0x444D_4163);
+    // "AuthenticAMD", or "HygonGenuine" (Hygon's cores are Zen 1, family 18h).
+    let id = (vendor.ebx, vendor.edx, vendor.ecx);
+    let amd = id == (0x6874_7541, 0x6974_6E65, 0x444D_4163)
+        || id == (0x6F67_7948, 0x6E65_476E, 0x656E_6975);
     let base_family = (signature >> 8) & 0xF;
     let family = if base_family == 0xF {
         base_family + ((signature >> 20) & 0xFF)
