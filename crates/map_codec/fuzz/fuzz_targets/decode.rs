@@ -2,8 +2,9 @@
 //! Each input is decoded as is (almost always stopped by the checksum) and with its checksum
 //! recomputed, so that mutations reach the section parsers. Whatever decodes must survive a
 //! lossless re-encode: `decode(encode(d)) == d.streamlined()`. Every input is also decoded with
-//! the scalar lane decoders only (plain safe Rust), which must give the same result as the
-//! AVX2 ones: without a sanitizer this is what would show a vector decoder reading wrong data.
+//! the scalar code only (lane decoders, and the residual decoder's select instead of BMI2;
+//! plain safe Rust), which must give the same result as the AVX2/BMI2 one: without a sanitizer
+//! this is what would show a vector decoder reading wrong data.
 #![no_main]
 
 use libfuzzer_sys::fuzz_target;
