@@ -419,35 +419,36 @@ pub(crate) fn read_plain_root(r: &mut Reader<'_>) -> Descriptor {
     out
 }
 
+/// Descriptors whose odd bits copy the even bit below nine times in ten (test data).
+#[cfg(test)]
+pub(crate) fn correlated_descriptors(n: usize, seed: u64) -> Vec<Descriptor> {
+    let mut x = seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) | 1;
+    let mut next = || {
+        x ^= x << 13;
+        x ^= x >> 7;
+        x ^= x << 17;
+        x
+    };
+    (0..n)
+        .map(|_| {
+            let mut d = [0u8; 32];
+            for i in (0..BITS).step_by(2) {
+                let b = next() & 1 == 1;
+                let copy = if next() % 10 == 0 { !b } else { b };
+                d[i / 8] |= (b as u8) << (i % 8) | (copy as u8) << ((i + 1) % 8);
+            }
+            d
+        })
+        .collect()
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
 
-    /// Descriptors whose bit 2k+1 copies bit 2k nine times in ten.
-    fn correlated(n: usize) -> Vec<Descriptor> {
-        let mut x = 0x9E37_79B9_7F4A_7C15u64;
-        let mut next = || {
-            x ^= x << 13;
-            x ^= x >> 7;
-            x ^= x << 17;
-            x
-        };
-        (0..n)
-            .map(|_| {
-                let mut d = [0u8; 32];
-                for i in (0..BITS).step_by(2) {
-                    let b = next() & 1 == 1;
-                    let copy = if next() % 10 == 0 { !b } else { b };
-                    d[i / 8] |= (b as u8) << (i % 8) | (copy as u8) << ((i + 1) % 8);
-                }
-                d
-            })
-            .collect()
-    }
-
     #[test]
     fn learns_the_correlated_bits() {
-        let ds = correlated(3000);
+        let ds = correlated_descriptors(3000, 1);
         let refs: Vec<&Descriptor> = ds.iter().collect();
         let s = BitStructure::learn(&refs);
         for i in (1..BITS).step_by(2) {
@@ -466,7 +467,7 @@ mod tests {
     fn pricing_learns_the_parents_bits() {
         // Children that keep 90 % of their parent's bits: priced bit by bit they cost far
         // below 256 once the estimate has seen a few.
-        let parents = correlated(600);
+        let parents = correlated_descriptors(600, 1);
         let mut x = 99u64;
         let children: Vec<Descriptor> = parents
             .iter()

@@ -425,28 +425,7 @@ fn solve(
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    /// Descriptors whose odd bits copy the even bit below nine times in ten.
-    fn correlated(n: usize, seed: u64) -> Vec<Descriptor> {
-        let mut x = seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) | 1;
-        let mut next = || {
-            x ^= x << 13;
-            x ^= x >> 7;
-            x ^= x << 17;
-            x
-        };
-        (0..n)
-            .map(|_| {
-                let mut d = [0u8; 32];
-                for i in (0..BITS).step_by(2) {
-                    let b = next() & 1 == 1;
-                    let copy = if next() % 10 == 0 { !b } else { b };
-                    d[i / 8] |= (b as u8) << (i % 8) | (copy as u8) << ((i + 1) % 8);
-                }
-                d
-            })
-            .collect()
-    }
+    use crate::descriptor_bits::correlated_descriptors;
 
     fn model_for(roots: &[Descriptor]) -> (BitStructure, RootLanes) {
         let refs: Vec<&Descriptor> = roots.iter().collect();
@@ -480,8 +459,8 @@ mod tests {
     #[test]
     fn round_trips_every_batch_shape_and_learns_the_correlation() {
         for n in [0usize, 1, 7, 8, 9, 15, 16, 17, 40, 333] {
-            let roots = correlated(n.max(70), n as u64 + 1)[..n].to_vec();
-            let (s, lanes) = model_for(&correlated(2000, 99));
+            let roots = correlated_descriptors(n.max(70), n as u64 + 1)[..n].to_vec();
+            let (s, lanes) = model_for(&correlated_descriptors(2000, 99));
             let stream = encode(&s, &lanes, &roots);
             assert_eq!(lanes.decode(&stream, n, 0).unwrap(), roots, "{n} roots");
             // Scalar and vector decoders agree (the second is what `decode` ran, with AVX2).
@@ -494,7 +473,7 @@ mod tests {
             assert_eq!(scalar, Some(roots));
         }
         // 128 free bits + 128 × H(0.1) ≈ 188 bits per root (plus the lanes' final states).
-        let roots = correlated(3000, 5);
+        let roots = correlated_descriptors(3000, 5);
         let (s, lanes) = model_for(&roots);
         let per_root = 8.0 * encode(&s, &lanes, &roots).len() as f64 / roots.len() as f64;
         assert!(per_root < 192.0, "{per_root} bits per root");
@@ -502,7 +481,7 @@ mod tests {
 
     #[test]
     fn weights_round_trip_through_a_section() {
-        let roots = correlated(1000, 3);
+        let roots = correlated_descriptors(1000, 3);
         let (s, lanes) = model_for(&roots);
         let mut w = Writer::new("t", false);
         s.write(&mut w);
@@ -518,7 +497,7 @@ mod tests {
 
     #[test]
     fn damaged_streams_are_errors_not_panics() {
-        let roots = correlated(100, 7);
+        let roots = correlated_descriptors(100, 7);
         let (s, lanes) = model_for(&roots);
         let stream = encode(&s, &lanes, &roots);
         for cut in [
