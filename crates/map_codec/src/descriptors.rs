@@ -521,8 +521,6 @@ impl ResidualModels {
         let inside = deposit(&ranks, &h, self.bmi2);
         for i in 0..4 {
             bits[i] |= inside[i];
-        }
-        for i in 0..4 {
             history[i] |= bits[i];
         }
         Ok(descriptor_of(&bits))

@@ -30,7 +30,8 @@ const STATE_LOW: u32 = 1 << 16;
 pub(crate) const LANES: usize = 16;
 
 /// Whether the AVX2 coders (and BMI2 in the residual decoder) may be used where the CPU has
-/// them; off only for differential tests and fuzzing, which compare them with the scalar ones ([`crate::testing::use_vector_lanes`]).
+/// them; off only for differential tests and fuzzing, which compare them with the scalar ones
+/// ([`crate::testing::use_vector_lanes`]).
 static VECTOR: std::sync::atomic::AtomicBool = std::sync::atomic::AtomicBool::new(true);
 
 pub(crate) fn set_vector(on: bool) {

@@ -316,7 +316,6 @@ pub fn synthetic_submap_with_information(cfg: &SyntheticConfig) -> (Submap, Desc
         };
         let mut descriptors = Vec::new();
         let mut in_submap = Vec::new();
-        let mut stable_flips_in_submap = Vec::new();
         for &j in &t.matched {
             let sg = &s[j];
             let angle = sg.direction.angle(&creator.direction);
@@ -344,8 +343,7 @@ pub fn synthetic_submap_with_information(cfg: &SyntheticConfig) -> (Submap, Desc
                     let pixel = pixel + cfg.keypoint_noise_px * gaussian(&mut rng);
                     (pixel / scale as f64).round() as f32 * scale
                 });
-                in_submap.push((sg.keyframe - first, kp, descriptors.len() - 1));
-                stable_flips_in_submap.push(p_stable);
+                in_submap.push((sg.keyframe - first, kp, descriptors.len() - 1, p_stable));
             }
         }
         if in_submap.is_empty() {
@@ -357,7 +355,7 @@ pub fn synthetic_submap_with_information(cfg: &SyntheticConfig) -> (Submap, Desc
         for bit in 0..256u32 {
             let column_likelihood = |unstable: bool| {
                 let (mut given_0, mut given_1) = (1.0f64, 1.0f64);
-                for (&(_, _, di), &p_stable) in in_submap.iter().zip(&stable_flips_in_submap) {
+                for &(_, _, di, p_stable) in &in_submap {
                     let p = if unstable {
                         cfg.unstable_flip_probability
                     } else {
@@ -398,7 +396,7 @@ pub fn synthetic_submap_with_information(cfg: &SyntheticConfig) -> (Submap, Desc
             descriptor: descriptors[medoid],
         });
         let mut kfs = Vec::new();
-        for (k, kp, di) in in_submap {
+        for (k, kp, di, _) in in_submap {
             keyframes[k].features.push(Feature {
                 keypoint: kp,
                 descriptor: descriptors[di],
