@@ -2,7 +2,7 @@
 //!
 //! * kill -9 of local_ba in the middle of a run: tracking keeps publishing poses without a
 //!   gap longer than two frame periods, local_ba is restarted and resumes from the tracker's
-//!   snapshot, and the run's ATE stays within 20 % of an undisturbed run;
+//!   snapshot, and the run's ATE is at most 20 % above an undisturbed run's;
 //! * the multi-process run reproduces the single-process run (ATE within 5 %);
 //! * no shared memory remains after a clean exit, nor after the next start following a
 //!   killed run.
@@ -20,6 +20,10 @@ const FRAME_PERIOD_MS: f64 = 1000.0 / 30.0;
 /// Issue 5: "no gap longer than two frame periods", "ATE within 20 % of an undisturbed run",
 /// "ATE differ by ≤ 5 %".
 const MAX_GAP_FRAMES: f64 = 2.0;
+/// The kill's ATE may be at most this much above the undisturbed run's; below it is no fault.
+/// Measured (delayed mapping, 24 m path): undisturbed with the answer due 1/2/3 frames after a
+/// keyframe 0.046/0.050/0.077 m; kills at frames 90–120 0.066–0.079 m; one CI run's kill at
+/// frame 100 (resumed one message earlier than here) 0.031 m, which a two-sided check failed.
 const KILL_ATE_TOLERANCE: f64 = 0.20;
 const SINGLE_PROCESS_ATE_TOLERANCE: f64 = 0.05;
 
@@ -186,8 +190,11 @@ fn kill_local_ba_mid_run() {
     );
     assert_eq!(report.frames, 200);
     assert!(report.tracked_fraction > 0.9, "{}", report.tracked_fraction);
+    // One-sided: a kill must not cost accuracy, but it cannot reproduce the undisturbed run
+    // (the restarted local_ba answers a keyframe some frames late), and this sequence's ATE
+    // moves between about 0.03 and 0.08 m with such timing alone (see KILL_ATE_TOLERANCE).
     assert!(
-        (ate - calm_ate).abs() <= KILL_ATE_TOLERANCE * calm_ate,
+        ate <= (1.0 + KILL_ATE_TOLERANCE) * calm_ate,
         "ATE {ate} after the kill vs {calm_ate} undisturbed"
     );
     let isolation = get(&report, &["isolation"]);
