@@ -396,28 +396,30 @@ fn describe_generic(blurred: GrayView<'_>, x: usize, y: usize, angle_deg: f32) -
     out
 }
 
-/// Rotated BRIEF descriptor at (x, y) with margin `pattern_radius()`: AVX2 gathers on x86-64
-/// (the 512 scalar loads were the largest part of describing), portable elsewhere.
+/// Rotated BRIEF descriptor at (x, y) with margin `pattern_radius()`: AVX2 on x86-64, portable
+/// elsewhere.
 pub(crate) fn describe(blurred: GrayView<'_>, x: usize, y: usize, angle_deg: f32) -> Descriptor {
     #[cfg(target_arch = "x86_64")]
     {
         let r = pattern_radius();
         let (w, h, stride) = (blurred.width(), blurred.height(), blurred.stride());
-        // Gathers read 4 bytes from each sample point, so keep 3 bytes of slack at the end.
         let fits = x >= r
             && y >= r
             && x + r < w
             && y + r < h
-            && (y + r) * stride + x + r + 4 <= blurred.data().len();
+            && (y + r) * stride + x + r < blurred.data().len();
         if fits && std::arch::is_x86_feature_detected!("avx2") {
-            // SAFETY: AVX2 detected; every sample point is within r of (x, y), inside the image,
-            // and 3 more bytes are readable after the farthest one (checked above).
+            // SAFETY: AVX2 detected; every sample point is within r of (x, y), inside the image
+            // (checked above).
             return unsafe { describe_avx2(blurred, x, y, angle_deg) };
         }
     }
     describe_portable(blurred, x, y, angle_deg)
 }
 
+/// The 512 sample offsets rotated and rounded eight at a time, then plain byte loads and the
+/// comparisons 32 at a time. AVX2 gathers of the samples (64 per descriptor) took 7–10 % more of
+/// the whole extraction on ICL-NUIM (AMD Zen 3, `bench_cli extract`, alternated runs).
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2")]
 unsafe fn describe_avx2(blurred: GrayView<'_>, x: usize, y: usize, angle_deg: f32) -> Descriptor {
@@ -425,18 +427,16 @@ unsafe fn describe_avx2(blurred: GrayView<'_>, x: usize, y: usize, angle_deg: f3
     let angle = angle_deg * (std::f32::consts::PI / 180.0);
     let (b, a) = angle.sin_cos();
     let pts = &*PATTERN_POINTS;
-    let mut out = [0u8; 32];
-    // SAFETY (whole body): the caller guarantees all gathered addresses (centre + rotated
-    // offset, 4 bytes each) are inside `blurred.data()`.
+    let mut first = [0i32; 256];
+    let mut second = [0i32; 256];
+    // SAFETY (whole body): the caller guarantees all sampled addresses (centre + rotated
+    // offset) are inside `blurred.data()`; the stores stay inside the offset arrays.
     unsafe {
-        let base = blurred.data().as_ptr().add(y * blurred.stride() + x) as *const i32;
         let (va, vb) = (_mm256_set1_ps(a), _mm256_set1_ps(b));
         let stride = _mm256_set1_epi32(blurred.stride() as i32);
         let magic = _mm256_set1_ps(12_582_912.0);
         let magic_bits = _mm256_set1_epi32(12_582_912.0f32.to_bits() as i32);
-        let low = _mm256_set1_epi32(0xFF);
-        let sample = |xs: __m256, ys: __m256| {
-            // rx = round_even(px * a - py * b), ry = round_even(px * b + py * a), as the scalar code.
+        let offset = |xs: __m256, ys: __m256| {
             let rx = _mm256_sub_epi32(
                 _mm256_castps_si256(_mm256_add_ps(
                     _mm256_sub_ps(_mm256_mul_ps(xs, va), _mm256_mul_ps(ys, vb)),
@@ -451,25 +451,43 @@ unsafe fn describe_avx2(blurred: GrayView<'_>, x: usize, y: usize, angle_deg: f3
                 )),
                 magic_bits,
             );
-            let off = _mm256_add_epi32(_mm256_mullo_epi32(ry, stride), rx);
-            _mm256_and_si256(_mm256_i32gather_epi32::<1>(base, off), low)
+            _mm256_add_epi32(_mm256_mullo_epi32(ry, stride), rx)
         };
-        for (byte, o) in out.iter_mut().enumerate() {
-            // Pairs 8*byte .. 8*byte+8: first points and second points.
-            let i = 8 * byte;
-            let t0 = sample(
+        for i in (0..256).step_by(8) {
+            let o0 = offset(
                 _mm256_loadu_ps(pts.x0.as_ptr().add(i)),
                 _mm256_loadu_ps(pts.y0.as_ptr().add(i)),
             );
-            let t1 = sample(
+            let o1 = offset(
                 _mm256_loadu_ps(pts.x1.as_ptr().add(i)),
                 _mm256_loadu_ps(pts.y1.as_ptr().add(i)),
             );
-            let lt = _mm256_cmpgt_epi32(t1, t0);
-            *o = _mm256_movemask_ps(_mm256_castsi256_ps(lt)) as u8;
+            _mm256_storeu_si256(first.as_mut_ptr().add(i) as *mut __m256i, o0);
+            _mm256_storeu_si256(second.as_mut_ptr().add(i) as *mut __m256i, o1);
         }
+        let base = blurred.data().as_ptr().add(y * blurred.stride() + x);
+        let mut v0 = [0u8; 256];
+        let mut v1 = [0u8; 256];
+        for i in 0..256 {
+            v0[i] = *base.offset(first[i] as isize);
+            v1[i] = *base.offset(second[i] as isize);
+        }
+        let mut out = [0u8; 32];
+        let flip = _mm256_set1_epi8(-128);
+        for k in 0..8 {
+            let a = _mm256_xor_si256(
+                _mm256_loadu_si256(v0.as_ptr().add(32 * k) as *const __m256i),
+                flip,
+            );
+            let c = _mm256_xor_si256(
+                _mm256_loadu_si256(v1.as_ptr().add(32 * k) as *const __m256i),
+                flip,
+            );
+            let m = _mm256_movemask_epi8(_mm256_cmpgt_epi8(c, a)) as u32;
+            out[4 * k..4 * k + 4].copy_from_slice(&m.to_le_bytes());
+        }
+        out
     }
-    out
 }
 
 dispatch!(
@@ -560,6 +578,22 @@ mod tests {
                 describe_portable(img.view(), x, y, angle),
                 "angle {angle}"
             );
+        }
+        // The pattern's reach exactly at the image's borders.
+        let r = pattern_radius();
+        for (x, y) in [
+            (r, r),
+            (n - 1 - r, n - 1 - r),
+            (r, n - 1 - r),
+            (n - 1 - r, r),
+        ] {
+            for angle in [0.0f32, 45.0, 90.0, 135.0, 180.0, 225.0, 270.0, 315.0] {
+                assert_eq!(
+                    describe(img.view(), x, y, angle),
+                    describe_portable(img.view(), x, y, angle),
+                    "({x}, {y}) angle {angle}"
+                );
+            }
         }
     }
 
