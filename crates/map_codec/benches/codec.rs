@@ -29,6 +29,13 @@ const REAL_RUNS: [(&str, &str, usize); 2] = [
     ("kitti", "kitti-07-first160/sequences/07", 2000),
     ("tum", "icl-nuim-livingroom-kt3-noisy-first200", 2000),
 ];
+/// Synthetic sequences (the `synth` crate's rendered frames) run through the same SLAM
+/// pipeline: the issue's "submaps … from synthetic runs" in the literal sense, next to the
+/// codec's own generator and the ORB-on-rendered-frames submaps built with ground-truth poses.
+const SYNTHETIC_RUNS: [(&str, usize); 2] = [
+    ("synthetic:warehouse-loop?frames=600", 2000),
+    ("synthetic:yard-drive?frames=600", 2000),
+];
 /// Keyframes per real-run submap: edgeSLAM2 uploads a stable submap "when it contains more
 /// than 20 keyframes" (§III-B), the issue asks for windows of ≥ 20.
 const REAL_WINDOW_KEYFRAMES: usize = 24;
@@ -184,29 +191,41 @@ fn main() {
     };
     let (submap, information) = synthetic_submap_with_information(&long);
     cases.push(("synthetic seed 4, 40 kf".into(), submap, Some(information)));
-    // Real runs: the sequential SLAM pipeline's final map, cut into windows of keyframes.
-    for (kind, folder, features) in REAL_RUNS {
-        if let Some(run) = support::run_slam(kind, folder, features) {
-            for (i, w) in support::windows(&run.map, REAL_WINDOW_KEYFRAMES)
+    // Real and synthetic runs: the sequential SLAM pipeline's final map, cut into windows of
+    // keyframes.
+    let runs = REAL_RUNS
+        .iter()
+        .map(|&(kind, folder, features)| (support::run_slam(kind, folder, features), features))
+        .chain(
+            SYNTHETIC_RUNS
                 .iter()
-                .enumerate()
-            {
-                let short = if w.len() < REAL_WINDOW_KEYFRAMES {
-                    format!(" (the run made only {} keyframes)", w.len())
-                } else {
-                    String::new()
-                };
-                cases.push((
-                    format!(
-                        "real run {}, {features} features, window {i}: keyframes {}..={}{short}",
-                        run.name,
-                        w.first().map_or(0, |k| k.0),
-                        w.last().map_or(0, |k| k.0)
-                    ),
-                    support::window_submap(&run.map, w),
-                    None,
-                ));
-            }
+                .map(|&(spec, features)| (support::run_slam_on(spec, spec, features), features)),
+        );
+    for (run, features) in runs.filter_map(|(run, features)| Some((run?, features))) {
+        let kind = if run.name.starts_with("synthetic:") {
+            "SLAM run"
+        } else {
+            "real run"
+        };
+        for (i, w) in support::windows(&run.map, REAL_WINDOW_KEYFRAMES)
+            .iter()
+            .enumerate()
+        {
+            let short = if w.len() < REAL_WINDOW_KEYFRAMES {
+                format!(" (the run made only {} keyframes)", w.len())
+            } else {
+                String::new()
+            };
+            cases.push((
+                format!(
+                    "{kind} {}, {features} features, window {i}: keyframes {}..={}{short}",
+                    run.name,
+                    w.first().map_or(0, |k| k.0),
+                    w.last().map_or(0, |k| k.0)
+                ),
+                support::window_submap(&run.map, w),
+                None,
+            ));
         }
     }
 

@@ -33,6 +33,17 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             }
         }
     }
+    for (name, spec) in [
+        ("slam-warehouse", "synthetic:warehouse-loop?frames=600"),
+        ("slam-yard", "synthetic:yard-drive?frames=600"),
+    ] {
+        if let Some(run) = support::run_slam_on(name, spec, 2000) {
+            for (i, w) in support::windows(&run.map, 24).iter().enumerate() {
+                println!("{}: window {i}, {} keyframes", run.name, w.len());
+                out.push((format!("{name}-w{i}"), support::window_submap(&run.map, w)));
+            }
+        }
+    }
     for (name, s) in &out {
         let bytes = encode(s, &CodecConfig::default())?;
         std::fs::write(dir.join(format!("{name}.es2m")), &bytes)?;

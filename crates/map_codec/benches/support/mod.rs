@@ -30,8 +30,17 @@ pub fn run_slam(kind: &str, folder: &str, features: usize) -> Option<RealRun> {
         println!("skipping {kind}:{folder}: {} not found", dir.display());
         return None;
     }
-    let spec = format!("{kind}:{}", dir.display());
-    let sequence = match slam::open_sequence(&spec, &dataset::SpecOptions::default()) {
+    run_slam_on(
+        &format!("{kind}:{folder}"),
+        &format!("{kind}:{}", dir.display()),
+        features,
+    )
+}
+
+/// As [`run_slam`], on any sequence spec (e.g. `synthetic:warehouse-loop?frames=600`), named
+/// `name` in the run.
+pub fn run_slam_on(name: &str, spec: &str, features: usize) -> Option<RealRun> {
+    let sequence = match slam::open_sequence(spec, &dataset::SpecOptions::default()) {
         Ok(s) => s,
         Err(e) => {
             println!("skipping {spec}: {e}");
@@ -48,7 +57,7 @@ pub fn run_slam(kind: &str, folder: &str, features: usize) -> Option<RealRun> {
     };
     match slam::run::run_sequence(&sequence, settings, |_| {}) {
         Ok((run, _)) => Some(RealRun {
-            name: format!("{kind}:{folder}"),
+            name: name.to_string(),
             map: run.map,
         }),
         Err(e) => {
