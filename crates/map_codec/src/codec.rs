@@ -49,6 +49,9 @@ use crate::projection::Pinhole;
 use crate::root_lanes::{RootDecisions, RootLanes};
 
 pub const MAGIC: [u8; 4] = *b"ES2M";
+/// 8: positions in their own order (see [`position_groups`]): by the point's first keyframe,
+/// within it along a Morton curve, each after its place among its group's points in truncated
+/// binary (7: in point order, each predicted by the previous point's).
 /// 7: roots with static probabilities (a logistic model per bit over its context bits, the
 /// weights in `root_descriptors`) in 16 interleaved rANS lanes after the section's range-coded
 /// part; observations coded bit by bit in lanes too, after every residual, in waves by how
@@ -64,7 +67,7 @@ pub const MAGIC: [u8; 4] = *b"ES2M";
 /// keypoints predicted by projection (intrinsics in `meta`), roots referencing observations
 /// too; 3: positions among all 256, Rice run lengths, keypoints along the track, roots
 /// referencing roots; 2: root descriptors as 32 plain bytes).
-pub const FORMAT_VERSION: u16 = 7;
+pub const FORMAT_VERSION: u16 = 8;
 const HEADER_BYTES: usize = 16;
 const TABLE_ENTRY_BYTES: usize = 8;
 const MAX_SECTIONS: usize = 16;
@@ -356,6 +359,64 @@ pub(crate) fn encode_canonical(
         }
         (Vec::new(), None)
     };
+    // Positions, in their own order (and as the decoder rebuilds them).
+    let mut decoded_positions = Vec::with_capacity(s.points.len());
+    for point in &s.points {
+        let mut decoded = point.position;
+        if let Some(q) = steps {
+            for (a, v) in decoded.iter_mut().enumerate() {
+                *v = (quantise(point.position[a] as f64, q.position_m, "position")? as f64
+                    * q.position_m) as f32;
+            }
+        }
+        decoded_positions.push(decoded);
+    }
+    {
+        let (members, starts) = position_groups(
+            (0..s.points.len()).map(|p| index.of_point(p).first().map(|r| r.keyframe)),
+            s.keyframes.len(),
+        );
+        let mut slot = vec![0u32; s.points.len()];
+        let mut prev = PointState::default();
+        for group in starts.windows(2) {
+            let mut remaining = members[group[0] as usize..group[1] as usize].to_vec();
+            for (i, &p) in remaining.iter().enumerate() {
+                slot[p as usize] = i as u32;
+            }
+            let mut order = remaining.clone();
+            order.sort_by_key(|&p| morton_code(&s.points[p as usize].position));
+            for p in order {
+                let p = p as usize;
+                let before = positions.cost_bits();
+                let place = slot[p] as usize;
+                write_truncated(&mut positions, place as u64, remaining.len() as u64);
+                remaining.swap_remove(place);
+                if let Some(&moved) = remaining.get(place) {
+                    slot[moved as usize] = place as u32;
+                }
+                let point = &s.points[p];
+                for a in 0..3 {
+                    match steps {
+                        None => models.position_f[a].encode(
+                            &mut positions,
+                            point.position[a],
+                            prev.position[a],
+                        )?,
+                        Some(q) => {
+                            let v = quantise(point.position[a] as f64, q.position_m, "position")?;
+                            models.position_q[a].encode(&mut positions, v, prev.position_q[a])?;
+                            prev.position_q[a] = v;
+                        }
+                    }
+                }
+                prev.position = point.position;
+                if metered {
+                    costs[p] += positions.cost_bits() - before;
+                }
+            }
+        }
+    }
+
     // Observations coded bit by bit, by wave (how many of their ancestors are coded so).
     let mut fresh: Vec<Vec<[u8; 256]>> = Vec::new();
     let mut scratch = PointScratch::default();
@@ -379,24 +440,7 @@ pub(crate) fn encode_canonical(
         }
         prev.id = Some(point.id);
 
-        // Position (and as the decoder rebuilds it).
-        let mut decoded_position = point.position;
-        for (a, decoded) in decoded_position.iter_mut().enumerate() {
-            match steps {
-                None => models.position_f[a].encode(
-                    &mut positions,
-                    point.position[a],
-                    prev.position[a],
-                )?,
-                Some(q) => {
-                    let v = quantise(point.position[a] as f64, q.position_m, "position")?;
-                    models.position_q[a].encode(&mut positions, v, prev.position_q[a])?;
-                    prev.position_q[a] = v;
-                    *decoded = (v as f64 * q.position_m) as f32;
-                }
-            }
-        }
-        prev.position = point.position;
+        let decoded_position = decoded_positions[p];
 
         // Observation structure.
         let refs = index.of_point(p);
@@ -643,6 +687,84 @@ fn keypoint_prediction(
 /// unlikely to be a smooth track, e.g. a point re-found after a loop).
 const EXTRAPOLATION_LIMIT_PX: f64 = 200.0;
 
+/// Format 8's position order. Group `g` holds the points whose first observation is in
+/// keyframe `g` (group `n_keyframes`: points without observations), in point order; returns
+/// the members of every group, one after the other, and where each group starts (with the
+/// end). Both sides know the groups before any position (the observations come first). Coded
+/// in a group's Morton order (`morton_code`), each position is predicted by a near point's
+/// rather than by the previous point in id order's (created next, but anywhere in the image):
+/// on the benchmark's submaps −5.3 to −11 bits per point with the place in the group counted,
+/// −0.5 to −1.9 % of the bytes (`analyse`).
+fn position_groups(
+    first_keyframes: impl Iterator<Item = Option<u32>> + Clone,
+    n_keyframes: usize,
+) -> (Vec<u32>, Vec<u32>) {
+    let key = |k: Option<u32>| k.map_or(n_keyframes, |k| (k as usize).min(n_keyframes));
+    let mut starts = vec![0u32; n_keyframes + 2];
+    for k in first_keyframes.clone() {
+        starts[key(k) + 1] += 1;
+    }
+    for g in 1..starts.len() {
+        starts[g] += starts[g - 1];
+    }
+    let mut fill = starts.clone();
+    let mut members = vec![0u32; starts[n_keyframes + 1] as usize];
+    for (p, k) in first_keyframes.enumerate() {
+        let g = key(k);
+        members[fill[g] as usize] = p as u32;
+        fill[g] += 1;
+    }
+    (members, starts)
+}
+
+/// Position on a Morton curve of 1 cm cells (coordinates clamped to ±10 km): nearby points
+/// get nearby codes. The encoder's choice only; the decoder reads the order.
+fn morton_code(position: &[f32; 3]) -> u64 {
+    const CELL_M: f64 = 0.01;
+    const BITS: u32 = 21;
+    let cell = |v: f32| {
+        let c = (v as f64 / CELL_M).floor() + (1u64 << (BITS - 1)) as f64;
+        c.clamp(0.0, ((1u64 << BITS) - 1) as f64) as u64
+    };
+    let (x, y, z) = (cell(position[0]), cell(position[1]), cell(position[2]));
+    let mut code = 0u64;
+    for bit in (0..BITS).rev() {
+        code = (code << 3) | ((x >> bit) & 1) << 2 | ((y >> bit) & 1) << 1 | ((z >> bit) & 1);
+    }
+    code
+}
+
+/// `value` < `count` in truncated binary: ⌊log2 count⌋ or one more plain bits.
+fn write_truncated(w: &mut Writer, value: u64, count: u64) {
+    if count <= 1 {
+        return;
+    }
+    let k = 63 - count.leading_zeros();
+    let short = (1u64 << (k + 1)) - count;
+    if value < short {
+        w.bypass(value, k);
+    } else {
+        let v = value + short;
+        w.bypass(v >> 1, k);
+        w.bypass(v & 1, 1);
+    }
+}
+
+/// Inverse of [`write_truncated`]; always below `count` (≥ 1).
+fn read_truncated(r: &mut Reader<'_>, count: u64) -> u64 {
+    if count <= 1 {
+        return 0;
+    }
+    let k = 63 - count.leading_zeros();
+    let short = (1u64 << (k + 1)) - count;
+    let x = r.bypass(k);
+    if x < short {
+        x
+    } else {
+        ((x << 1) | r.bypass(1)) - short
+    }
+}
+
 /// Predictions carried from one point to the next.
 #[derive(Default)]
 struct PointState {
@@ -718,12 +840,15 @@ impl Counts {
         // parent, descriptor, keypoint, the links of format 7: known, bit by bit, parent,
         // point, children), and if it is coded bit by bit its place in a wave (pending
         // entry, parent and history for the lanes, the lanes' side columns and output).
-        let per_observation = (size_of::<Feature>() + 4 + 4 + 32 + 8 + 18) as u64
+        // Format 8: and its tree parent, decoded before any descriptor.
+        let per_observation = (size_of::<Feature>() + 4 + 4 + 32 + 8 + 18 + 4) as u64
             + (size_of::<PendingFresh>() + size_of::<FreshObservation>() + 64 + 32) as u64;
         // Per point: the point plus the decoder's working arrays, and its root descriptor,
-        // decoded before any point (format 6).
-        let per_point = (size_of::<MapPoint>() + 4 + 16 + 32 + 32) as u64;
-        let per_keyframe = (size_of::<Keyframe>() + 8) as u64;
+        // decoded before any point (format 6); format 8: its position, decoded before any
+        // point, and its place in the position groups (twice).
+        let per_point = (size_of::<MapPoint>() + 4 + 16 + 32 + 32 + 12 + 8) as u64;
+        // Format 8: two group offsets per keyframe.
+        let per_keyframe = (size_of::<Keyframe>() + 8 + 8) as u64;
         let per_edge = size_of::<CovisibilityEdge>() as u64;
         self.observations
             .saturating_mul(per_observation)
@@ -1270,26 +1395,10 @@ pub fn decode(bytes: &[u8]) -> Result<Submap, DecodeError> {
     // Descriptors known yet, and what the others wait for (see `resolve_descriptors`).
     let mut links = DescriptorLinks::with_capacity(n_obs);
 
-    for (p, (&id, &descriptor)) in point_ids.iter().zip(&root_descriptors).enumerate() {
-        let mut position = [0f32; 3];
-        for (a, coordinate) in position.iter_mut().enumerate() {
-            *coordinate = match meta.steps {
-                None => models.position_f[a].decode(&mut positions, prev.position[a])?,
-                Some(q) => {
-                    let v = models.position_q[a].decode(&mut positions, prev.position_q[a])?;
-                    prev.position_q[a] = v;
-                    (v as f64 * q.position_m) as f32
-                }
-            };
-        }
-        prev.position = position;
-        points.push(MapPoint {
-            id,
-            position,
-            descriptor,
-        });
-
-        // Observation structure.
+    // Observation structure of every point (the positions' order needs each point's first
+    // keyframe): keyframes and tree parents.
+    let mut tree_parent: Vec<u32> = Vec::with_capacity(n_obs);
+    for _ in 0..n_points {
         let remaining = (n_obs - obs_keyframe.len()) as u64;
         let n = models
             .count
@@ -1301,7 +1410,6 @@ pub fn decode(bytes: &[u8]) -> Result<Submap, DecodeError> {
             }));
         }
         let n = n as usize;
-        let start = obs_keyframe.len();
         if n > 0 {
             let delta = unzigzag(models.first_keyframe.decode(
                 &mut observations,
@@ -1327,15 +1435,78 @@ pub fn decode(bytes: &[u8]) -> Result<Submap, DecodeError> {
                 per_keyframe[k as usize] += 1;
             }
         }
-        scratch.parent.clear();
-        scratch.parent.resize(n + 1, 0);
-        if n >= 2 {
-            for j in 1..=n as u32 {
+        for j in 1..=n as u32 {
+            let parent = if n >= 2 {
                 let symbol = models.parent.decode(&mut observations, 34, "tree parent")?;
-                scratch.parent[j as usize] = parent_from_symbol(j, n as u32, symbol)
-                    .ok_or(observations.error(DecodeErrorKind::BadTree))?;
+                parent_from_symbol(j, n as u32, symbol)
+                    .ok_or(observations.error(DecodeErrorKind::BadTree))?
+            } else {
+                0
+            };
+            tree_parent.push(parent);
+        }
+        obs_offsets.push(obs_keyframe.len() as u32);
+        if observations.overran() {
+            return Err(observations.error(DecodeErrorKind::Truncated { needed: 1 }));
+        }
+    }
+    if obs_keyframe.len() != n_obs {
+        return Err(observations.error(DecodeErrorKind::Inconsistent(
+            "observation count differs from the meta section",
+        )));
+    }
+
+    // Positions, in their order (see `position_groups`).
+    let mut point_positions = vec![[0f32; 3]; n_points];
+    {
+        let (members, starts) = position_groups(
+            (0..n_points).map(|p| {
+                let (a, b) = (obs_offsets[p] as usize, obs_offsets[p + 1] as usize);
+                (a < b).then(|| obs_keyframe[a])
+            }),
+            n_kf,
+        );
+        let mut prev = PointState::default();
+        for group in starts.windows(2) {
+            let mut remaining = members[group[0] as usize..group[1] as usize].to_vec();
+            while !remaining.is_empty() {
+                let place = read_truncated(&mut positions, remaining.len() as u64) as usize;
+                let p = remaining.swap_remove(place) as usize;
+                let mut position = [0f32; 3];
+                for (a, coordinate) in position.iter_mut().enumerate() {
+                    *coordinate = match meta.steps {
+                        None => models.position_f[a].decode(&mut positions, prev.position[a])?,
+                        Some(q) => {
+                            let v =
+                                models.position_q[a].decode(&mut positions, prev.position_q[a])?;
+                            prev.position_q[a] = v;
+                            (v as f64 * q.position_m) as f32
+                        }
+                    };
+                }
+                point_positions[p] = position;
+                prev.position = position;
+                if positions.overran() {
+                    return Err(positions.error(DecodeErrorKind::Truncated { needed: 1 }));
+                }
             }
         }
+    }
+
+    for (p, (&id, &descriptor)) in point_ids.iter().zip(&root_descriptors).enumerate() {
+        let position = point_positions[p];
+        points.push(MapPoint {
+            id,
+            position,
+            descriptor,
+        });
+        let start = obs_offsets[p] as usize;
+        let n = obs_offsets[p + 1] as usize - start;
+        scratch.parent.clear();
+        scratch.parent.push(0);
+        scratch
+            .parent
+            .extend_from_slice(&tree_parent[start..start + n]);
         if !breadth_first(
             &scratch.parent,
             &mut scratch.order,
@@ -1417,8 +1588,7 @@ pub fn decode(bytes: &[u8]) -> Result<Submap, DecodeError> {
             scratch.decoded.push(decoded);
             obs_keypoint.push(kp);
         }
-        obs_offsets.push(obs_keyframe.len() as u32);
-        for reader in [&positions, &observations, &residuals, &keypoints] {
+        for reader in [&residuals, &keypoints] {
             if reader.overran() {
                 return Err(reader.error(DecodeErrorKind::Truncated { needed: 1 }));
             }
@@ -1443,11 +1613,6 @@ pub fn decode(bytes: &[u8]) -> Result<Submap, DecodeError> {
         &root_descriptors,
         residual_tail,
     )?;
-    if obs_keyframe.len() != n_obs {
-        return Err(observations.error(DecodeErrorKind::Inconsistent(
-            "observation count differs from the meta section",
-        )));
-    }
 
     // Features of each keyframe, in point order (= sorted by point id, as `streamlined`).
     for (kf, &count) in keyframes.iter_mut().zip(&per_keyframe) {
@@ -1826,6 +1991,44 @@ pub fn stats(bytes: &[u8]) -> Result<Stats, DecodeError> {
 mod tests {
     use super::*;
     use crate::testing::{SyntheticConfig, synthetic_submap};
+
+    #[test]
+    fn truncated_binary_round_trips_every_place() {
+        let counts: Vec<u64> = (1..70)
+            .chain([255, 256, 257, 1 << 20, (1 << 20) + 3])
+            .collect();
+        let mut w = Writer::new("test", true);
+        let mut ideal = 0.0;
+        for &count in &counts {
+            for v in (0..count).step_by((count as usize / 64).max(1)) {
+                write_truncated(&mut w, v, count);
+                ideal += (count as f64).log2();
+            }
+        }
+        // Within 0.09 bits of log2(count) per value, on average.
+        assert!(
+            w.cost_bits() < ideal + 0.09 * 4000.0,
+            "{} {ideal}",
+            w.cost_bits()
+        );
+        let bytes = w.finish().unwrap();
+        let mut r = Reader::new(&bytes, "test", 0).unwrap();
+        for &count in &counts {
+            for v in (0..count).step_by((count as usize / 64).max(1)) {
+                assert_eq!(read_truncated(&mut r, count), v, "count {count}");
+            }
+        }
+        r.finish().unwrap();
+    }
+
+    #[test]
+    fn position_groups_follow_the_first_keyframe_in_point_order() {
+        let first = [Some(2u32), None, Some(0), Some(2), Some(9), Some(0)];
+        let (members, starts) = position_groups(first.iter().copied(), 3);
+        // Groups 0, 1, 2 and "no observation / out of range" (3).
+        assert_eq!(starts, vec![0, 2, 2, 4, 6]);
+        assert_eq!(members, vec![2, 5, 0, 3, 1, 4]);
+    }
 
     /// The container of `bytes` with the meta section's map point count replaced.
     fn with_point_count(bytes: &[u8], points: u64) -> Vec<u8> {
