@@ -383,9 +383,12 @@ pub(crate) fn encode_canonical(
             for (i, &p) in remaining.iter().enumerate() {
                 slot[p as usize] = i as u32;
             }
-            let mut order = remaining.clone();
-            order.sort_by_key(|&p| morton_code(&s.points[p as usize].position));
-            for p in order {
+            let mut order: Vec<(u64, u32)> = remaining
+                .iter()
+                .map(|&p| (morton_code(&s.points[p as usize].position), p))
+                .collect();
+            order.sort_unstable();
+            for (_, p) in order {
                 let p = p as usize;
                 let before = positions.cost_bits();
                 let place = slot[p] as usize;
@@ -726,12 +729,16 @@ fn morton_code(position: &[f32; 3]) -> u64 {
         let c = (v as f64 / CELL_M).floor() + (1u64 << (BITS - 1)) as f64;
         c.clamp(0.0, ((1u64 << BITS) - 1) as f64) as u64
     };
-    let (x, y, z) = (cell(position[0]), cell(position[1]), cell(position[2]));
-    let mut code = 0u64;
-    for bit in (0..BITS).rev() {
-        code = (code << 3) | ((x >> bit) & 1) << 2 | ((y >> bit) & 1) << 1 | ((z >> bit) & 1);
-    }
-    code
+    // Bit i of a value to bit 3i.
+    let spread = |v: u64| {
+        let mut v = v & 0x1F_FFFF;
+        v = (v | v << 32) & 0x001F_0000_0000_FFFF;
+        v = (v | v << 16) & 0x001F_0000_FF00_00FF;
+        v = (v | v << 8) & 0x100F_00F0_0F00_F00F;
+        v = (v | v << 4) & 0x10C3_0C30_C30C_30C3;
+        (v | v << 2) & 0x1249_2492_4924_9249
+    };
+    spread(cell(position[0])) << 2 | spread(cell(position[1])) << 1 | spread(cell(position[2]))
 }
 
 /// `value` < `count` in truncated binary: ⌊log2 count⌋ or one more plain bits.
@@ -2019,6 +2026,34 @@ mod tests {
             }
         }
         r.finish().unwrap();
+    }
+
+    #[test]
+    fn morton_code_interleaves_the_cells() {
+        // Cells (1 cm) relative to the clamp's origin at −2^20 cells.
+        let origin = -((1u64 << 20) as f32) * 0.01;
+        let at = |x: u64, y: u64, z: u64| [x, y, z].map(|c| origin + (c as f32 + 0.5) * 0.01);
+        let naive = |x: u64, y: u64, z: u64| {
+            (0..21).rev().fold(0u64, |code, bit| {
+                code << 3 | ((x >> bit) & 1) << 2 | ((y >> bit) & 1) << 1 | ((z >> bit) & 1)
+            })
+        };
+        for (x, y, z) in [
+            (0, 0, 0),
+            (1, 0, 0),
+            (0, 1, 0),
+            (0, 0, 1),
+            (5, 9, 300),
+            (1 << 20, 77, 3),
+        ] {
+            assert_eq!(morton_code(&at(x, y, z)), naive(x, y, z), "{x} {y} {z}");
+        }
+        // Far outside ±10 km: clamped, not wrapped.
+        assert_eq!(
+            morton_code(&[1e9, 1e9, 1e9]),
+            naive((1 << 21) - 1, (1 << 21) - 1, (1 << 21) - 1)
+        );
+        assert_eq!(morton_code(&[-1e9, f32::NAN, -1e9]), 0);
     }
 
     #[test]
