@@ -479,7 +479,7 @@ pub(crate) fn encode_canonical(
         );
         if n >= 2 {
             for j in 1..=n as u32 {
-                models.parent.encode(
+                models.parent[parent_context(j, n as u32)].encode(
                     &mut observations,
                     parent_symbol(j, scratch.parent[j as usize]),
                 )?;
@@ -772,6 +772,17 @@ fn read_truncated(r: &mut Reader<'_>, count: u64) -> u64 {
     }
 }
 
+/// Contexts of the tree parent symbol: the node (1, 2, 3, 4+) by the point's observation count
+/// (2 … 7, 8+). Format 8; the parent symbols' entropy by these contexts measured 16 % below a
+/// single model's on the SLAM warehouse-loop window 0 (`analyse`: 4924 against 5874 B).
+const PARENT_CONTEXTS: usize = 4 * 7;
+
+fn parent_context(node: u32, observations: u32) -> usize {
+    let j = node.clamp(1, 4) as usize - 1;
+    let n = observations.clamp(2, 8) as usize - 2;
+    7 * j + n
+}
+
 /// Predictions carried from one point to the next.
 #[derive(Default)]
 struct PointState {
@@ -790,7 +801,8 @@ struct PointModels {
     count: UIntModel,
     first_keyframe: UIntModel,
     keyframe_gap: UIntModel,
-    parent: UIntModel,
+    /// Tree parent symbols by [`parent_context`] (format 8).
+    parent: [UIntModel; PARENT_CONTEXTS],
     roots: DescriptorBitModel,
     residual: ResidualModels,
     keypoints: KeypointCoder,
@@ -809,7 +821,7 @@ impl PointModels {
             count: UIntModel::default(),
             first_keyframe: UIntModel::default(),
             keyframe_gap: UIntModel::default(),
-            parent: UIntModel::default(),
+            parent: std::array::from_fn(|_| UIntModel::default()),
             roots,
             residual: ResidualModels::default(),
             keypoints: KeypointCoder::new(lattice, steps.map(|q| q.keypoint_px)),
@@ -1444,7 +1456,11 @@ pub fn decode(bytes: &[u8]) -> Result<Submap, DecodeError> {
         }
         for j in 1..=n as u32 {
             let parent = if n >= 2 {
-                let symbol = models.parent.decode(&mut observations, 34, "tree parent")?;
+                let symbol = models.parent[parent_context(j, n as u32)].decode(
+                    &mut observations,
+                    34,
+                    "tree parent",
+                )?;
                 parent_from_symbol(j, n as u32, symbol)
                     .ok_or(observations.error(DecodeErrorKind::BadTree))?
             } else {

@@ -143,6 +143,12 @@ fn golomb_for(count: u32, space: u32) -> Golomb {
 
 /// Buckets of the history size (bits that already flipped on this point's tree).
 const HISTORY_BUCKETS: usize = 6;
+/// Buckets of a residual's set bits outside the history: 0, 1, 2–3, 4–7, 8–15, 16–31, 32+.
+const OUTSIDE_BUCKETS: usize = 7;
+
+fn outside_bucket(n_out: u32) -> usize {
+    ((32 - n_out.leading_zeros()) as usize).min(OUTSIDE_BUCKETS - 1)
+}
 
 /// Adaptive contexts of the residual coder.
 ///
@@ -156,8 +162,9 @@ pub(crate) struct ResidualModels {
     /// Set bits outside the history (all bits for a point's first residual); context 0 when
     /// the parent is the root descriptor, 1 otherwise, +2 when the history is not empty.
     outside_count: [UIntModel; 4],
-    /// Set bits inside the history, per history-size bucket.
-    inside_count: [UIntModel; HISTORY_BUCKETS],
+    /// Set bits inside the history, per history-size bucket and bucket of the bits outside
+    /// it (format 8: a residual with many new flips tends to repeat many old ones too).
+    inside_count: [[UIntModel; OUTSIDE_BUCKETS]; HISTORY_BUCKETS],
     /// Whether the observation is coded as a residual (0) or bit by bit (1, see
     /// [`crate::descriptor_bits::DescriptorBitModel::encode_observation`]); context as for
     /// `outside_count`.
@@ -188,7 +195,7 @@ impl Default for ResidualModels {
     fn default() -> Self {
         ResidualModels {
             outside_count: std::array::from_fn(|_| UIntModel::default()),
-            inside_count: std::array::from_fn(|_| UIntModel::default()),
+            inside_count: std::array::from_fn(|_| std::array::from_fn(|_| UIntModel::default())),
             fresh: [Bin::default(); 4],
             bmi2: crate::lanes::bmi2(),
         }
@@ -471,7 +478,8 @@ impl ResidualModels {
         self.outside_count[ctx].encode(w, n_out as u64)?;
         encode_positions(w, &outside[..n_out], DESCRIPTOR_BITS - history_size);
         if history_size > 0 {
-            self.inside_count[history_bucket(history_size)].encode(w, n_in as u64)?;
+            self.inside_count[history_bucket(history_size)][outside_bucket(n_out as u32)]
+                .encode(w, n_in as u64)?;
             encode_positions(w, &inside[..n_in], history_size);
         }
         for i in 0..4 {
@@ -508,8 +516,11 @@ impl ResidualModels {
         // it): coding them in that smaller space measured −4.3 % residual bytes on KITTI 07
         // windows.
         let mut bits = deposit(&ranks, &[!h[0], !h[1], !h[2], !h[3]], self.bmi2);
-        let n_in =
-            self.inside_count[history_bucket(history_size)].decode(r, 9, "residual bits")? as u32;
+        let n_in = self.inside_count[history_bucket(history_size)][outside_bucket(n_out)].decode(
+            r,
+            9,
+            "residual bits",
+        )? as u32;
         if n_in > history_size {
             return Err(r.error(DecodeErrorKind::OutOfRange {
                 field: "residual bits in history",
