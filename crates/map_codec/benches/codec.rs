@@ -448,7 +448,7 @@ fn main() {
             let verdict = |ok: bool| if ok { "met" } else { "MISSED" };
             let (enc_cpu, dec_cpu) = (enc.cpu_mbps(raw_len), dec.cpu_mbps(raw_len));
             println!(
-                "targets ({label}, trim off, lossless): raw/ours {r_raw:.2} ≥ {TARGET_RATIO_RAW} {}, zstd/ours {r_zstd:.2} ≥ {TARGET_RATIO_ZSTD} {}, encode {enc_cpu:.0} MB/s CPU ≥ {TARGET_ENCODE_MBPS} {}, decode {dec_cpu:.0} MB/s CPU ≥ {TARGET_DECODE_MBPS} {}",
+                "targets ({label}, trim off, lossless): raw/ours {r_raw:.3} ≥ {TARGET_RATIO_RAW} {}, zstd/ours {r_zstd:.3} ≥ {TARGET_RATIO_ZSTD} {}, encode {enc_cpu:.0} MB/s CPU ≥ {TARGET_ENCODE_MBPS} {}, decode {dec_cpu:.0} MB/s CPU ≥ {TARGET_DECODE_MBPS} {}",
                 verdict(r_raw >= TARGET_RATIO_RAW),
                 verdict(r_zstd >= TARGET_RATIO_ZSTD),
                 verdict(enc_cpu >= TARGET_ENCODE_MBPS),
