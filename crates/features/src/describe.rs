@@ -418,8 +418,9 @@ pub(crate) fn describe(blurred: GrayView<'_>, x: usize, y: usize, angle_deg: f32
 }
 
 /// The 512 sample offsets rotated and rounded eight at a time, then plain byte loads and the
-/// comparisons 32 at a time. AVX2 gathers of the samples (64 per descriptor) took 7–10 % more of
-/// the whole extraction on ICL-NUIM (AMD Zen 3, `bench_cli extract`, alternated runs).
+/// comparisons 32 at a time. With AVX2 gathers of the samples (64 per descriptor) describing
+/// took 21.6 % of the extraction's perf samples on ICL-NUIM (AMD Zen 3), with byte loads 17 %;
+/// side by side with the build before (together with a FAST change) 0.96× the time.
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2")]
 unsafe fn describe_avx2(blurred: GrayView<'_>, x: usize, y: usize, angle_deg: f32) -> Descriptor {

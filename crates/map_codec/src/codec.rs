@@ -696,8 +696,8 @@ const EXTRAPOLATION_LIMIT_PX: f64 = 200.0;
 /// end). Both sides know the groups before any position (the observations come first). Coded
 /// in a group's Morton order (`morton_code`), each position is predicted by a near point's
 /// rather than by the previous point in id order's (created next, but anywhere in the image):
-/// on the benchmark's submaps −5.3 to −11 bits per point with the place in the group counted,
-/// −0.5 to −1.9 % of the bytes (`analyse`).
+/// on the benchmark's submaps −0.06 % (the generator's) to −1.6 % (rendered warehouse) of the
+/// bytes against format 7's point order, the place in the group included.
 fn position_groups(
     first_keyframes: impl Iterator<Item = Option<u32>> + Clone,
     n_keyframes: usize,
