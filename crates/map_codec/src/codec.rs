@@ -388,8 +388,24 @@ pub(crate) fn encode_canonical(
                 .map(|&p| (morton_code(&s.points[p as usize].position), p))
                 .collect();
             order.sort_unstable();
-            for (_, p) in order {
-                let p = p as usize;
+            // Along the curve, the nearest to the last coded point of the next few.
+            let mut pending: std::collections::VecDeque<u32> =
+                order.iter().map(|&(_, p)| p).collect();
+            while !pending.is_empty() {
+                let last = prev.position;
+                let distance = |p: u32| {
+                    let q = s.points[p as usize].position;
+                    (0..3)
+                        .map(|a| (q[a] as f64 - last[a] as f64).powi(2))
+                        .sum::<f64>()
+                };
+                let (best, _) = pending
+                    .iter()
+                    .take(LOOKAHEAD)
+                    .enumerate()
+                    .map(|(i, &p)| (i, distance(p)))
+                    .fold((0, f64::INFINITY), |b, c| if c.1 < b.1 { c } else { b });
+                let p = pending.remove(best).unwrap_or_default() as usize;
                 let before = positions.cost_bits();
                 let place = slot[p] as usize;
                 write_truncated(&mut positions, place as u64, remaining.len() as u64);
@@ -719,6 +735,12 @@ fn position_groups(
     }
     (members, starts)
 }
+
+/// The encoder's position order: along the Morton curve, the nearest to the last coded point
+/// among the next this many (an order only; the decoder reads it). Against the plain curve on
+/// the benchmark's submaps: 16 −0.06 to −0.16 % bytes, 64 a little more (−0.14 % on the first
+/// warehouse-loop SLAM window; 128 about the same as 64), for ≈ 64 distances per point.
+const LOOKAHEAD: usize = 64;
 
 /// Position on a Morton curve of 1 cm cells (coordinates clamped to ±10 km): nearby points
 /// get nearby codes. The encoder's choice only; the decoder reads the order.
