@@ -303,6 +303,94 @@ fn alt_cost_t(positions: &[u32], space: u32, golomb: bool, adaptive: bool, trunc
     bits
 }
 
+/// Golomb variants of one residual part's positions (bits): `per_gap` re-derives M per gap,
+/// `last_bucket` codes the remainder in the last possible quotient bucket in truncated binary
+/// over the values left there, `last_uniform` codes the last position in truncated binary
+/// over its slots.
+fn variant_cost(
+    positions: &[u32],
+    space: u32,
+    per_gap: bool,
+    last_bucket: bool,
+    last_uniform: bool,
+) -> f64 {
+    variant_cost_k(
+        positions,
+        space,
+        if per_gap { 256 } else { 0 },
+        last_bucket,
+        last_uniform,
+        false,
+    )
+}
+
+fn variant_cost_k(
+    positions: &[u32],
+    space: u32,
+    per_gap_below: u32,
+    last_bucket: bool,
+    last_uniform: bool,
+    halves: bool,
+) -> f64 {
+    let count = positions.len() as u32;
+    if count == 0 || count == space {
+        return 0.0;
+    }
+    let m_of = |slots: u32, ones: u32| -> u32 {
+        ((710 * slots).saturating_sub(870 * ones))
+            .div_ceil(1024 * ones)
+            .max(1)
+    };
+    let tb = |r: u32, n: u32| -> f64 {
+        if n <= 1 {
+            return 0.0;
+        }
+        let b = 32 - (n - 1).leading_zeros();
+        let t = (1u32 << b) - n;
+        if r < t { (b - 1) as f64 } else { b as f64 }
+    };
+    let m0 = m_of(space, count);
+    let mut mh = m0;
+    let mut next = 0u32;
+    let mut ones = count;
+    let mut bits = 0.0;
+    for &pos in positions {
+        let slots = space - next;
+        if halves && (ones == count / 2 || ones == count / 4) {
+            mh = m_of(slots, ones);
+        }
+        if slots == ones {
+            return bits;
+        }
+        let max_gap = slots - ones;
+        let gap = pos - next;
+        if last_uniform && ones == 1 {
+            bits += tb(gap, max_gap + 1);
+        } else {
+            let m = if ones <= per_gap_below {
+                m_of(slots, ones)
+            } else if halves {
+                mh
+            } else {
+                m0
+            };
+            let q = gap / m;
+            let r = gap % m;
+            let q_max = max_gap / m;
+            let closed = (q < q_max) as u32;
+            let values = if last_bucket && q == q_max {
+                max_gap - q_max * m + 1
+            } else {
+                m
+            };
+            bits += (q + closed) as f64 + tb(r, values);
+        }
+        next = pos + 1;
+        ones -= 1;
+    }
+    bits
+}
+
 /// Empirical conditional entropy (bits, total) of `symbols` given `contexts` (static, two-pass).
 fn cond_entropy(pairs: &[(u32, u32)]) -> f64 {
     use std::collections::HashMap;
@@ -737,6 +825,94 @@ fn main() {
             alt[3] / 8.0,
             alt[4] / 8.0
         );
+        {
+            let mut v = [0.0f64; 8];
+            for r in &res {
+                let hs: u32 = r.history.iter().map(|w| w.count_ones()).sum();
+                let (mut out_rank, mut in_rank) = (vec![], vec![]);
+                let (mut ro, mut ri) = (0u32, 0u32);
+                for i in 0..256 {
+                    if bit(&r.history, i) {
+                        if bit(&r.bits, i) {
+                            in_rank.push(ri);
+                        }
+                        ri += 1;
+                    } else {
+                        if bit(&r.bits, i) {
+                            out_rank.push(ro);
+                        }
+                        ro += 1;
+                    }
+                }
+                for (k, &(pg, lb, lu)) in [
+                    (false, false, false),
+                    (false, true, false),
+                    (false, false, true),
+                    (false, true, true),
+                    (true, false, false),
+                    (true, true, false),
+                    (true, true, true),
+                ]
+                .iter()
+                .enumerate()
+                {
+                    v[k] += variant_cost(&out_rank, 256 - hs, pg, lb, lu)
+                        + variant_cost(&in_rank, hs, pg, lb, lu);
+                }
+            }
+            let mut w = [0.0f64; 6];
+            for r in &res {
+                let hs: u32 = r.history.iter().map(|w| w.count_ones()).sum();
+                let (mut out_rank, mut in_rank) = (vec![], vec![]);
+                let (mut ro, mut ri) = (0u32, 0u32);
+                for i in 0..256 {
+                    if bit(&r.history, i) {
+                        if bit(&r.bits, i) {
+                            in_rank.push(ri);
+                        }
+                        ri += 1;
+                    } else {
+                        if bit(&r.bits, i) {
+                            out_rank.push(ro);
+                        }
+                        ro += 1;
+                    }
+                }
+                for (k, &(kk, hv)) in [
+                    (2u32, false),
+                    (4, false),
+                    (8, false),
+                    (0, true),
+                    (4, true),
+                    (8, true),
+                ]
+                .iter()
+                .enumerate()
+                {
+                    w[k] += variant_cost_k(&out_rank, 256 - hs, kk, true, true, hv)
+                        + variant_cost_k(&in_rank, hs, kk, true, true, hv);
+                }
+            }
+            println!(
+                "  with the last bucket and last position: M per gap below 2/4/8 ones left {:.0} {:.0} {:.0} (8: format 9); M again at half and a quarter of the ones left {:.0}, and per gap below 4 {:.0}, below 8 {:.0}",
+                w[0] / 8.0,
+                w[1] / 8.0,
+                w[2] / 8.0,
+                w[3] / 8.0,
+                w[4] / 8.0,
+                w[5] / 8.0
+            );
+            println!(
+                "  golomb variants: one M per part (format 8) {:.0} B, last bucket {:.0}, last uniform {:.0}, both {:.0}; per gap {:.0}, + last bucket {:.0}, + last uniform {:.0}",
+                v[0] / 8.0,
+                v[1] / 8.0,
+                v[2] / 8.0,
+                v[3] / 8.0,
+                v[4] / 8.0,
+                v[5] / 8.0,
+                v[6] / 8.0
+            );
+        }
         // Richer per-bit contexts (non-positional, adaptive).
         let mut kt_f = vec![Kt::new(); 4 * 4 * 2];
         let mut f_adapt = 0.0;

@@ -49,6 +49,10 @@ use crate::projection::Pinhole;
 use crate::root_lanes::{RootDecisions, RootLanes};
 
 pub const MAGIC: [u8; 4] = *b"ES2M";
+/// 9: a residual part's run lengths after one Golomb parameter until 8 set bits are left,
+/// then one per run length from what is left, the last in truncated binary over its slots,
+/// and a remainder in the largest quotient possible over only the values left there (8: one
+/// parameter for the part, every remainder over all of it).
 /// 8: positions in their own order (see [`position_groups`]): by the point's first keyframe,
 /// within it along a Morton curve, each after its place among its group's points in truncated
 /// binary (7: in point order, each predicted by the previous point's).
@@ -67,7 +71,7 @@ pub const MAGIC: [u8; 4] = *b"ES2M";
 /// keypoints predicted by projection (intrinsics in `meta`), roots referencing observations
 /// too; 3: positions among all 256, Rice run lengths, keypoints along the track, roots
 /// referencing roots; 2: root descriptors as 32 plain bytes).
-pub const FORMAT_VERSION: u16 = 8;
+pub const FORMAT_VERSION: u16 = 9;
 const HEADER_BYTES: usize = 16;
 const TABLE_ENTRY_BYTES: usize = 8;
 const MAX_SECTIONS: usize = 16;

@@ -225,10 +225,31 @@ fn history_bucket(size: u32) -> usize {
         .min(HISTORY_BUCKETS - 1)
 }
 
+/// Golomb parameters for the run lengths of the last [`TAIL_ONES`] set bits of a residual
+/// part: `TAIL_GOLOMB[ones − 2][slots]` for `ones` set bits left among `slots`.
+const TAIL_ONES: u32 = 8;
+
+static TAIL_GOLOMB: std::sync::LazyLock<Vec<Golomb>> = std::sync::LazyLock::new(|| {
+    (2..=TAIL_ONES)
+        .flat_map(|ones| (0..=DESCRIPTOR_BITS).map(move |slots| golomb_for(ones, slots)))
+        .collect()
+});
+
+#[inline(always)]
+fn tail_golomb(table: &[Golomb], ones: u32, slots: u32) -> Golomb {
+    table[((ones - 2) * (DESCRIPTOR_BITS + 1) + slots) as usize]
+}
+
 /// Positions (ascending, below `space`) as Golomb-coded run lengths. The count is coded by the
-/// caller.
+/// caller. One Golomb parameter for the part, from its count and space, until
+/// [`TAIL_ONES`] set bits are left; then one per run length from the set bits and slots left;
+/// the last position in truncated binary over its slots (format 9; on KITTI 07 window 1,
+/// −0.6 % of the submap's bytes against one parameter for all: the density of what is left
+/// drifts from the part's, and the last run length is uniform, not geometric). A run length
+/// is never coded when every slot left is set.
 fn encode_positions(w: &mut Writer, positions: &[u8], space: u32) {
     let g = golomb_for(positions.len() as u32, space);
+    let tail = &*TAIL_GOLOMB;
     // Each code: its quotient's ones (≤ space in all), a closing zero and ≤ 8 bits of
     // remainder.
     let max_bits = space as usize + 10 * positions.len();
@@ -237,11 +258,22 @@ fn encode_positions(w: &mut Writer, positions: &[u8], space: u32) {
         let mut ones = positions.len() as u32;
         for &pos in positions {
             let pos = pos as u32;
+            let slots = space - next;
             // The remaining positions are all set: nothing left to code.
-            if space - next == ones {
+            if slots == ones {
                 return;
             }
-            plain.golomb(pos - next, g, g.quotient(space - next - ones));
+            let max_gap = slots - ones;
+            if ones == 1 {
+                plain.truncated(pos - next, max_gap + 1);
+                return;
+            }
+            let g = if ones <= TAIL_ONES {
+                tail_golomb(tail, ones, slots)
+            } else {
+                g
+            };
+            plain.golomb(pos - next, g, max_gap);
             next = pos + 1;
             ones -= 1;
         }
@@ -257,19 +289,22 @@ fn decode_positions(
     out: &mut [u64; 4],
 ) -> Result<(), DecodeError> {
     let g = golomb_for(count, space);
+    let tail = &*TAIL_GOLOMB;
     let mut next = 0u32;
     let mut ones = count;
     // A local copy of the plain-bit reader stays in registers (measured: the loop spent much of
     // its time storing the reader's fields back to memory).
     let mut plain = r.plain;
-    while ones > 0 {
+    // Two loops, so that the part's own parameter stays off the tail's table lookups.
+    while ones > TAIL_ONES {
         let slots = space - next;
         if slots == ones {
             set_range(out, next, space);
-            break;
+            r.plain = plain;
+            return Ok(());
         }
         let max_gap = slots - ones;
-        let gap = plain.golomb(g, g.quotient(max_gap));
+        let gap = plain.golomb(g, max_gap);
         if gap > max_gap {
             r.plain = plain;
             return Err(r.error(DecodeErrorKind::OutOfRange {
@@ -278,6 +313,30 @@ fn decode_positions(
             }));
         }
         // pos < space ≤ 256.
+        let pos = next + gap;
+        out[(pos / 64) as usize & 3] |= 1 << (pos % 64);
+        next = pos + 1;
+        ones -= 1;
+    }
+    while ones > 0 {
+        let slots = space - next;
+        if slots == ones {
+            set_range(out, next, space);
+            break;
+        }
+        let max_gap = slots - ones;
+        let gap = if ones == 1 {
+            plain.truncated(max_gap + 1)
+        } else {
+            plain.golomb(tail_golomb(tail, ones, slots), max_gap)
+        };
+        if gap > max_gap {
+            r.plain = plain;
+            return Err(r.error(DecodeErrorKind::OutOfRange {
+                field: "residual run length",
+                value: gap as u64,
+            }));
+        }
         let pos = next + gap;
         out[(pos / 64) as usize & 3] |= 1 << (pos % 64);
         next = pos + 1;

@@ -371,25 +371,37 @@ impl PlainCursor<'_> {
         }
     }
 
-    /// `value` in the Golomb code `g` (see [`Golomb`]), whose quotient is known to be at most
-    /// `q_max` (then the closing zero is left out); one write when it fits in 32 bits.
+    /// `value ≤ max` in the Golomb code `g` (see [`Golomb`]). The decoder knows `max`, so the
+    /// quotient's closing zero is left out at the largest quotient possible, and there the
+    /// remainder is coded in truncated binary over only the values left (format 9: −0.26 %
+    /// residual bytes on KITTI 07 window 1). One write when it fits in 32 bits.
     #[inline(always)]
-    pub(crate) fn golomb(&mut self, value: u32, g: Golomb, q_max: u32) {
+    pub(crate) fn golomb(&mut self, value: u32, g: Golomb, max: u32) {
         // Run lengths stay below 256 (a division costs ≈ 25 cycles, the multiply 3).
         let q = if value <= GOLOMB_MAX_DIVIDEND {
             g.quotient(value)
         } else {
             value / g.m
         };
+        let q_max = g.quotient(max);
         let r = value - q * g.m;
+        // The last bucket by a branch: 0.7 % of the run lengths on KITTI 07 window 1 (a select
+        // computing both codes for every run length measured +8 % encoder time there).
+        let in_last = (q >= q_max) as u32;
+        let (t, short_bits) = if q >= q_max {
+            let last = TruncatedBinary::new(max - q_max * g.m + 1);
+            (last.t, last.short_bits)
+        } else {
+            (g.t, g.short_bits)
+        };
         // Short or long remainder code by masks: which one it is, is as good as a coin toss
         // (the branch measured ≈ 15 % of the encoder's mispredicted branches).
-        let long = (r >= g.t) as u32;
-        let d = r.wrapping_sub(g.t);
-        let long_code = (g.t + (d >> 1)) | ((d & 1) << g.short_bits);
+        let long = (r >= t) as u32;
+        let d = r.wrapping_sub(t);
+        let long_code = (t + (d >> 1)) | ((d & 1) << short_bits);
         let code = r ^ ((r ^ long_code) & long.wrapping_neg());
-        let code_bits = g.short_bits + long;
-        let stop = (q < q_max) as u32;
+        let code_bits = short_bits + long;
+        let stop = in_last ^ 1;
         let len = q + stop + code_bits;
         if len <= 32 {
             // q ones, the closing zero (if any), the remainder code.
@@ -399,6 +411,17 @@ impl PlainCursor<'_> {
             self.unary(q, q_max);
             self.bypass_32(code, code_bits);
         }
+    }
+
+    /// `value < n` in truncated binary (as a Golomb remainder).
+    #[inline(always)]
+    pub(crate) fn truncated(&mut self, value: u32, n: u32) {
+        let tb = TruncatedBinary::new(n);
+        let long = (value >= tb.t) as u32;
+        let d = value.wrapping_sub(tb.t);
+        let long_code = (tb.t + (d >> 1)) | ((d & 1) << tb.short_bits);
+        let code = value ^ ((value ^ long_code) & long.wrapping_neg());
+        self.bypass_32(code, tb.short_bits + long);
     }
 
     #[inline(always)]
@@ -633,6 +656,26 @@ impl Golomb {
     }
 }
 
+/// Truncated binary code of `n` values (1..=256): the `t` smallest in `short_bits` bits, the
+/// others in `short_bits + 1` (the layout of [`Golomb`]'s remainder).
+#[derive(Debug, Clone, Copy)]
+struct TruncatedBinary {
+    short_bits: u32,
+    t: u32,
+}
+
+impl TruncatedBinary {
+    #[inline(always)]
+    fn new(n: u32) -> Self {
+        // b = ⌈log2 n⌉, at least 1 so that n = 1 takes no bits (t = 1, short codes of 0 bits).
+        let b = (32 - n.wrapping_sub(1).leading_zeros()).clamp(1, 9);
+        TruncatedBinary {
+            short_bits: b - 1,
+            t: (1u32 << b).wrapping_sub(n),
+        }
+    }
+}
+
 impl PlainBits<'_> {
     #[inline(always)]
     pub(crate) fn bypass(&mut self, bits: u32) -> u64 {
@@ -678,14 +721,15 @@ impl PlainBits<'_> {
         }
     }
 
-    /// A value in the Golomb code `g` with quotient at most `q_max`, as [`Writer::golomb`]
-    /// writes it. One refill check and no branch on the data for the usual short quotient (the
-    /// residual coder's hot loop).
+    /// A value at most `max` in the Golomb code `g`, as [`PlainCursor::golomb`] writes it.
+    /// One refill check and no branch on the data for the usual short quotient (the residual
+    /// coder's hot loop).
     #[inline(always)]
-    pub(crate) fn golomb(&mut self, g: Golomb, q_max: u32) -> u32 {
+    pub(crate) fn golomb(&mut self, g: Golomb, max: u32) -> u32 {
         if self.bits_in_buffer < GOLOMB_FAST_QUOTIENT + 1 + GOLOMB_MAX_CODE_BITS {
             self.refill();
         }
+        let q_max = g.quotient(max);
         // The buffer is zero above its valid bits, so this never counts past them.
         let q = (!self.bit_buffer).trailing_zeros();
         // The usual case, a closed unary: tested by a (well predicted) branch so that the
@@ -701,12 +745,31 @@ impl PlainBits<'_> {
             return q * g.m + r;
         }
         let q = self.unary(q_max);
-        let v = self.bypass_32(g.short_bits);
-        if v < g.t {
+        let (t, short_bits) = if q == q_max {
+            let last = TruncatedBinary::new(max - q_max * g.m + 1);
+            (last.t, last.short_bits)
+        } else {
+            (g.t, g.short_bits)
+        };
+        let v = self.bypass_32(short_bits);
+        if v < t {
             q * g.m + v
         } else {
             let e = self.bypass_32(1);
-            q * g.m + 2 * v - g.t + e
+            q * g.m + 2 * v - t + e
+        }
+    }
+
+    /// A value below `n` (≥ 1) in truncated binary, as [`PlainCursor::truncated`] writes it.
+    #[inline(always)]
+    pub(crate) fn truncated(&mut self, n: u32) -> u32 {
+        let tb = TruncatedBinary::new(n);
+        let v = self.bypass_32(tb.short_bits);
+        if v < tb.t {
+            v
+        } else {
+            let e = self.bypass_32(1);
+            2 * v - tb.t + e
         }
     }
 
@@ -941,30 +1004,64 @@ mod tests {
 
     #[test]
     fn golomb_codes_round_trip_for_every_parameter() {
-        // Every m, values up to the dividend limit, quotient bounds from exact to loose
-        // (exact bounds leave the closing zero out).
+        // Every m, values up to the dividend limit, bounds from exact to loose (an exact bound
+        // leaves the closing zero out and shortens the last bucket's remainder).
         let mut cases = Vec::new();
         for m in 1..=GOLOMB_MAX_M {
             let g = Golomb::new(m);
             for value in (0..=GOLOMB_MAX_DIVIDEND).step_by(1 + (m as usize % 7)) {
                 assert_eq!(g.quotient(value), value / m);
-                for slack in [0u32, 1, 37] {
+                for slack in [0u32, 1, 2, 5, 37] {
                     let max = (value + slack).min(GOLOMB_MAX_DIVIDEND);
-                    cases.push((g, value, g.quotient(max)));
+                    cases.push((g, value, max));
                 }
             }
         }
         let mut w = Writer::new("test", false);
-        for &(g, value, q_max) in &cases {
-            w.with_plain(10, |c| c.golomb(value, g, q_max));
+        for &(g, value, max) in &cases {
+            w.with_plain(10, |c| c.golomb(value, g, max));
         }
         let bytes = w.finish().unwrap();
         let mut r = Reader::new(&bytes, "test", 0).unwrap();
-        for &(g, value, q_max) in &cases {
-            assert_eq!(r.plain.golomb(g, q_max), value, "m {} q_max {q_max}", g.m);
+        for &(g, value, max) in &cases {
+            assert_eq!(r.plain.golomb(g, max), value, "m {} max {max}", g.m);
         }
         assert!(!r.overran());
         r.finish().unwrap();
+    }
+
+    #[test]
+    fn truncated_binary_round_trips_and_is_as_short_as_it_can_be() {
+        let mut w = Writer::new("test", false);
+        let mut expected_bits = 0u64;
+        for n in 1..=256u32 {
+            for value in 0..n {
+                w.with_plain(2, |c| c.truncated(value, n));
+                let b = 32 - (n - 1).leading_zeros();
+                expected_bits += if value < (1 << b) - n { b - 1 } else { b } as u64;
+            }
+        }
+        let bytes = w.finish().unwrap();
+        let mut r = Reader::new(&bytes, "test", 0).unwrap();
+        for n in 1..=256u32 {
+            for value in 0..n {
+                assert_eq!(r.plain.truncated(n), value, "n {n}");
+            }
+        }
+        assert_eq!(r.plain.raw_bits_read, expected_bits);
+        r.finish().unwrap();
+    }
+
+    #[test]
+    fn the_last_golomb_bucket_codes_only_the_values_left() {
+        // m = 10, max = 23: quotient 2 holds 20..=23, four values, so two bits and no stop.
+        let g = Golomb::new(10);
+        let mut w = Writer::new("test", false);
+        w.with_plain(2, |c| c.golomb(22, g, 23));
+        let bytes = w.finish().unwrap();
+        let mut r = Reader::new(&bytes, "test", 0).unwrap();
+        assert_eq!(r.plain.golomb(g, 23), 22);
+        assert_eq!(r.plain.raw_bits_read, 2 + 2);
     }
 
     #[test]
