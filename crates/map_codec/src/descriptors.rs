@@ -3,7 +3,7 @@
 //! edge weights are Hamming distances. Each observation is coded as the XOR residual to its
 //! tree parent, in breadth-first order from the root.
 
-use crate::entropy::{Bin, Golomb, Reader, UIntModel, Writer};
+use crate::entropy::{Bin, Golomb, PlainBits, Reader, UIntModel, Writer};
 use crate::error::{DecodeError, DecodeErrorKind, EncodeError};
 use crate::model::{Descriptor, hamming};
 
@@ -295,7 +295,8 @@ fn decode_positions(
     // A local copy of the plain-bit reader stays in registers (measured: the loop spent much of
     // its time storing the reader's fields back to memory).
     let mut plain = r.plain;
-    // Two loops, so that the part's own parameter stays off the tail's table lookups.
+    // Two loops rather than one with a three-way choice per run length: 1.0 % fewer decoder
+    // instructions on KITTI 07 window 1 (cachegrind).
     while ones > TAIL_ONES {
         let slots = space - next;
         if slots == ones {
@@ -306,11 +307,7 @@ fn decode_positions(
         let max_gap = slots - ones;
         let gap = plain.golomb(g, max_gap);
         if gap > max_gap {
-            r.plain = plain;
-            return Err(r.error(DecodeErrorKind::OutOfRange {
-                field: "residual run length",
-                value: gap as u64,
-            }));
+            return Err(bad_run_length(r, plain, gap));
         }
         // pos < space ≤ 256.
         let pos = next + gap;
@@ -331,11 +328,7 @@ fn decode_positions(
             plain.golomb(tail_golomb(tail, ones, slots), max_gap)
         };
         if gap > max_gap {
-            r.plain = plain;
-            return Err(r.error(DecodeErrorKind::OutOfRange {
-                field: "residual run length",
-                value: gap as u64,
-            }));
+            return Err(bad_run_length(r, plain, gap));
         }
         let pos = next + gap;
         out[(pos / 64) as usize & 3] |= 1 << (pos % 64);
@@ -344,6 +337,15 @@ fn decode_positions(
     }
     r.plain = plain;
     Ok(())
+}
+
+#[cold]
+fn bad_run_length<'a>(r: &mut Reader<'a>, plain: PlainBits<'a>, gap: u32) -> DecodeError {
+    r.plain = plain;
+    r.error(DecodeErrorKind::OutOfRange {
+        field: "residual run length",
+        value: gap as u64,
+    })
 }
 
 /// Sets bits `from..to` (≤ 256) of `bits`.
