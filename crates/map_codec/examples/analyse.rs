@@ -736,6 +736,8 @@ fn main() {
         let (mut ideal_out, mut ideal_out_ranked, mut ideal_in) = (0.0, 0.0, 0.0);
         let mut in_counts: Vec<(u32, u32)> = Vec::new();
         let mut alt = [0.0f64; 5];
+        // Golomb variants (see `variant_cost`).
+        let (mut v, mut w) = ([0.0f64; 7], [0.0f64; 6]);
         for r in &res {
             let hs: u32 = r.history.iter().map(|w| w.count_ones()).sum();
             let (mut out_pos, mut out_rank, mut in_rank) = (vec![], vec![], vec![]);
@@ -753,6 +755,35 @@ fn main() {
                     }
                     ro += 1;
                 }
+            }
+            for (k, &(pg, lb, lu)) in [
+                (false, false, false),
+                (false, true, false),
+                (false, false, true),
+                (false, true, true),
+                (true, false, false),
+                (true, true, false),
+                (true, true, true),
+            ]
+            .iter()
+            .enumerate()
+            {
+                v[k] += variant_cost(&out_rank, 256 - hs, pg, lb, lu)
+                    + variant_cost(&in_rank, hs, pg, lb, lu);
+            }
+            for (k, &(kk, hv)) in [
+                (2u32, false),
+                (4, false),
+                (8, false),
+                (0, true),
+                (4, true),
+                (8, true),
+            ]
+            .iter()
+            .enumerate()
+            {
+                w[k] += variant_cost_k(&out_rank, 256 - hs, kk, true, true, hv)
+                    + variant_cost_k(&in_rank, hs, kk, true, true, hv);
             }
             alt[0] +=
                 alt_cost(&out_rank, 256 - hs, false, false) + alt_cost(&in_rank, hs, false, false);
@@ -825,94 +856,25 @@ fn main() {
             alt[3] / 8.0,
             alt[4] / 8.0
         );
-        {
-            let mut v = [0.0f64; 8];
-            for r in &res {
-                let hs: u32 = r.history.iter().map(|w| w.count_ones()).sum();
-                let (mut out_rank, mut in_rank) = (vec![], vec![]);
-                let (mut ro, mut ri) = (0u32, 0u32);
-                for i in 0..256 {
-                    if bit(&r.history, i) {
-                        if bit(&r.bits, i) {
-                            in_rank.push(ri);
-                        }
-                        ri += 1;
-                    } else {
-                        if bit(&r.bits, i) {
-                            out_rank.push(ro);
-                        }
-                        ro += 1;
-                    }
-                }
-                for (k, &(pg, lb, lu)) in [
-                    (false, false, false),
-                    (false, true, false),
-                    (false, false, true),
-                    (false, true, true),
-                    (true, false, false),
-                    (true, true, false),
-                    (true, true, true),
-                ]
-                .iter()
-                .enumerate()
-                {
-                    v[k] += variant_cost(&out_rank, 256 - hs, pg, lb, lu)
-                        + variant_cost(&in_rank, hs, pg, lb, lu);
-                }
-            }
-            let mut w = [0.0f64; 6];
-            for r in &res {
-                let hs: u32 = r.history.iter().map(|w| w.count_ones()).sum();
-                let (mut out_rank, mut in_rank) = (vec![], vec![]);
-                let (mut ro, mut ri) = (0u32, 0u32);
-                for i in 0..256 {
-                    if bit(&r.history, i) {
-                        if bit(&r.bits, i) {
-                            in_rank.push(ri);
-                        }
-                        ri += 1;
-                    } else {
-                        if bit(&r.bits, i) {
-                            out_rank.push(ro);
-                        }
-                        ro += 1;
-                    }
-                }
-                for (k, &(kk, hv)) in [
-                    (2u32, false),
-                    (4, false),
-                    (8, false),
-                    (0, true),
-                    (4, true),
-                    (8, true),
-                ]
-                .iter()
-                .enumerate()
-                {
-                    w[k] += variant_cost_k(&out_rank, 256 - hs, kk, true, true, hv)
-                        + variant_cost_k(&in_rank, hs, kk, true, true, hv);
-                }
-            }
-            println!(
-                "  with the last bucket and last position: M per gap below 2/4/8 ones left {:.0} {:.0} {:.0} (8: format 9); M again at half and a quarter of the ones left {:.0}, and per gap below 4 {:.0}, below 8 {:.0}",
-                w[0] / 8.0,
-                w[1] / 8.0,
-                w[2] / 8.0,
-                w[3] / 8.0,
-                w[4] / 8.0,
-                w[5] / 8.0
-            );
-            println!(
-                "  golomb variants: one M per part (format 8) {:.0} B, last bucket {:.0}, last uniform {:.0}, both {:.0}; per gap {:.0}, + last bucket {:.0}, + last uniform {:.0}",
-                v[0] / 8.0,
-                v[1] / 8.0,
-                v[2] / 8.0,
-                v[3] / 8.0,
-                v[4] / 8.0,
-                v[5] / 8.0,
-                v[6] / 8.0
-            );
-        }
+        println!(
+            "  with the last bucket and last position: M per gap below 2/4/8 ones left {:.0} {:.0} {:.0} (8: format 9); M again at half and a quarter of the ones left {:.0}, and per gap below 4 {:.0}, below 8 {:.0}",
+            w[0] / 8.0,
+            w[1] / 8.0,
+            w[2] / 8.0,
+            w[3] / 8.0,
+            w[4] / 8.0,
+            w[5] / 8.0
+        );
+        println!(
+            "  golomb variants: one M per part (format 8) {:.0} B, last bucket {:.0}, last uniform {:.0}, both {:.0}; per gap {:.0}, + last bucket {:.0}, + last uniform {:.0}",
+            v[0] / 8.0,
+            v[1] / 8.0,
+            v[2] / 8.0,
+            v[3] / 8.0,
+            v[4] / 8.0,
+            v[5] / 8.0,
+            v[6] / 8.0
+        );
         // Richer per-bit contexts (non-positional, adaptive).
         let mut kt_f = vec![Kt::new(); 4 * 4 * 2];
         let mut f_adapt = 0.0;

@@ -373,8 +373,8 @@ impl PlainCursor<'_> {
 
     /// `value ≤ max` in the Golomb code `g` (see [`Golomb`]). The decoder knows `max`, so the
     /// quotient's closing zero is left out at the largest quotient possible, and there the
-    /// remainder is coded in truncated binary over only the values left (format 9: −0.26 %
-    /// residual bytes on KITTI 07 window 1). One write when it fits in 32 bits.
+    /// remainder is coded in truncated binary over only the values left (format 9; `analyse`:
+    /// 664 B fewer for the positions of KITTI 07 window 1). One write when it fits in 32 bits.
     #[inline(always)]
     pub(crate) fn golomb(&mut self, value: u32, g: Golomb, max: u32) {
         // Run lengths stay below 256 (a division costs ≈ 25 cycles, the multiply 3).
