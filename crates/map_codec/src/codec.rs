@@ -363,15 +363,18 @@ pub(crate) fn encode_canonical(
         }
         (Vec::new(), None)
     };
-    // Positions, in their own order (and as the decoder rebuilds them).
+    // Positions, in their own order (and as the decoder rebuilds them); quantised once.
     let mut decoded_positions = Vec::with_capacity(s.points.len());
+    let mut quantised_positions = Vec::with_capacity(steps.map_or(0, |_| s.points.len()));
     for point in &s.points {
         let mut decoded = point.position;
         if let Some(q) = steps {
-            for (a, v) in decoded.iter_mut().enumerate() {
-                *v = (quantise(point.position[a] as f64, q.position_m, "position")? as f64
-                    * q.position_m) as f32;
+            let mut quantised = [0i64; 3];
+            for a in 0..3 {
+                quantised[a] = quantise(point.position[a] as f64, q.position_m, "position")?;
+                decoded[a] = (quantised[a] as f64 * q.position_m) as f32;
             }
+            quantised_positions.push(quantised);
         }
         decoded_positions.push(decoded);
     }
@@ -418,15 +421,18 @@ pub(crate) fn encode_canonical(
                     slot[moved as usize] = place as u32;
                 }
                 let point = &s.points[p];
-                for a in 0..3 {
-                    match steps {
-                        None => models.position_f[a].encode(
-                            &mut positions,
-                            point.position[a],
-                            prev.position[a],
-                        )?,
-                        Some(q) => {
-                            let v = quantise(point.position[a] as f64, q.position_m, "position")?;
+                match steps {
+                    None => {
+                        for a in 0..3 {
+                            models.position_f[a].encode(
+                                &mut positions,
+                                point.position[a],
+                                prev.position[a],
+                            )?;
+                        }
+                    }
+                    Some(_) => {
+                        for (a, &v) in quantised_positions[p].iter().enumerate() {
                             models.position_q[a].encode(&mut positions, v, prev.position_q[a])?;
                             prev.position_q[a] = v;
                         }
