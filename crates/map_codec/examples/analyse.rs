@@ -196,6 +196,8 @@ struct Residual {
     /// parent's.
     disagree: [u8; 256],
     decoded: u8,
+    /// Parent XOR the point's root descriptor.
+    parent_vs_root: [u64; 4],
     kf_gap: u32,
     level_diff: u32,
     level: u32,
@@ -622,6 +624,10 @@ fn main() {
                     flips,
                     disagree,
                     decoded: decoded.len() as u8,
+                    parent_vs_root: {
+                        let rd = words(&point.descriptor);
+                        std::array::from_fn(|i| q[i] ^ rd[i])
+                    },
                     kf_gap,
                     level_diff,
                     level: levels[j - 1],
@@ -950,6 +956,36 @@ fn main() {
                 "  positions + counts, history split by the parent's side of the majority: two classes {:.0} B, three classes {:.0} B",
                 (two + cond_entropy(&two_counts)) / 8.0,
                 (three + cond_entropy(&three_counts)) / 8.0
+            );
+            // The same with the root as the reference: inside the history, the parent's bit
+            // equal to the root's or not.
+            let mut rootref = 0.0f64;
+            let mut rootref_counts: Vec<(u32, u32)> = vec![];
+            for r in &res {
+                let (mut size, mut set) = ([0u32; 3], [0u32; 3]);
+                for i in 0..256 {
+                    let dis2 = 2 * (r.disagree[i] as usize);
+                    let n = r.decoded as usize;
+                    let class = if !bit(&r.history, i) {
+                        0
+                    } else if dis2 < n || (dis2 == n && !bit(&r.parent_vs_root, i)) {
+                        1
+                    } else {
+                        2
+                    };
+                    size[class] += 1;
+                    set[class] += bit(&r.bits, i) as u32;
+                }
+                for c in 0..3 {
+                    rootref += log2_binom(size[c], set[c]);
+                    if size[c] > 0 {
+                        rootref_counts.push((100 * c as u32 + bucket(size[c]), set[c]));
+                    }
+                }
+            }
+            println!(
+                "  positions + counts, history split by the majority, ties by the root: three classes {:.0} B",
+                (rootref + cond_entropy(&rootref_counts)) / 8.0
             );
         }
         // Count entropy: outside count given contexts.

@@ -33,7 +33,7 @@ use crate::descriptor_bits::{
     BitStructure, DescriptorBitModel, PricedObservation, read_plain_root, write_plain_root,
 };
 use crate::descriptors::{
-    ResidualModels, breadth_first, parent_from_symbol, parent_symbol, spanning_tree,
+    ResidualModels, Votes, breadth_first, parent_from_symbol, parent_symbol, spanning_tree, words,
 };
 use crate::entropy::{Reader, UIntModel, Writer, unzigzag, zigzag};
 use crate::error::{DecodeError, DecodeErrorKind, EncodeError};
@@ -49,6 +49,10 @@ use crate::projection::Pinhole;
 use crate::root_lanes::{RootDecisions, RootLanes};
 
 pub const MAGIC: [u8; 4] = *b"ES2M";
+/// 10: a residual's history bits in two classes, where its parent is in the minority of the
+/// point's decoded descriptors (or a tie) and the others, each with its count and positions,
+/// where the parent is known when the residual is decoded (see [`Votes`]) (9: the history as
+/// one class).
 /// 9: a residual part's run lengths after one Golomb parameter until 8 set bits are left,
 /// then one per run length from what is left, the last in truncated binary over its slots,
 /// and a remainder in the largest quotient possible over only the values left there (8: one
@@ -71,7 +75,7 @@ pub const MAGIC: [u8; 4] = *b"ES2M";
 /// keypoints predicted by projection (intrinsics in `meta`), roots referencing observations
 /// too; 3: positions among all 256, Rice run lengths, keypoints along the track, roots
 /// referencing roots; 2: root descriptors as 32 plain bytes).
-pub const FORMAT_VERSION: u16 = 9;
+pub const FORMAT_VERSION: u16 = 10;
 const HEADER_BYTES: usize = 16;
 const TABLE_ENTRY_BYTES: usize = 8;
 const MAX_SECTIONS: usize = 16;
@@ -521,6 +525,8 @@ pub(crate) fn encode_canonical(
         // Per node: how many of its ancestors are coded bit by bit, and whether it is.
         scratch.fresh_ancestors.clear();
         scratch.fresh_ancestors.resize(n + 1, (0, false));
+        scratch.votes.reset();
+        let root_words = words(&point.descriptor);
         let mut fresh_bits = 0f32;
         for &node in &scratch.order {
             let parent = scratch.parent[node as usize];
@@ -569,9 +575,33 @@ pub(crate) fn encode_canonical(
                     continue;
                 }
             }
-            models
-                .residual
-                .encode(&mut residuals, &residual, parent == 0, &mut history)?;
+            // The decoder knows the parent's descriptor when no ancestor is coded bit by bit:
+            // then the history is split by the parent's side of the point's majority, and the
+            // observation is counted.
+            let from_root = (wave == 0).then(|| {
+                let p = words(parent_descriptor);
+                std::array::from_fn(|i| p[i] ^ root_words[i])
+            });
+            let minority = from_root.map(|p| {
+                if history == [0; 4] {
+                    [0; 4]
+                } else {
+                    scratch.votes.minority(&p, &history)
+                }
+            });
+            models.residual.encode(
+                &mut residuals,
+                &residual,
+                parent == 0,
+                &mut history,
+                minority.as_ref(),
+            )?;
+            if wave == 0 {
+                let c = words(child);
+                scratch
+                    .votes
+                    .add(&std::array::from_fn(|i| c[i] ^ root_words[i]));
+            }
         }
 
         // Keypoints, predicted from the point's projection or its previous observations.
@@ -658,6 +688,8 @@ struct PointScratch {
     next_sibling: Vec<u32>,
     /// Per tree node: how many of its ancestors are coded bit by bit, and whether it is.
     fresh_ancestors: Vec<(u32, bool)>,
+    /// The current point's decoded descriptors, bit by bit (format 10).
+    votes: Votes,
 }
 
 /// Keypoint context of observations predicted by projection (the others: a point's first
@@ -1579,6 +1611,8 @@ pub fn decode(bytes: &[u8]) -> Result<Submap, DecodeError> {
         scratch.fresh_ancestors.clear();
         scratch.fresh_ancestors.resize(n + 1, (0, false));
         let mut history = [0u64; 4];
+        scratch.votes.reset();
+        let root_words = words(&descriptor);
         for &node in &scratch.order {
             let parent = scratch.parent[node as usize];
             let idx = start + node as usize - 1;
@@ -1602,21 +1636,43 @@ pub fn decode(bytes: &[u8]) -> Result<Submap, DecodeError> {
                 });
                 continue;
             }
-            let residual = models
-                .residual
-                .decode(&mut residuals, parent == 0, &mut history)?;
-            // A residual until its parent is known.
-            obs_descriptor[idx] = residual;
-            match parent_idx {
-                None => {
-                    obs_descriptor[idx] = xor(&residual, &descriptor);
-                    links.known[idx] = true;
+            // The parent's descriptor is known where no ancestor is coded bit by bit (wave 0):
+            // the history is split as the encoder split it (see `Votes`).
+            let parent_known = match parent_idx {
+                None => Some(descriptor),
+                Some(q) if links.known[q] => Some(obs_descriptor[q]),
+                Some(_) => None,
+            };
+            debug_assert_eq!(parent_known.is_some(), wave == 0);
+            let from_root: Option<[u64; 4]> = parent_known.map(|d| {
+                let p = words(&d);
+                std::array::from_fn(|i| p[i] ^ root_words[i])
+            });
+            let minority = from_root.map(|p| {
+                if history == [0; 4] {
+                    [0; 4]
+                } else {
+                    scratch.votes.minority(&p, &history)
                 }
-                Some(q) if links.known[q] => {
-                    obs_descriptor[idx] = xor(&residual, &obs_descriptor[q]);
+            });
+            let residual = models.residual.decode(
+                &mut residuals,
+                parent == 0,
+                &mut history,
+                minority.as_ref(),
+            )?;
+            match parent_known {
+                Some(parent_descriptor) => {
+                    let decoded = xor(&residual, &parent_descriptor);
+                    obs_descriptor[idx] = decoded;
                     links.known[idx] = true;
+                    let c = words(&decoded);
+                    scratch
+                        .votes
+                        .add(&std::array::from_fn(|i| c[i] ^ root_words[i]));
                 }
-                Some(_) => {}
+                // A residual until its parent is known.
+                None => obs_descriptor[idx] = residual,
             }
         }
 

@@ -163,8 +163,15 @@ pub(crate) struct ResidualModels {
     /// the parent is the root descriptor, 1 otherwise, +2 when the history is not empty.
     outside_count: [UIntModel; 4],
     /// Set bits inside the history, per history-size bucket and bucket of the bits outside
-    /// it (format 8: a residual with many new flips tends to repeat many old ones too).
+    /// it (format 8: a residual with many new flips tends to repeat many old ones too), for
+    /// residuals whose parent descriptor is not known yet (below an observation coded bit by
+    /// bit), so that the history is not split.
     inside_count: [[UIntModel; OUTSIDE_BUCKETS]; HISTORY_BUCKETS],
+    /// Set bits among the history bits where the parent is in the minority of the point's
+    /// decoded descriptors (or a tie), and among the others: per bucket of the class's size
+    /// and bucket of the bits outside the history (format 10, see [`Votes`]).
+    minority_count: [[UIntModel; OUTSIDE_BUCKETS]; HISTORY_BUCKETS],
+    majority_count: [[UIntModel; OUTSIDE_BUCKETS]; HISTORY_BUCKETS],
     /// Whether the observation is coded as a residual (0) or bit by bit (1, see
     /// [`crate::descriptor_bits::DescriptorBitModel::encode_observation`]); context as for
     /// `outside_count`.
@@ -196,6 +203,8 @@ impl Default for ResidualModels {
         ResidualModels {
             outside_count: std::array::from_fn(|_| UIntModel::default()),
             inside_count: std::array::from_fn(|_| std::array::from_fn(|_| UIntModel::default())),
+            minority_count: std::array::from_fn(|_| std::array::from_fn(|_| UIntModel::default())),
+            majority_count: std::array::from_fn(|_| std::array::from_fn(|_| UIntModel::default())),
             fresh: [Bin::default(); 4],
             bmi2: crate::lanes::bmi2(),
         }
@@ -225,6 +234,103 @@ fn history_bucket(size: u32) -> usize {
         .min(HISTORY_BUCKETS - 1)
 }
 
+/// Per bit of one map point: how many of its decoded descriptors differ from its root
+/// descriptor there, as bit planes (`planes[k]` holds bit k of every count), and how many
+/// descriptors are counted (the root included).
+///
+/// A residual's history bits are split by whether the parent is in the minority there (format
+/// 10): a bit that flipped away from most of the point's views tends to flip back. On the
+/// generator's submaps (bits flipped independently around a true descriptor) `analyse` puts
+/// the ideal gain at 2.8 % of the positions and counts; on the real windows at 0.1–0.2 %.
+/// Bit planes rather than 256 counters: an added descriptor is a carry chain over a few
+/// planes, and a class mask is a comparison with a constant over as many planes as the count
+/// has bits, both on four words at once.
+#[derive(Debug, Clone)]
+pub(crate) struct Votes {
+    planes: [[u64; 4]; 32],
+    /// Planes that may be non-zero.
+    used: usize,
+    /// Descriptors counted, the root included.
+    counted: u32,
+}
+
+impl Default for Votes {
+    fn default() -> Self {
+        Votes {
+            planes: [[0; 4]; 32],
+            used: 0,
+            counted: 1,
+        }
+    }
+}
+
+impl Votes {
+    /// Only the root counted (a new point).
+    pub(crate) fn reset(&mut self) {
+        for plane in &mut self.planes[..self.used] {
+            *plane = [0; 4];
+        }
+        self.used = 0;
+        self.counted = 1;
+    }
+
+    /// Counts a decoded descriptor, given as its XOR with the root.
+    pub(crate) fn add(&mut self, from_root: &[u64; 4]) {
+        // Counts stay below `counted` ≤ 2^32 − 1, so 32 planes never carry out; the bound
+        // only keeps a corrupt caller from indexing past them.
+        let mut carry = *from_root;
+        let mut k = 0;
+        while carry != [0; 4] && k < self.planes.len() {
+            let plane = &mut self.planes[k];
+            for i in 0..4 {
+                let next = plane[i] & carry[i];
+                plane[i] ^= carry[i];
+                carry[i] = next;
+            }
+            k += 1;
+        }
+        self.used = self.used.max(k);
+        self.counted = self.counted.saturating_add(1);
+    }
+
+    /// The bits of `history` where the parent (its XOR with the root: `parent_from_root`)
+    /// agrees with at most half of the counted descriptors.
+    pub(crate) fn minority(&self, parent_from_root: &[u64; 4], history: &[u64; 4]) -> [u64; 4] {
+        let n = self.counted;
+        // Where the parent equals the root, it disagrees with the c descriptors that differ
+        // from the root: minority iff 2c ≥ n, c ≥ ⌈n/2⌉. Where it differs, it disagrees with
+        // n − c: minority iff c ≤ ⌊n/2⌋.
+        let (at_least, at_most) = (n.div_ceil(2), n / 2);
+        // Comparisons with constants from the top plane down: `above` where the count is
+        // already known greater, `equal` where it matches the constant so far.
+        let (mut above_low, mut equal_low) = ([0u64; 4], [u64::MAX; 4]);
+        let (mut above_high, mut equal_high) = ([0u64; 4], [u64::MAX; 4]);
+        // Enough planes for n, so for every count (< n) and both constants (≤ n).
+        let planes = (32 - n.leading_zeros()) as usize;
+        // The constants' bits as masks, not branches (they change with every observation:
+        // branches on them measured 24 k mispredictions per decode of KITTI 07 window 1).
+        for k in (0..planes.min(self.planes.len())).rev() {
+            let plane = &self.planes[k];
+            let low = 0u64.wrapping_sub(((at_least >> k) & 1) as u64);
+            let high = 0u64.wrapping_sub(((at_most >> k) & 1) as u64);
+            for i in 0..4 {
+                // Where the constant's bit is 0, a set count bit makes the count greater;
+                // either way the count stays equal only where its bit is the constant's.
+                above_low[i] |= equal_low[i] & plane[i] & !low;
+                equal_low[i] &= !(plane[i] ^ low);
+                above_high[i] |= equal_high[i] & plane[i] & !high;
+                equal_high[i] &= !(plane[i] ^ high);
+            }
+        }
+        std::array::from_fn(|i| {
+            let at_least_half = above_low[i] | equal_low[i];
+            let at_most_half = !above_high[i];
+            history[i]
+                & ((!parent_from_root[i] & at_least_half) | (parent_from_root[i] & at_most_half))
+        })
+    }
+}
+
 /// Golomb parameters for the run lengths of the last [`TAIL_ONES`] set bits of a residual
 /// part: `TAIL_GOLOMB[ones − 2][slots]` for `ones` set bits left among `slots`.
 const TAIL_ONES: u32 = 8;
@@ -248,7 +354,11 @@ fn tail_golomb(table: &[Golomb], ones: u32, slots: u32) -> Golomb {
 /// drifts from the part's, and the last run length is uniform, not geometric). A run length
 /// is never coded when every slot left is set.
 fn encode_positions(w: &mut Writer, positions: &[u8], space: u32) {
-    let g = golomb_for(positions.len() as u32, space);
+    let g = if positions.len() as u32 > TAIL_ONES {
+        golomb_for(positions.len() as u32, space)
+    } else {
+        Golomb::new(1)
+    };
     let tail = &*TAIL_GOLOMB;
     // Each code: its quotient's ones (≤ space in all), a closing zero and ≤ 8 bits of
     // remainder.
@@ -288,13 +398,18 @@ fn decode_positions(
     space: u32,
     out: &mut [u64; 4],
 ) -> Result<(), DecodeError> {
-    let g = golomb_for(count, space);
     let tail = &*TAIL_GOLOMB;
     let mut next = 0u32;
     let mut ones = count;
     // A local copy of the plain-bit reader stays in registers (measured: the loop spent much of
     // its time storing the reader's fields back to memory).
     let mut plain = r.plain;
+    // The part's parameter (two divisions) only where it is used.
+    let g = if ones > TAIL_ONES {
+        golomb_for(count, space)
+    } else {
+        Golomb::new(1)
+    };
     // Two loops rather than one with a three-way choice per run length: 1.0 % fewer decoder
     // instructions on KITTI 07 window 1 (cachegrind).
     while ones > TAIL_ONES {
@@ -499,49 +614,79 @@ impl ResidualModels {
         r.bit(&mut self.fresh[ctx])
     }
 
-    /// Codes `residual` and adds it to the point's `history`.
+    /// Codes `residual` and adds it to the point's `history`. `minority`: the history bits
+    /// where the parent is in the minority ([`Votes::minority`]), or `None` where the parent
+    /// is not known to the decoder yet (then the history is one class).
     pub(crate) fn encode(
         &mut self,
         w: &mut Writer,
         residual: &Descriptor,
         parent_is_root: bool,
         history: &mut [u64; 4],
+        minority: Option<&[u64; 4]>,
     ) -> Result<(), EncodeError> {
         let bits = words(residual);
         let h = *history;
         let history_size = popcount(&h);
-        let mut inside = [0u8; DESCRIPTOR_BITS as usize];
+        let split = minority.is_some();
+        let m: [u64; 4] = std::array::from_fn(|i| minority.map_or(0, |m| m[i] & h[i]));
+        let minority_size = popcount(&m);
+        // Ranks among the bits outside the history, among the minority bits and among the
+        // other history bits (all of it when not split).
         let mut outside = [0u8; DESCRIPTOR_BITS as usize];
-        let (mut n_in, mut n_out) = (0usize, 0usize);
-        // History bits in the words before the current one.
-        let mut below = 0u32;
+        let mut in_minority = [0u8; DESCRIPTOR_BITS as usize];
+        let mut in_majority = [0u8; DESCRIPTOR_BITS as usize];
+        let (mut n_out, mut n_min, mut n_maj) = (0usize, 0usize, 0usize);
+        // History and minority bits in the words before the current one.
+        let (mut below, mut below_minority) = (0u32, 0u32);
         for i in 0..4 {
             // Only the residual's bits: each one's rank among the history bits below it is a
             // popcount. (Walking the union of history and residual bits measured 15 % of the
             // encoder's instructions on KITTI 07 window 1, as histories grow to 100+ bits.)
             // The stores are unconditional (the slot is overwritten unless its count
-            // advances): a branch on the history bit mispredicts half the time.
-            let mut m = bits[i];
-            while m != 0 {
-                let b = m.trailing_zeros();
-                m &= m - 1;
-                let rank = below + (h[i] & ((1u64 << b) - 1)).count_ones();
+            // advances): a branch on the class mispredicts half the time.
+            let mut bit_set = bits[i];
+            while bit_set != 0 {
+                let b = bit_set.trailing_zeros();
+                bit_set &= bit_set - 1;
+                let lower = (1u64 << b) - 1;
+                let rank = below + (h[i] & lower).count_ones();
+                let rank_minority = below_minority + (m[i] & lower).count_ones();
                 let in_history = ((h[i] >> b) & 1) as usize;
-                inside[n_in] = rank as u8;
-                n_in += in_history;
+                let minority_bit = ((m[i] >> b) & 1) as usize;
                 // Rank among the bits outside the history: `rank` history bits lie below.
                 outside[n_out] = (64 * i as u32 + b - rank) as u8;
                 n_out += in_history ^ 1;
+                in_minority[n_min] = rank_minority as u8;
+                n_min += minority_bit;
+                in_majority[n_maj] = (rank - rank_minority) as u8;
+                n_maj += in_history & (minority_bit ^ 1);
             }
             below += h[i].count_ones();
+            below_minority += m[i].count_ones();
         }
         let ctx = !parent_is_root as usize + 2 * (history_size > 0) as usize;
         self.outside_count[ctx].encode(w, n_out as u64)?;
         encode_positions(w, &outside[..n_out], DESCRIPTOR_BITS - history_size);
-        if history_size > 0 {
-            self.inside_count[history_bucket(history_size)][outside_bucket(n_out as u32)]
-                .encode(w, n_in as u64)?;
-            encode_positions(w, &inside[..n_in], history_size);
+        let out_bucket = outside_bucket(n_out as u32);
+        if !split {
+            if history_size > 0 {
+                self.inside_count[history_bucket(history_size)][out_bucket]
+                    .encode(w, n_maj as u64)?;
+                encode_positions(w, &in_majority[..n_maj], history_size);
+            }
+        } else {
+            if minority_size > 0 {
+                self.minority_count[history_bucket(minority_size)][out_bucket]
+                    .encode(w, n_min as u64)?;
+                encode_positions(w, &in_minority[..n_min], minority_size);
+            }
+            let majority_size = history_size - minority_size;
+            if majority_size > 0 {
+                self.majority_count[history_bucket(majority_size)][out_bucket]
+                    .encode(w, n_maj as u64)?;
+                encode_positions(w, &in_majority[..n_maj], majority_size);
+            }
         }
         for i in 0..4 {
             history[i] |= bits[i];
@@ -549,11 +694,13 @@ impl ResidualModels {
         Ok(())
     }
 
+    /// Inverse of [`ResidualModels::encode`], with the same `minority`.
     pub(crate) fn decode(
         &mut self,
         r: &mut Reader<'_>,
         parent_is_root: bool,
         history: &mut [u64; 4],
+        minority: Option<&[u64; 4]>,
     ) -> Result<Descriptor, DecodeError> {
         let h = *history;
         let history_size = popcount(&h);
@@ -577,26 +724,64 @@ impl ResidualModels {
         // it): coding them in that smaller space measured −4.3 % residual bytes on KITTI 07
         // windows.
         let mut bits = deposit(&ranks, &[!h[0], !h[1], !h[2], !h[3]], self.bmi2);
-        let n_in = self.inside_count[history_bucket(history_size)][outside_bucket(n_out)].decode(
-            r,
-            9,
-            "residual bits",
-        )? as u32;
-        if n_in > history_size {
-            return Err(r.error(DecodeErrorKind::OutOfRange {
-                field: "residual bits in history",
-                value: n_in as u64,
-            }));
+        let out_bucket = outside_bucket(n_out);
+        match minority {
+            None => {
+                let count = &mut self.inside_count[history_bucket(history_size)][out_bucket];
+                let inside = decode_class(r, count, &h, history_size, self.bmi2)?;
+                for i in 0..4 {
+                    bits[i] |= inside[i];
+                }
+            }
+            Some(m) => {
+                let m = std::array::from_fn(|i| m[i] & h[i]);
+                let majority: [u64; 4] = std::array::from_fn(|i| h[i] & !m[i]);
+                let minority_size = popcount(&m);
+                for (mask, size, counts) in [
+                    (&m, minority_size, &mut self.minority_count),
+                    (
+                        &majority,
+                        history_size - minority_size,
+                        &mut self.majority_count,
+                    ),
+                ] {
+                    if size > 0 {
+                        let count = &mut counts[history_bucket(size)][out_bucket];
+                        let inside = decode_class(r, count, mask, size, self.bmi2)?;
+                        for i in 0..4 {
+                            bits[i] |= inside[i];
+                        }
+                    }
+                }
+            }
         }
-        let mut ranks = [0u64; 4];
-        decode_positions(r, n_in, history_size, &mut ranks)?;
-        let inside = deposit(&ranks, &h, self.bmi2);
         for i in 0..4 {
-            bits[i] |= inside[i];
             history[i] |= bits[i];
         }
         Ok(descriptor_of(&bits))
     }
+}
+
+/// The set bits of one class of history bits (`mask`, `size` of them): their count, then their
+/// positions as ranks in the class.
+#[inline(always)]
+fn decode_class(
+    r: &mut Reader<'_>,
+    count: &mut UIntModel,
+    mask: &[u64; 4],
+    size: u32,
+    bmi2: bool,
+) -> Result<[u64; 4], DecodeError> {
+    let n = count.decode(r, 9, "residual bits")? as u32;
+    if n > size {
+        return Err(r.error(DecodeErrorKind::OutOfRange {
+            field: "residual bits in history",
+            value: n as u64,
+        }));
+    }
+    let mut ranks = [0u64; 4];
+    decode_positions(r, n, size, &mut ranks)?;
+    Ok(deposit(&ranks, mask, bmi2))
 }
 
 /// Inverse of [`words`].
@@ -687,6 +872,16 @@ mod tests {
         assert_eq!(parent_from_symbol(3, 3, 1), None);
     }
 
+    /// Some residuals with an unsplit history, the others with a minority class from a
+    /// pattern (also bits outside the history, which the coder must ignore).
+    fn minority_for(i: usize, history: &[u64; 4]) -> Option<[u64; 4]> {
+        match i % 3 {
+            0 => None,
+            1 => Some(words(&descriptor(i as u64 + 77))),
+            _ => Some(*history),
+        }
+    }
+
     #[test]
     fn residuals_round_trip_including_extremes() {
         let mut residuals = vec![[0u8; 32], [0xFF; 32]];
@@ -710,7 +905,10 @@ mod tests {
             if i % 7 == 0 {
                 history = [0; 4];
             }
-            models.encode(&mut w, r, i % 2 == 0, &mut history).unwrap();
+            let minority = minority_for(i, &history);
+            models
+                .encode(&mut w, r, i % 2 == 0, &mut history, minority.as_ref())
+                .unwrap();
         }
         let bytes = w.finish().unwrap();
         let mut models = ResidualModels::default();
@@ -720,10 +918,55 @@ mod tests {
             if i % 7 == 0 {
                 history = [0; 4];
             }
+            let minority = minority_for(i, &history);
             assert_eq!(
-                &models.decode(&mut rd, i % 2 == 0, &mut history).unwrap(),
+                &models
+                    .decode(&mut rd, i % 2 == 0, &mut history, minority.as_ref())
+                    .unwrap(),
                 r
             );
+        }
+    }
+
+    #[test]
+    fn votes_find_the_bits_where_the_parent_is_in_the_minority() {
+        // Against counting: random points of up to 40 decoded descriptors (so counts with up
+        // to six bits), each parent one of them.
+        let mut votes = Votes::default();
+        for point in 0..200u64 {
+            votes.reset();
+            let n = 1 + (point % 40) as usize;
+            let root = words(&descriptor(point));
+            // Descriptors near the root: a few unstable bits flipped at random.
+            let unstable = words(&descriptor(point + 5000));
+            let decoded: Vec<[u64; 4]> = (0..n)
+                .map(|j| {
+                    if j == 0 {
+                        return root;
+                    }
+                    let flips = words(&descriptor(point * 100 + j as u64));
+                    std::array::from_fn(|i| root[i] ^ (flips[i] & unstable[i]))
+                })
+                .collect();
+            for d in &decoded[1..] {
+                votes.add(&std::array::from_fn(|i| d[i] ^ root[i]));
+            }
+            let history = words(&descriptor(point + 9000));
+            for parent in &decoded {
+                let from_root: [u64; 4] = std::array::from_fn(|i| parent[i] ^ root[i]);
+                let mut expected = [0u64; 4];
+                for b in 0..256 {
+                    let (w, s) = (b / 64, b % 64);
+                    let disagree = decoded
+                        .iter()
+                        .filter(|d| (d[w] ^ parent[w]) >> s & 1 == 1)
+                        .count();
+                    if history[w] >> s & 1 == 1 && 2 * disagree >= n {
+                        expected[w] |= 1 << s;
+                    }
+                }
+                assert_eq!(votes.minority(&from_root, &history), expected, "n {n}");
+            }
         }
     }
 
