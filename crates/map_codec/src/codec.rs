@@ -4,7 +4,7 @@
 //!
 //! ```text
 //! 0   magic "ES2M"
-//! 4   format version (u16) = 7
+//! 4   format version (u16) = 10
 //! 6   flags (u16): bit 0 quantised, bit 1 trimmed
 //! 8   CRC-32 (u32) of every byte of the container except these four
 //! 12  section count (u16), reserved (u16) = 0
