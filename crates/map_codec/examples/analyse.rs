@@ -957,35 +957,42 @@ fn main() {
                 (two + cond_entropy(&two_counts)) / 8.0,
                 (three + cond_entropy(&three_counts)) / 8.0
             );
-            // The same with the root as the reference: inside the history, the parent's bit
-            // equal to the root's or not.
-            let mut rootref = 0.0f64;
-            let mut rootref_counts: Vec<(u32, u32)> = vec![];
-            for r in &res {
-                let (mut size, mut set) = ([0u32; 3], [0u32; 3]);
-                for i in 0..256 {
-                    let dis2 = 2 * (r.disagree[i] as usize);
-                    let n = r.decoded as usize;
-                    let class = if !bit(&r.history, i) {
-                        0
-                    } else if dis2 < n || (dis2 == n && !bit(&r.parent_vs_root, i)) {
-                        1
-                    } else {
-                        2
-                    };
-                    size[class] += 1;
-                    set[class] += bit(&r.bits, i) as u32;
-                }
-                for c in 0..3 {
-                    rootref += log2_binom(size[c], set[c]);
-                    if size[c] > 0 {
-                        rootref_counts.push((100 * c as u32 + bucket(size[c]), set[c]));
+            // Two other references for the split (format 10 keeps the majority with ties on the
+            // minority side): the root alone (the parent's bit equal to the root's or not), and
+            // the majority with ties on the root's side.
+            let split_cost = |class_of: &dyn Fn(&Residual, usize) -> usize| -> f64 {
+                let (mut positions, mut counts) = (0.0f64, Vec::<(u32, u32)>::new());
+                for r in &res {
+                    let (mut size, mut set) = ([0u32; 3], [0u32; 3]);
+                    for i in 0..256 {
+                        let class = if bit(&r.history, i) {
+                            class_of(r, i)
+                        } else {
+                            0
+                        };
+                        size[class] += 1;
+                        set[class] += bit(&r.bits, i) as u32;
+                    }
+                    for c in 0..3 {
+                        positions += log2_binom(size[c], set[c]);
+                        if size[c] > 0 {
+                            counts.push((100 * c as u32 + bucket(size[c]), set[c]));
+                        }
                     }
                 }
-            }
+                (positions + cond_entropy(&counts)) / 8.0
+            };
+            let by_root = split_cost(&|r, i| 1 + bit(&r.parent_vs_root, i) as usize);
+            let ties_to_root = split_cost(&|r, i| {
+                let (dis2, n) = (2 * r.disagree[i] as usize, r.decoded as usize);
+                if dis2 < n || (dis2 == n && !bit(&r.parent_vs_root, i)) {
+                    1
+                } else {
+                    2
+                }
+            });
             println!(
-                "  positions + counts, history split by the majority, ties by the root: three classes {:.0} B",
-                (rootref + cond_entropy(&rootref_counts)) / 8.0
+                "  positions + counts, three classes by the parent against the root {by_root:.0} B, by the majority with ties on the root's side {ties_to_root:.0} B"
             );
         }
         // Count entropy: outside count given contexts.
