@@ -582,13 +582,7 @@ pub(crate) fn encode_canonical(
                 let p = words(parent_descriptor);
                 std::array::from_fn(|i| p[i] ^ root_words[i])
             });
-            let minority = from_root.map(|p| {
-                if history == [0; 4] {
-                    [0; 4]
-                } else {
-                    scratch.votes.minority(&p, &history)
-                }
-            });
+            let minority = from_root.map(|p| scratch.votes.minority(&p, &history));
             models.residual.encode(
                 &mut residuals,
                 &residual,
@@ -1648,13 +1642,7 @@ pub fn decode(bytes: &[u8]) -> Result<Submap, DecodeError> {
                 let p = words(&d);
                 std::array::from_fn(|i| p[i] ^ root_words[i])
             });
-            let minority = from_root.map(|p| {
-                if history == [0; 4] {
-                    [0; 4]
-                } else {
-                    scratch.votes.minority(&p, &history)
-                }
-            });
+            let minority = from_root.map(|p| scratch.votes.minority(&p, &history));
             let residual = models.residual.decode(
                 &mut residuals,
                 parent == 0,

@@ -296,6 +296,10 @@ impl Votes {
     /// The bits of `history` where the parent (its XOR with the root: `parent_from_root`)
     /// agrees with at most half of the counted descriptors.
     pub(crate) fn minority(&self, parent_from_root: &[u64; 4], history: &[u64; 4]) -> [u64; 4] {
+        // A point's first residual has nothing to split.
+        if *history == [0; 4] {
+            return [0; 4];
+        }
         let n = self.counted;
         // Where the parent equals the root, it disagrees with the c descriptors that differ
         // from the root: minority iff 2c ≥ n, c ≥ ⌈n/2⌉. Where it differs, it disagrees with
@@ -307,8 +311,9 @@ impl Votes {
         let (mut above_high, mut equal_high) = ([0u64; 4], [u64::MAX; 4]);
         // Enough planes for n, so for every count (< n) and both constants (≤ n).
         let planes = (32 - n.leading_zeros()) as usize;
-        // The constants' bits as masks, not branches (they change with every observation:
-        // branches on them measured 24 k mispredictions per decode of KITTI 07 window 1).
+        // The constants' bits as masks, not branches: they change with every observation
+        // (cachegrind's model, per decode of KITTI 07 window 1: 24 k mispredicted branches
+        // here with branches, 18 k with masks, the rest at the loop's end).
         for k in (0..planes.min(self.planes.len())).rev() {
             let plane = &self.planes[k];
             let low = 0u64.wrapping_sub(((at_least >> k) & 1) as u64);
