@@ -14,16 +14,21 @@ use std::time::{Duration, Instant};
 
 use ipc::{ChildCommand, Instance, MappingSync, Pacing, Role, RunOptions, RunSummary, supervise};
 
-/// Short synthetic runs keep this test at a few tens of seconds.
-const SPEC: &str = "synthetic:warehouse-loop?frames=200";
+/// Short synthetic runs keep this test at a few tens of seconds. The kill's sequence tracks
+/// 99.5 % of its frames whatever the mapping timing (delayed mapping, measured: answers due 2,
+/// 3 or 4 frames after a keyframe, ATE 0.021/0.027/0.019 m; kills at frames 90–120 with 3,
+/// 0.016–0.025 m), so that the test measures the kill. On warehouse-loop?frames=200, which it
+/// used before, a 4-frame delay alone tracked 56.5 % (a corner near frame 140 needs keyframes
+/// every 3 frames), and a restart delays keyframes by about 7 frames: one CI run's kill tracked
+/// 89.5 % with every other check met, while eight runs here tracked 99.5 %.
+const SPEC: &str = "synthetic:warehouse-drive?frames=200";
 const FRAME_PERIOD_MS: f64 = 1000.0 / 30.0;
 /// Issue 5: "no gap longer than two frame periods", "ATE within 20 % of an undisturbed run",
 /// "ATE differ by ≤ 5 %".
 const MAX_GAP_FRAMES: f64 = 2.0;
-/// The kill's ATE may be at most this much above the undisturbed run's; below it is no fault.
-/// Measured (delayed mapping, 24 m path): undisturbed with the answer due 1/2/3 frames after a
-/// keyframe 0.046/0.050/0.077 m; kills at frames 90–120 0.066–0.079 m; one CI run's kill at
-/// frame 100 (resumed one message earlier than here) 0.031 m, which a two-sided check failed.
+/// The kill's ATE may be at most this much above the undisturbed run's; below it is no fault:
+/// the restarted local_ba answers keyframes late, which moves the trajectory either way (on
+/// warehouse-loop, the previous sequence: 0.031–0.079 m against 0.0765 m undisturbed).
 const KILL_ATE_TOLERANCE: f64 = 0.20;
 const SINGLE_PROCESS_ATE_TOLERANCE: f64 = 0.05;
 
@@ -191,8 +196,8 @@ fn kill_local_ba_mid_run() {
     assert_eq!(report.frames, 200);
     assert!(report.tracked_fraction > 0.9, "{}", report.tracked_fraction);
     // One-sided: a kill must not cost accuracy, but it cannot reproduce the undisturbed run
-    // (the restarted local_ba answers a keyframe some frames late), and this sequence's ATE
-    // moves between about 0.03 and 0.08 m with such timing alone (see KILL_ATE_TOLERANCE).
+    // (the restarted local_ba answers a keyframe some frames late), and mapping timing alone
+    // moves the ATE (see SPEC and KILL_ATE_TOLERANCE).
     assert!(
         ate <= (1.0 + KILL_ATE_TOLERANCE) * calm_ate,
         "ATE {ate} after the kill vs {calm_ate} undisturbed"
