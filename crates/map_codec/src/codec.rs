@@ -33,7 +33,7 @@ use crate::descriptor_bits::{
     BitStructure, DescriptorBitModel, PricedObservation, read_plain_root, write_plain_root,
 };
 use crate::descriptors::{
-    ResidualModels, Votes, breadth_first, parent_from_symbol, parent_symbol, spanning_tree, words,
+    ResidualModels, Votes, breadth_first, parent_from_symbol, parent_symbol, spanning_tree,
 };
 use crate::entropy::{Reader, UIntModel, Writer, unzigzag, zigzag};
 use crate::error::{DecodeError, DecodeErrorKind, EncodeError};
@@ -525,8 +525,7 @@ pub(crate) fn encode_canonical(
         // Per node: how many of its ancestors are coded bit by bit, and whether it is.
         scratch.fresh_ancestors.clear();
         scratch.fresh_ancestors.resize(n + 1, (0, false));
-        scratch.votes.reset();
-        let root_words = words(&point.descriptor);
+        scratch.votes.reset(&point.descriptor);
         let mut fresh_bits = 0f32;
         for &node in &scratch.order {
             let parent = scratch.parent[node as usize];
@@ -578,11 +577,7 @@ pub(crate) fn encode_canonical(
             // The decoder knows the parent's descriptor when no ancestor is coded bit by bit:
             // then the history is split by the parent's side of the point's majority, and the
             // observation is counted.
-            let from_root = (wave == 0).then(|| {
-                let p = words(parent_descriptor);
-                std::array::from_fn(|i| p[i] ^ root_words[i])
-            });
-            let minority = from_root.map(|p| scratch.votes.minority(&p, &history));
+            let minority = (wave == 0).then(|| scratch.votes.minority(parent_descriptor, &history));
             models.residual.encode(
                 &mut residuals,
                 &residual,
@@ -591,10 +586,7 @@ pub(crate) fn encode_canonical(
                 minority.as_ref(),
             )?;
             if wave == 0 {
-                let c = words(child);
-                scratch
-                    .votes
-                    .add(&std::array::from_fn(|i| c[i] ^ root_words[i]));
+                scratch.votes.add(child);
             }
         }
 
@@ -1605,8 +1597,7 @@ pub fn decode(bytes: &[u8]) -> Result<Submap, DecodeError> {
         scratch.fresh_ancestors.clear();
         scratch.fresh_ancestors.resize(n + 1, (0, false));
         let mut history = [0u64; 4];
-        scratch.votes.reset();
-        let root_words = words(&descriptor);
+        scratch.votes.reset(&descriptor);
         for &node in &scratch.order {
             let parent = scratch.parent[node as usize];
             let idx = start + node as usize - 1;
@@ -1638,11 +1629,7 @@ pub fn decode(bytes: &[u8]) -> Result<Submap, DecodeError> {
                 Some(_) => None,
             };
             debug_assert_eq!(parent_known.is_some(), wave == 0);
-            let from_root: Option<[u64; 4]> = parent_known.map(|d| {
-                let p = words(&d);
-                std::array::from_fn(|i| p[i] ^ root_words[i])
-            });
-            let minority = from_root.map(|p| scratch.votes.minority(&p, &history));
+            let minority = parent_known.map(|d| scratch.votes.minority(&d, &history));
             let residual = models.residual.decode(
                 &mut residuals,
                 parent == 0,
@@ -1654,10 +1641,7 @@ pub fn decode(bytes: &[u8]) -> Result<Submap, DecodeError> {
                     let decoded = xor(&residual, &parent_descriptor);
                     obs_descriptor[idx] = decoded;
                     links.known[idx] = true;
-                    let c = words(&decoded);
-                    scratch
-                        .votes
-                        .add(&std::array::from_fn(|i| c[i] ^ root_words[i]));
+                    scratch.votes.add(&decoded);
                 }
                 // A residual until its parent is known.
                 None => obs_descriptor[idx] = residual,

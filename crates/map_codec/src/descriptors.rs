@@ -247,6 +247,8 @@ fn history_bucket(size: u32) -> usize {
 /// has bits, both on four words at once.
 #[derive(Debug, Clone)]
 pub(crate) struct Votes {
+    /// The point's root descriptor, as [`words`].
+    root: [u64; 4],
     planes: [[u64; 4]; 32],
     /// Planes that may be non-zero.
     used: usize,
@@ -257,6 +259,7 @@ pub(crate) struct Votes {
 impl Default for Votes {
     fn default() -> Self {
         Votes {
+            root: [0; 4],
             planes: [[0; 4]; 32],
             used: 0,
             counted: 1,
@@ -265,8 +268,9 @@ impl Default for Votes {
 }
 
 impl Votes {
-    /// Only the root counted (a new point).
-    pub(crate) fn reset(&mut self) {
+    /// A new point: only its root descriptor counted.
+    pub(crate) fn reset(&mut self, root: &Descriptor) {
+        self.root = words(root);
         for plane in &mut self.planes[..self.used] {
             *plane = [0; 4];
         }
@@ -274,11 +278,11 @@ impl Votes {
         self.counted = 1;
     }
 
-    /// Counts a decoded descriptor, given as its XOR with the root.
-    pub(crate) fn add(&mut self, from_root: &[u64; 4]) {
+    /// Counts a decoded descriptor.
+    pub(crate) fn add(&mut self, decoded: &Descriptor) {
         // Counts stay below `counted` ≤ 2^32 − 1, so 32 planes never carry out; the bound
         // only keeps a corrupt caller from indexing past them.
-        let mut carry = *from_root;
+        let mut carry = self.differing_from_root(decoded);
         let mut k = 0;
         while carry != [0; 4] && k < self.planes.len() {
             let plane = &mut self.planes[k];
@@ -293,13 +297,14 @@ impl Votes {
         self.counted = self.counted.saturating_add(1);
     }
 
-    /// The bits of `history` where the parent (its XOR with the root: `parent_from_root`)
-    /// agrees with at most half of the counted descriptors.
-    pub(crate) fn minority(&self, parent_from_root: &[u64; 4], history: &[u64; 4]) -> [u64; 4] {
+    /// The bits of `history` where `parent` agrees with at most half of the counted
+    /// descriptors.
+    pub(crate) fn minority(&self, parent: &Descriptor, history: &[u64; 4]) -> [u64; 4] {
         // A point's first residual has nothing to split.
         if *history == [0; 4] {
             return [0; 4];
         }
+        let parent_from_root = self.differing_from_root(parent);
         let n = self.counted;
         // Where the parent equals the root, it disagrees with the c descriptors that differ
         // from the root: minority iff 2c ≥ n, c ≥ ⌈n/2⌉. Where it differs, it disagrees with
@@ -333,6 +338,13 @@ impl Votes {
             history[i]
                 & ((!parent_from_root[i] & at_least_half) | (parent_from_root[i] & at_most_half))
         })
+    }
+
+    /// Where `d` differs from the root.
+    #[inline(always)]
+    fn differing_from_root(&self, d: &Descriptor) -> [u64; 4] {
+        let w = words(d);
+        std::array::from_fn(|i| w[i] ^ self.root[i])
     }
 }
 
@@ -936,11 +948,15 @@ mod tests {
     #[test]
     fn votes_find_the_bits_where_the_parent_is_in_the_minority() {
         // Against counting: random points of up to 40 decoded descriptors (so counts with up
-        // to six bits), each parent one of them.
+        // to six bits) and one of 300 (nine), each parent one of them.
         let mut votes = Votes::default();
         for point in 0..200u64 {
-            votes.reset();
-            let n = 1 + (point % 40) as usize;
+            let n = if point == 7 {
+                300
+            } else {
+                1 + (point % 40) as usize
+            };
+            votes.reset(&descriptor(point));
             let root = words(&descriptor(point));
             // Descriptors near the root: a few unstable bits flipped at random.
             let unstable = words(&descriptor(point + 5000));
@@ -954,11 +970,10 @@ mod tests {
                 })
                 .collect();
             for d in &decoded[1..] {
-                votes.add(&std::array::from_fn(|i| d[i] ^ root[i]));
+                votes.add(&descriptor_of(d));
             }
             let history = words(&descriptor(point + 9000));
             for parent in &decoded {
-                let from_root: [u64; 4] = std::array::from_fn(|i| parent[i] ^ root[i]);
                 let mut expected = [0u64; 4];
                 for b in 0..256 {
                     let (w, s) = (b / 64, b % 64);
@@ -970,7 +985,11 @@ mod tests {
                         expected[w] |= 1 << s;
                     }
                 }
-                assert_eq!(votes.minority(&from_root, &history), expected, "n {n}");
+                assert_eq!(
+                    votes.minority(&descriptor_of(parent), &history),
+                    expected,
+                    "n {n}"
+                );
             }
         }
     }
