@@ -32,6 +32,11 @@ pub struct SyncArgs {
     /// zenoh login (user:password) when the edge lists its agents.
     #[arg(long)]
     pub login: Option<String>,
+    /// Loop closing across the tiers: detection here, verification and correction on the
+    /// edge, the correction applied to the map tracking uses (`event` only; off gives the
+    /// baseline on the same build).
+    #[arg(long, default_value = "on", value_parser = ["on", "off"])]
+    pub loop_closing: String,
     /// Process frames as fast as possible instead of at the sequence's frame rate (the link
     /// and the edge then see a compressed timeline).
     #[arg(long)]
@@ -167,7 +172,21 @@ pub fn run(
         accounting.total_bytes(Direction::Down),
     );
     let mapping = settings.mapping.clone();
+    let n_features = settings.tracker.orb.n_features;
     let mut slam = SyncedSlam::new(settings.tracker, mapping, policy, link)?;
+    if sync.loop_closing == "on" {
+        let vocabulary =
+            features::bow::default_vocabulary().context("the loop detector's vocabulary")?;
+        slam = slam.with_loop_closing(map_sync::pipeline::LoopClosing::new(
+            loop_detect::LoopDetector::new(
+                vocabulary,
+                loop_detect::LoopDetectorSettings {
+                    max_features: Some(n_features),
+                    ..loop_detect::LoopDetectorSettings::default()
+                },
+            ),
+        ));
+    }
     let bar = if quiet {
         indicatif::ProgressBar::hidden()
     } else {
@@ -202,6 +221,15 @@ pub fn run(
     }
     bar.finish_and_clear();
     let events = slam.policy().events();
+    let device_loops = slam.loop_closing().map(|l| {
+        (
+            l.events,
+            l.candidates,
+            l.detect_ms.clone(),
+            l.applied.iter().map(|(f, _)| *f).collect::<Vec<usize>>(),
+            l.refused.clone(),
+        )
+    });
     let sync_ms = slam.sync_ms.clone();
     let flush_start = Instant::now();
     let (run, mut link) = slam.finish()?;
@@ -216,6 +244,8 @@ pub fn run(
     let edge_stats = spawned.and_then(SpawnedEdge::stop);
 
     let mut evaluation = slam::run::evaluate(&run, sequence, &errors, "sequential");
+    let loops = loops_section(sync, device_loops, edge_stats.as_ref(), &run);
+    evaluation.report.extra.insert("loops".into(), loops);
     let duration_s = match (sequence.timestamps.first(), sequence.timestamps.last()) {
         (Some(a), Some(b)) if b > a => b - a,
         _ => wall_s,
@@ -295,6 +325,57 @@ pub fn run(
     println!("{}", summary(&section));
     println!("outputs in {}", out.display());
     Ok(section)
+}
+
+/// `report.json`'s `loops`: the device's detection and swaps, the edge's verification and
+/// correction, and tracking latency around each swap (against the same frames of a
+/// `--loop-closing off` run: `scripts/loop_swap.py`).
+fn loops_section(
+    sync: &SyncArgs,
+    device: Option<(usize, usize, Vec<f64>, Vec<usize>, Vec<String>)>,
+    edge_stats: Option<&serde_json::Value>,
+    run: &slam::SlamRun,
+) -> serde_json::Value {
+    let Some((events, candidates, detect_ms, swaps, refused)) = device else {
+        return json!({"enabled": false, "loop_closing": sync.loop_closing});
+    };
+    let edge = edge_stats
+        .and_then(|e| e["agents"].get(sync.agent.to_string()))
+        .map(|a| a["loops"].clone())
+        .unwrap_or(serde_json::Value::Null);
+    let latency: Vec<(usize, f64)> = run
+        .frames
+        .iter()
+        .map(|f| (f.result.frame_index, f.result.timings.total_ms))
+        .collect();
+    let around: Vec<serde_json::Value> = swaps
+        .iter()
+        .map(|&frame| {
+            let window: Vec<f64> = latency
+                .iter()
+                .filter(|(i, _)| i.abs_diff(frame) <= 15)
+                .map(|(_, ms)| *ms)
+                .collect();
+            json!({"frame": frame, "latency_ms": percentiles(&window),
+                   "p99_ms": eval::LatencyStats::from_samples(&window).p99})
+        })
+        .collect();
+    json!({
+        "enabled": true,
+        "candidates": candidates,
+        "events": events,
+        "verified": edge["verified"],
+        "rejected": edge["rejected"],
+        "corrected": swaps.len(),
+        "corrected_on_edge": edge["corrected"],
+        "merges": 0,
+        "refused_on_device": refused,
+        "detect_ms": percentiles(&detect_ms),
+        "verify_ms": edge["verify_ms"],
+        "correct_ms": edge["correct_ms"],
+        "swaps": around,
+        "edge_rejections": edge["last_rejections"],
+    })
 }
 
 pub fn summary(s: &serde_json::Value) -> String {

@@ -8,6 +8,7 @@ use map_sync::{Control, MapReplica, PeriodicEdge, UploadKind, apply_upload};
 use net::{Envelope, MessageKind, unix_micros};
 
 use crate::EdgeError;
+use crate::loops::LoopCloser;
 
 /// Counts of what one agent sent and what became of it.
 #[derive(Clone, Debug, Default, PartialEq)]
@@ -45,6 +46,8 @@ pub struct AgentSession {
     /// UNIX µs of the oldest edge-side map change not yet sent down (periodic).
     down_dirty_since_us: Option<u64>,
     pub stats: AgentStats,
+    /// Loop closing on this agent's maps.
+    pub loops: LoopCloser,
     log: Option<PathBuf>,
 }
 
@@ -70,6 +73,7 @@ impl AgentSession {
             down_sequence: 0,
             down_dirty_since_us: None,
             stats: AgentStats::default(),
+            loops: LoopCloser::default(),
             log: state_dir.map(|d| log_path(d, agent)),
         }
     }
@@ -252,6 +256,44 @@ impl AgentSession {
                 let ops = map_sync::mapit::encode_ops(0, &[]);
                 Ok(vec![self.down(MessageKind::MapOps, ops)])
             }
+            Control::LoopCandidate {
+                map_id,
+                query,
+                candidates,
+                camera,
+            } => {
+                let Some(map) = self.replica.maps.get_mut(&map_id) else {
+                    return Err(format!(
+                        "loop candidate in map {map_id}, which the edge lacks"
+                    ));
+                };
+                let outcome =
+                    self.loops
+                        .close(map, self.agent, map_id, query, &candidates, &camera);
+                let Some(correction) = outcome else {
+                    eprintln!(
+                        "edge: agent {}: loop KF{query} rejected: {}",
+                        self.agent,
+                        self.loops.stats.last_rejections.last().map_or("", |s| s)
+                    );
+                    return Ok(Vec::new());
+                };
+                eprintln!(
+                    "edge: agent {}: loop KF{query} ↔ KF{} corrected (map {map_id} version {}, {} keyframes, {} points, {} fused)",
+                    self.agent,
+                    correction.candidate,
+                    correction.version,
+                    correction.correction.keyframes.len(),
+                    correction.correction.points.len(),
+                    correction.correction.fused.len()
+                );
+                self.stats.map_updates_sent += 1;
+                Ok(vec![self.down_with_stamp(
+                    MessageKind::MapUpdate,
+                    correction.encode(),
+                    unix_micros(),
+                )])
+            }
             Control::Ack { .. } => Err("acknowledgements travel down, not up".into()),
             Control::Bye => {
                 eprintln!(
@@ -285,6 +327,7 @@ impl AgentSession {
             "duplicates": self.stats.duplicates,
             "gaps": self.stats.gaps,
             "map_updates_sent": self.stats.map_updates_sent,
+            "loops": self.loops.stats_json(),
             "keyframes": self.n_keyframes(),
             "points": self.n_points(),
             "maps": self.replica().maps.len(),

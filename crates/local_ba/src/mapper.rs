@@ -112,6 +112,17 @@ impl LocalMapper {
         self.retired.take()
     }
 
+    /// Applies a loop correction from the edge to the map and returns the snapshot to publish
+    /// (the tracker takes it at its next frame boundary and follows its reference keyframe).
+    /// Between two mapping steps, so no step sees half a correction.
+    pub fn apply_correction(
+        &mut self,
+        correction: &map::MapCorrection,
+    ) -> Result<(map::CorrectionApplied, MapSnapshot), LocalMappingError> {
+        let applied = self.map.apply_correction(correction)?;
+        Ok((applied, self.publish()))
+    }
+
     /// Runs one full local-mapping step for the message (insert keyframe → cull recent points →
     /// triangulate new points → fuse duplicates → local BA → keyframe culling) and returns the
     /// snapshot to publish (`None` for a reset: there is nothing to publish until the next

@@ -25,6 +25,13 @@ pub struct LoopDetectorSettings {
     pub min_keyframes: usize,
     pub keyframes_after_loop: usize,
     pub consistency_threshold: usize,
+    /// Words of a keyframe with more features than this come from its strongest this many
+    /// (`None`: all). The two keyframes of a monocular initial map carry the initialiser's
+    /// doubled feature count: with all of them they share the most words with every later
+    /// keyframe, set the common-word bar (0.8 of the best count) that no ordinary keyframe
+    /// reaches, and come back as the candidates of most detections — 110 events for 98
+    /// keyframes on KITTI 07 with no revisit, each one an Event 1 upload.
+    pub max_features: Option<usize>,
 }
 
 impl Default for LoopDetectorSettings {
@@ -33,6 +40,7 @@ impl Default for LoopDetectorSettings {
             min_keyframes: MIN_KEYFRAMES,
             keyframes_after_loop: MIN_KEYFRAMES,
             consistency_threshold: CONSISTENCY_THRESHOLD,
+            max_features: None,
         }
     }
 }
@@ -158,7 +166,24 @@ impl LoopDetector {
             erased: self.database.retain_in(map),
             ..DetectionReport::default()
         };
-        let bow = self.words(&kf.features.features.descriptors);
+        let features = &kf.features.features;
+        let bow = match self.settings.max_features {
+            Some(n) if features.len() > n => {
+                let mut order: Vec<usize> = (0..features.len()).collect();
+                order.sort_by(|&a, &b| {
+                    features.keypoints[b]
+                        .response
+                        .total_cmp(&features.keypoints[a].response)
+                        .then(a.cmp(&b))
+                });
+                let strongest: Vec<features::Descriptor> = order[..n]
+                    .iter()
+                    .filter_map(|&i| features.descriptors.get(i).copied())
+                    .collect();
+                self.words(&strongest)
+            }
+            _ => self.words(&features.descriptors),
+        };
         self.keyframes_since_loop = self.keyframes_since_loop.saturating_add(1);
         let event = if map.n_keyframes() < self.settings.min_keyframes
             || self.keyframes_since_loop <= self.settings.keyframes_after_loop

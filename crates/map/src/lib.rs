@@ -17,6 +17,7 @@
 //! Ids are assigned by their creators: keyframe ids by tracking (it decides keyframes), map point
 //! ids by the map (local mapping and initialisation create points).
 
+mod correction;
 mod ids;
 mod keyframe;
 mod map;
@@ -26,6 +27,7 @@ mod parts;
 mod point;
 mod snapshot;
 
+pub use correction::{CorrectionApplied, MapCorrection};
 pub use ids::{KeyframeId, MapPointId};
 pub use keyframe::{Keyframe, KeyframeFeatures};
 pub use map::{CulledKeyframe, MIN_COVISIBILITY_WEIGHT, Map, MapError};

@@ -740,7 +740,7 @@ impl Map {
 
     // ---- internals ----
 
-    fn debug_check(&self) {
+    pub(crate) fn debug_check(&self) {
         #[cfg(debug_assertions)]
         if let Err(e) = self.check_invariants() {
             panic!("{e}");

@@ -277,3 +277,55 @@ fn erased_keyframe_pose_follows_its_parent() {
     assert!((after.translation.vector - expected.translation.vector).norm() < 1e-12);
     assert_eq!(map.keyframe_pose(KeyframeId(99)), None);
 }
+
+#[test]
+fn a_correction_moves_unnamed_keyframes_with_their_parent_and_points_with_their_reference() {
+    use map::MapCorrection;
+    let (mut map, points) = small_map();
+    // The edge had keyframes 0 and 1 and point 0; keyframe 2 and the other points are newer.
+    let shift = Isometry3::from_parts(Translation3::new(0.0, 0.5, 0.0), UnitQuaternion::identity());
+    let mut correction = MapCorrection::default();
+    for id in [0, 1] {
+        let pose = map.keyframe(KeyframeId(id)).unwrap().camera_from_world;
+        correction.keyframes.insert(KeyframeId(id), pose * shift);
+    }
+    correction
+        .points
+        .insert(points[0], Point3::new(7.0, 7.0, 7.0));
+    // Points 1 and 2 are duplicates the edge fused.
+    correction.fused.push((points[2], points[1]));
+    correction
+        .keyframes
+        .insert(KeyframeId(99), Isometry3::identity());
+    let parent = map.keyframe(KeyframeId(2)).unwrap().parent().unwrap();
+    let kf2_from_parent = map.keyframe(KeyframeId(2)).unwrap().camera_from_world
+        * map.keyframe(parent).unwrap().camera_from_world.inverse();
+    let p5 = map.point(points[5]).unwrap();
+    let reference = p5.reference_keyframe;
+    let p5_in_reference = map.keyframe(reference).unwrap().camera_from_world * p5.position;
+
+    let applied = map.apply_correction(&correction).unwrap();
+    map.check_invariants().unwrap();
+    assert_eq!(applied.keyframes_set, 2);
+    assert_eq!(applied.keyframes_moved, 1);
+    assert_eq!(applied.skipped, 1, "keyframe 99 is not in the map");
+    assert_eq!(applied.points_set, 1);
+    assert_eq!(applied.points_fused, 1);
+    assert_eq!(
+        map.point(points[0]).unwrap().position,
+        Point3::new(7.0, 7.0, 7.0)
+    );
+    assert!(map.point(points[2]).is_none());
+    assert_eq!(map.resolve(points[2]), Some(points[1]));
+    // Keyframe 2 kept its pose relative to its parent; point 5 its place in its reference.
+    let kf2 = map.keyframe(KeyframeId(2)).unwrap().camera_from_world;
+    let now_from_parent = kf2 * map.keyframe(parent).unwrap().camera_from_world.inverse();
+    assert!(
+        (now_from_parent.translation.vector - kf2_from_parent.translation.vector).norm() < 1e-12
+    );
+    let p5 = map.point(points[5]).unwrap();
+    let now_in_reference = map.keyframe(reference).unwrap().camera_from_world * p5.position;
+    assert!((now_in_reference - p5_in_reference).norm() < 1e-12);
+    // …and it moved: the correction shifted the world by 0.5 m.
+    assert!((kf2.translation.vector.y - 0.5).abs() < 1e-9);
+}

@@ -243,9 +243,28 @@ impl SyncPolicy for EventPolicy {
         Ok(upload.into_iter().collect())
     }
 
-    fn on_loop_candidate(&mut self, map: &Map, now: f64) -> Result<Vec<Upload>, SyncError> {
+    fn on_loop_candidate(
+        &mut self,
+        map: &Map,
+        hint: &crate::LoopHint,
+        now: f64,
+    ) -> Result<Vec<Upload>, SyncError> {
         self.events.loop_candidates += 1;
-        self.everything(map, UploadEvent::Loop, now)
+        let mut out = self.everything(map, UploadEvent::Loop, now)?;
+        out.push(Upload {
+            kind: UploadKind::Control,
+            payload: crate::Control::LoopCandidate {
+                map_id: self.map_id,
+                query: hint.query.0,
+                candidates: hint.candidates.iter().map(|k| k.0).collect(),
+                camera: hint.camera,
+            }
+            .encode(),
+            changed_at: now,
+            keyframes: 0,
+            points: 0,
+        });
+        Ok(out)
     }
 
     fn on_map_retired(&mut self, retired: &Map, now: f64) -> Result<Vec<Upload>, SyncError> {

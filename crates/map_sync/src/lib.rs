@@ -44,7 +44,7 @@ use map::{Map, MappingInput};
 
 pub use event::{COOL_DOWN_STEPS, EventPolicy, STABLE_SUBMAP_KEYFRAMES};
 pub use mapit::{MAPIT_PERIOD_S, MapOp, MapitPolicy};
-pub use messages::{Control, MapUpdate, SubmapUpload, UploadEvent};
+pub use messages::{Control, LoopCorrection, MapUpdate, SubmapUpload, UploadEvent};
 pub use periodic::{PERIODIC_MAP_PERIOD_S, PeriodicEdge, PeriodicPolicy};
 pub use pipeline::{PipelineError, SyncLink, SyncedSlam};
 pub use replica::{Applied, MapReplica, ReplicaMap};
@@ -110,6 +110,15 @@ impl fmt::Debug for Upload {
     }
 }
 
+/// What the mobile's loop detector found, for the edge to verify.
+#[derive(Clone, Debug, PartialEq)]
+pub struct LoopHint {
+    pub query: map::KeyframeId,
+    /// Best first.
+    pub candidates: Vec<map::KeyframeId>,
+    pub camera: geometry::PinholeCamera,
+}
+
 /// How often each event fired.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
 pub struct EventCounts {
@@ -150,8 +159,13 @@ pub trait SyncPolicy: Send {
         now: f64,
     ) -> Result<Vec<Upload>, SyncError>;
 
-    /// Event 1: the loop detector found a candidate in `map`.
-    fn on_loop_candidate(&mut self, map: &Map, now: f64) -> Result<Vec<Upload>, SyncError>;
+    /// Event 1: the loop detector found candidates in `map` (`hint`: which, for the edge).
+    fn on_loop_candidate(
+        &mut self,
+        map: &Map,
+        hint: &LoopHint,
+        now: f64,
+    ) -> Result<Vec<Upload>, SyncError>;
 
     /// Event 3: `retired` stopped being the active map (tracking lost, relocalisation failed).
     fn on_map_retired(&mut self, retired: &Map, now: f64) -> Result<Vec<Upload>, SyncError>;
@@ -261,7 +275,12 @@ impl SyncPolicy for NonePolicy {
         Ok(Vec::new())
     }
 
-    fn on_loop_candidate(&mut self, _map: &Map, _now: f64) -> Result<Vec<Upload>, SyncError> {
+    fn on_loop_candidate(
+        &mut self,
+        _map: &Map,
+        _hint: &LoopHint,
+        _now: f64,
+    ) -> Result<Vec<Upload>, SyncError> {
         Ok(Vec::new())
     }
 

@@ -659,7 +659,12 @@ impl SyncPolicy for MapitPolicy {
         Ok(Vec::new())
     }
 
-    fn on_loop_candidate(&mut self, _map: &Map, _now: f64) -> Result<Vec<Upload>, SyncError> {
+    fn on_loop_candidate(
+        &mut self,
+        _map: &Map,
+        _hint: &crate::LoopHint,
+        _now: f64,
+    ) -> Result<Vec<Upload>, SyncError> {
         // Mapit has no loop event: loops are detected on the edge from what it was pushed.
         Ok(Vec::new())
     }

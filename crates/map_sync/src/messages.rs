@@ -140,6 +140,112 @@ impl MapUpdate {
     }
 }
 
+/// Tag after the version byte of a [`LoopCorrection`] (a map update of another kind never
+/// reads as one).
+const LOOP_CORRECTION_TAG: &[u8; 4] = b"LOOP";
+
+/// A loop the edge verified and corrected, down to the agent as a map update: the corrected
+/// poses and positions of what the edge had, and the points it fused
+/// ([`map::Map::apply_correction`] applies it on the device).
+#[derive(Clone, Debug, PartialEq)]
+pub struct LoopCorrection {
+    pub map_id: u32,
+    /// The edge's version of the map after the correction (increases per map).
+    pub version: u64,
+    pub query: u64,
+    pub candidate: u64,
+    pub correction: map::MapCorrection,
+}
+
+impl LoopCorrection {
+    pub fn encode(&self) -> Vec<u8> {
+        let mut w = Writer::default();
+        w.u8(PAYLOAD_VERSION);
+        w.raw(LOOP_CORRECTION_TAG);
+        w.u32(self.map_id);
+        w.u64(self.version);
+        w.u64(self.query);
+        w.u64(self.candidate);
+        let c = &self.correction;
+        w.len(c.keyframes.len());
+        for (id, pose) in &c.keyframes {
+            w.u64(id.0);
+            w.pose(pose);
+        }
+        w.len(c.points.len());
+        for (id, p) in &c.points {
+            w.u64(id.0);
+            for v in [p.x, p.y, p.z] {
+                w.f32(v as f32);
+            }
+        }
+        w.len(c.fused.len());
+        for (duplicate, survivor) in &c.fused {
+            w.u64(duplicate.0);
+            w.u64(survivor.0);
+        }
+        w.bytes
+    }
+
+    /// Whether `bytes` is a loop correction (rather than another kind of map update).
+    pub fn is_one(bytes: &[u8]) -> bool {
+        bytes.get(1..5) == Some(LOOP_CORRECTION_TAG.as_slice())
+    }
+
+    pub fn decode(bytes: &[u8]) -> Result<Self, PayloadError> {
+        let what = "loop correction";
+        let mut r = Reader::new(bytes, what);
+        check_version(&mut r, what)?;
+        if &r.array::<4>()? != LOOP_CORRECTION_TAG {
+            return Err(PayloadError::Invalid {
+                what,
+                why: "not a loop correction".into(),
+            });
+        }
+        let map_id = r.u32()?;
+        let version = r.u64()?;
+        let query = r.u64()?;
+        let candidate = r.u64()?;
+        let mut correction = map::MapCorrection::default();
+        let n = r.len(8 + 56)?;
+        for _ in 0..n {
+            let id = KeyframeId(r.u64()?);
+            let pose = r.pose()?;
+            correction.keyframes.insert(id, pose);
+        }
+        let n = r.len(8 + 12)?;
+        for _ in 0..n {
+            let id = MapPointId(r.u64()?);
+            let mut v = [0.0f64; 3];
+            for x in &mut v {
+                let f = r.f32()?;
+                if !f.is_finite() {
+                    return Err(PayloadError::Invalid {
+                        what,
+                        why: format!("position of {id} is not finite"),
+                    });
+                }
+                *x = f64::from(f);
+            }
+            correction.points.insert(id, Point3::new(v[0], v[1], v[2]));
+        }
+        let n = r.len(16)?;
+        for _ in 0..n {
+            correction
+                .fused
+                .push((MapPointId(r.u64()?), MapPointId(r.u64()?)));
+        }
+        r.finish()?;
+        Ok(Self {
+            map_id,
+            version,
+            query,
+            candidate,
+            correction,
+        })
+    }
+}
+
 /// Session control.
 #[derive(Clone, Debug, PartialEq)]
 pub enum Control {
@@ -158,6 +264,15 @@ pub enum Control {
     Pull,
     /// The agent has sent everything it will send.
     Bye,
+    /// Event 1's hint, after the upload it caused: the mobile's loop detector found
+    /// `candidates` (best first) for keyframe `query` of map `map_id`; the edge verifies them.
+    /// The camera is the agent's (the edge rebuilds keyframes from the submaps with it).
+    LoopCandidate {
+        map_id: u32,
+        query: u64,
+        candidates: Vec<u64>,
+        camera: PinholeCamera,
+    },
 }
 
 impl Control {
@@ -185,6 +300,21 @@ impl Control {
             }
             Control::Pull => w.u8(4),
             Control::Bye => w.u8(5),
+            Control::LoopCandidate {
+                map_id,
+                query,
+                candidates,
+                camera,
+            } => {
+                w.u8(6);
+                w.u32(*map_id);
+                w.u64(*query);
+                w.len(candidates.len());
+                for c in candidates {
+                    w.u64(*c);
+                }
+                write_camera(&mut w, camera);
+            }
         }
         w.bytes
     }
@@ -220,6 +350,22 @@ impl Control {
             },
             4 => Control::Pull,
             5 => Control::Bye,
+            6 => {
+                let map_id = r.u32()?;
+                let query = r.u64()?;
+                let n = r.len(8)?;
+                let mut candidates = Vec::with_capacity(n);
+                for _ in 0..n {
+                    candidates.push(r.u64()?);
+                }
+                let camera = read_camera(&mut r)?;
+                Control::LoopCandidate {
+                    map_id,
+                    query,
+                    candidates,
+                    camera,
+                }
+            }
             t => {
                 return Err(PayloadError::Invalid {
                     what: "control",

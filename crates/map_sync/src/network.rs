@@ -41,7 +41,7 @@ impl Default for NetworkOptions {
     }
 }
 
-fn message_kind(kind: UploadKind) -> MessageKind {
+pub fn message_kind(kind: UploadKind) -> MessageKind {
     match kind {
         UploadKind::Submap => MessageKind::Submap,
         UploadKind::Keyframe => MessageKind::Keyframe,

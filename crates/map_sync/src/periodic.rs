@@ -78,7 +78,12 @@ impl SyncPolicy for PeriodicPolicy {
         Ok(Vec::new())
     }
 
-    fn on_loop_candidate(&mut self, _map: &Map, _now: f64) -> Result<Vec<Upload>, SyncError> {
+    fn on_loop_candidate(
+        &mut self,
+        _map: &Map,
+        _hint: &crate::LoopHint,
+        _now: f64,
+    ) -> Result<Vec<Upload>, SyncError> {
         // The edge holds the map and detects loops itself.
         Ok(Vec::new())
     }

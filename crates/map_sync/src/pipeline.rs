@@ -14,7 +14,36 @@ use map::{Map, MapSnapshot};
 use slam::{FrameRecord, SlamRun, place_late_frames};
 use tracker::{RelativePose, TrackResult, Tracker, TrackerSettings};
 
-use crate::{SyncError, SyncPolicy, Upload};
+use crate::{LoopCorrection, LoopHint, SyncError, SyncPolicy, Upload};
+
+/// The mobile's half of loop closing: the detector fed every keyframe local mapping makes, and
+/// what became of the corrections the edge sent back.
+#[derive(Debug)]
+pub struct LoopClosing {
+    pub detector: loop_detect::LoopDetector,
+    /// Detection time per keyframe, ms.
+    pub detect_ms: Vec<f64>,
+    /// Events raised (Event 1) and candidates in them.
+    pub events: usize,
+    pub candidates: usize,
+    /// Corrections applied: (frame index before which it was applied, what it changed).
+    pub applied: Vec<(usize, map::CorrectionApplied)>,
+    /// Corrections that could not be applied (another map, a map error), with the reason.
+    pub refused: Vec<String>,
+}
+
+impl LoopClosing {
+    pub fn new(detector: loop_detect::LoopDetector) -> Self {
+        Self {
+            detector,
+            detect_ms: Vec::new(),
+            events: 0,
+            candidates: 0,
+            applied: Vec::new(),
+            refused: Vec::new(),
+        }
+    }
+}
 
 /// Where uploads go and map updates come from (the network, or an edge in memory in tests).
 pub trait SyncLink {
@@ -41,6 +70,8 @@ pub enum PipelineError {
     Sync(#[from] SyncError),
     #[error("link: {0}")]
     Link(String),
+    #[error("loop detection: {0}")]
+    LoopDetect(#[from] loop_detect::LoopDetectError),
 }
 
 /// Tracking + local mapping + sync, one frame at a time.
@@ -64,6 +95,7 @@ pub struct SyncedSlam<L: SyncLink> {
     /// Milliseconds spent in the sync step (policy + hand-over to the link), per frame.
     pub sync_ms: Vec<f64>,
     last_time: f64,
+    loops: Option<LoopClosing>,
 }
 
 impl<L: SyncLink> std::fmt::Debug for SyncedSlam<L> {
@@ -104,7 +136,21 @@ impl<L: SyncLink> SyncedSlam<L> {
             map_updates_applied: 0,
             sync_ms: Vec::new(),
             last_time: 0.0,
+            loops: None,
         })
+    }
+
+    /// Runs loop detection on every keyframe local mapping makes (on the device: not with
+    /// `periodic`) and applies the corrections the edge sends back.
+    pub fn with_loop_closing(mut self, loops: LoopClosing) -> Self {
+        if self.mapper.is_some() {
+            self.loops = Some(loops);
+        }
+        self
+    }
+
+    pub fn loop_closing(&self) -> Option<&LoopClosing> {
+        self.loops.as_ref()
     }
 
     pub fn policy(&self) -> &dyn SyncPolicy {
@@ -146,6 +192,8 @@ impl<L: SyncLink> SyncedSlam<L> {
         self.link.frame(timestamp);
         if self.mapper.is_none() {
             self.take_map_updates()?;
+        } else {
+            self.take_corrections(frame_index)?;
         }
         let (result, messages) = self.tracker.track(frame_index, timestamp, image, true)?;
         let mut sync_s = 0.0;
@@ -175,6 +223,9 @@ impl<L: SyncLink> SyncedSlam<L> {
                 .policy
                 .on_mapping_step(mapper.map(), &step, timestamp)?;
             self.send_all(uploads)?;
+            if let Some(keyframe) = step.keyframe {
+                self.detect_loop(keyframe, timestamp)?;
+            }
             sync_s += t.elapsed().as_secs_f64();
             self.mapping_steps.push(step);
             if let Some(snapshot) = snapshot {
@@ -207,15 +258,102 @@ impl<L: SyncLink> SyncedSlam<L> {
         Ok(result)
     }
 
-    /// Event 1 from a loop detector (the loop-closing issue's) into the policy.
-    pub fn loop_candidate(&mut self) -> Result<(), PipelineError> {
+    /// Event 1 into the policy: `hint` names the query keyframe and its candidates.
+    pub fn loop_candidate(&mut self, hint: &LoopHint) -> Result<(), PipelineError> {
         let map = match (&self.mapper, &self.edge_map) {
             (Some(m), _) => m.map(),
             (None, Some(e)) => e,
             (None, None) => return Ok(()),
         };
-        let uploads = self.policy.on_loop_candidate(map, self.last_time)?;
+        let uploads = self.policy.on_loop_candidate(map, hint, self.last_time)?;
         self.send_all(uploads)
+    }
+
+    /// The loop detector takes the keyframe local mapping just processed; a consistent
+    /// candidate is Event 1.
+    fn detect_loop(&mut self, keyframe: map::KeyframeId, now: f64) -> Result<(), PipelineError> {
+        let (Some(loops), Some(mapper)) = (self.loops.as_mut(), self.mapper.as_ref()) else {
+            return Ok(());
+        };
+        let map = mapper.map();
+        if map.keyframe(keyframe).is_none() {
+            // Culled within its own step.
+            return Ok(());
+        }
+        let start = std::time::Instant::now();
+        let event = loops.detector.process(map, keyframe)?;
+        loops.detect_ms.push(start.elapsed().as_secs_f64() * 1e3);
+        let Some(event) = event else {
+            return Ok(());
+        };
+        loops.events += 1;
+        loops.candidates += event.candidates.len();
+        let hint = LoopHint {
+            query: event.query,
+            candidates: event.candidates.iter().map(|c| c.keyframe).collect(),
+            camera: self.camera,
+        };
+        let uploads = self.policy.on_loop_candidate(map, &hint, now)?;
+        self.send_all(uploads)
+    }
+
+    /// Loop corrections from the edge, applied between frames (the tracker picks the new
+    /// snapshot up before this frame and re-places its last frame on its corrected reference).
+    fn take_corrections(&mut self, frame_index: usize) -> Result<(), PipelineError> {
+        let updates = self.link.map_updates()?;
+        for payload in updates {
+            let Some(loops) = self.loops.as_mut() else {
+                self.bad_map_updates += 1;
+                eprintln!("sync: a map update arrived with loop closing off: ignored");
+                continue;
+            };
+            let correction = match LoopCorrection::decode(&payload) {
+                Ok(c) => c,
+                Err(e) => {
+                    self.bad_map_updates += 1;
+                    loops.refused.push(format!("undecodable: {e}"));
+                    eprintln!("sync: map update not used: {e}");
+                    continue;
+                }
+            };
+            // The policies number maps from 0, one more per map given up.
+            let active = self.retired.len() as u32;
+            if correction.map_id != active {
+                loops.refused.push(format!(
+                    "correction of map {} arrived while map {active} is active",
+                    correction.map_id
+                ));
+                continue;
+            }
+            let Some(mapper) = self.mapper.as_mut() else {
+                continue;
+            };
+            match mapper.apply_correction(&correction.correction) {
+                Ok((applied, snapshot)) => {
+                    self.tracker.set_snapshot(snapshot);
+                    loops.detector.loop_closed();
+                    loops.applied.push((frame_index, applied));
+                    self.map_updates_applied += 1;
+                    eprintln!(
+                        "sync: loop {} ↔ {} corrected (map version {}): {} keyframes set, {} moved, {} points set, {} moved, {} fused",
+                        correction.query,
+                        correction.candidate,
+                        correction.version,
+                        applied.keyframes_set,
+                        applied.keyframes_moved,
+                        applied.points_set,
+                        applied.points_moved,
+                        applied.points_fused
+                    );
+                }
+                Err(e) => {
+                    self.bad_map_updates += 1;
+                    loops.refused.push(format!("not applied: {e}"));
+                    eprintln!("sync: loop correction not applied: {e}");
+                }
+            }
+        }
+        Ok(())
     }
 
     fn take_map_updates(&mut self) -> Result<(), PipelineError> {
@@ -254,6 +392,10 @@ impl<L: SyncLink> SyncedSlam<L> {
         self.link.flush()?;
         if self.mapper.is_none() {
             self.take_map_updates()?;
+        } else {
+            // A correction that arrives after the last frame still corrects the final map.
+            let after_last = self.frames.last().map_or(0, |f| f.result.frame_index + 1);
+            self.take_corrections(after_last)?;
         }
         let map = self.device_map().cloned().unwrap_or(empty);
         let run = SlamRun::assemble(

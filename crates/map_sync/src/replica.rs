@@ -122,6 +122,30 @@ impl ReplicaMap {
         out
     }
 
+    /// The edge's own loop correction applied to what it holds (so that the device's next
+    /// upload of the same values is not news): poses and positions set, fused duplicates'
+    /// observations moved to their survivor.
+    pub fn apply_correction(&mut self, correction: &map::MapCorrection) {
+        for (id, pose) in &correction.keyframes {
+            if let Some(kf) = self.keyframes.get_mut(&id.0) {
+                kf.camera_from_world = *pose;
+            }
+        }
+        for (id, p) in &correction.points {
+            if let Some(point) = self.points.get_mut(&id.0) {
+                point.position = [p.x as f32, p.y as f32, p.z as f32];
+            }
+        }
+        for (duplicate, survivor) in &correction.fused {
+            self.points.remove(&duplicate.0);
+            for kf in self.keyframes.values_mut() {
+                if let Some(seen) = kf.observations.remove(&duplicate.0) {
+                    kf.observations.entry(survivor.0).or_insert(seen);
+                }
+            }
+        }
+    }
+
     pub fn n_observations(&self) -> usize {
         self.keyframes.values().map(|k| k.observations.len()).sum()
     }

@@ -41,7 +41,12 @@ fn run(sequence: &Sequence, policy: Box<dyn SyncPolicy>, loop_at: Option<usize>)
         let result = slam.track(frame.index, frame.timestamp, view).unwrap();
         keyframes_made.extend(result.keyframe.map(|k| k.0));
         if loop_at == Some(index) {
-            slam.loop_candidate().unwrap();
+            let hint = map_sync::LoopHint {
+                query: map::KeyframeId(keyframes_made.last().copied().unwrap_or(0)),
+                candidates: Vec::new(),
+                camera: sequence.camera,
+            };
+            slam.loop_candidate(&hint).unwrap();
         }
     }
     let events = slam.policy().events();
