@@ -130,13 +130,28 @@ pub fn run(
     quiet: bool,
 ) -> Result<serde_json::Value> {
     let profile = LinkProfile::parse(&sync.link)?;
-    let policy = map_sync::policy_by_name(&sync.sync, sync.agent).with_context(|| {
+    let mut policy = map_sync::policy_by_name(&sync.sync, sync.agent).with_context(|| {
         format!(
             "unknown sync policy `{}` ({})",
             sync.sync,
             map_sync::POLICY_NAMES.join(", ")
         )
     })?;
+    // With loop closing the edge verifies loops on what was uploaded, and trimmed submaps
+    // leave it too few points for ORB-SLAM3's counts: on warehouse-loop?laps=2, 99 of 100
+    // hints rejected (41–76 matches by projection of the 50/80 needed) and ATE 0.080 →
+    // 0.043 m trimmed; untrimmed the first revisit verifies, 0.080 → 0.013 m
+    // (crates/edge_server/tests/loop_closing.rs).
+    let trimmed = !(sync.sync == "event" && sync.loop_closing == "on");
+    if !trimmed {
+        policy = Box::new(map_sync::EventPolicy::new(
+            sync.agent,
+            map_sync::event::EventConfig {
+                trim: None,
+                ..map_sync::event::EventConfig::default()
+            },
+        ));
+    }
     let edge_arg = sync.edge.as_deref().unwrap_or("spawn");
     let spawned = if edge_arg == "spawn" {
         Some(SpawnedEdge::start()?)
@@ -267,6 +282,7 @@ pub fn run(
     all_delays.extend(&stats.down_delays_ms);
     let section = json!({
         "policy": sync.sync,
+        "trimmed": trimmed && sync.sync == "event",
         "link": profile.name,
         "bytes_up": up,
         "bytes_down": down,

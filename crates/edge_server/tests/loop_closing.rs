@@ -70,7 +70,13 @@ fn run(spec: &str, loop_closing: bool) -> Outcome {
     let mut slam = SyncedSlam::new(
         tracker,
         local_ba::LocalMappingSettings::default(),
-        Box::new(EventPolicy::new(1, EventConfig::default())),
+        Box::new(EventPolicy::new(
+            1,
+            EventConfig {
+                trim: None,
+                ..EventConfig::default()
+            },
+        )),
         link,
     )
     .unwrap();
