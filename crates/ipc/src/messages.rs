@@ -78,7 +78,12 @@ pub struct PoseMessage {
     pub end: u8,
     pub _reserved: [u8; 5],
     pub tracked_points: u32,
-    pub _reserved2: u32,
+    /// Counter of new world frames under the pose (new map, map replaced by re-initialisation,
+    /// merge into another map's frame); control re-anchors its MAVLink NED frame on a change.
+    pub map_resets: u16,
+    /// Counter of corrections that moved the pose within the same world (loop correction);
+    /// control increments MAVLink's `reset_counter` on a change.
+    pub corrections: u16,
     /// Frame published by the camera / taken by the tracker / pose published.
     pub frame_published_ns: u64,
     pub received_ns: u64,

@@ -7,6 +7,7 @@ use std::path::PathBuf;
 
 use crate::RuntimeError;
 use crate::isolation::IsolationMode;
+use crate::roles::mavlink::CameraMount;
 use ipc::messages::Role;
 use ipc::services::Instance;
 
@@ -91,6 +92,8 @@ pub struct RunOptions {
     pub isolation: IsolationMode,
     /// Where the control role sends MAVLink `VISION_POSITION_ESTIMATE`; `None`: nowhere.
     pub mavlink: Option<SocketAddr>,
+    /// The camera on the vehicle (`body_from_camera`), for MAVLink's NED/FRD output.
+    pub camera_mount: CameraMount,
     /// Fault injection: SIGKILL this role once the tracker has posed this frame.
     pub kill: Option<(Role, usize)>,
     /// The camera starts here (a restarted camera resumes after the last posed frame).
@@ -120,6 +123,7 @@ impl RunOptions {
             map_delay_frames: DEFAULT_MAP_DELAY_FRAMES,
             isolation: IsolationMode::Isolated,
             mavlink: DEFAULT_MAVLINK.parse().ok(),
+            camera_mount: CameraMount::default(),
             kill: None,
             start_frame: 0,
             quiet: false,
@@ -158,6 +162,7 @@ impl RunOptions {
             "--mavlink",
             self.mavlink.map_or("off".into(), |a| a.to_string()),
         );
+        push("--camera-mount", self.camera_mount.to_string());
         if let Some((role, frame)) = self.kill {
             push("--kill", format!("{}@{frame}", role.name()));
         }
@@ -238,6 +243,9 @@ impl RunOptions {
                             bad("mavlink", format!("`{value}` is not HOST:PORT or off"))
                         })?)
                     }
+                }
+                "--camera-mount" => {
+                    o.camera_mount = value.parse().map_err(|e| bad("camera-mount", e))?
                 }
                 "--kill" => {
                     let (role, frame) = value
@@ -321,6 +329,7 @@ mod tests {
         o.map_delay_frames = 9;
         o.isolation = IsolationMode::Shared;
         o.mavlink = None;
+        o.camera_mount = "2,-30,5,0.1,0,0.05".parse().unwrap();
         o.kill = Some((Role::LocalBa, 77));
         o.start_frame = 5;
         o.quiet = true;

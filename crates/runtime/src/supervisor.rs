@@ -110,6 +110,11 @@ pub fn supervise(options: &RunOptions, child: &ChildCommand) -> Result<RunSummar
         source,
     })?;
     let _ = std::fs::remove_file(options.out.join("control_poses.csv"));
+    let _ = std::fs::remove_file(
+        options
+            .out
+            .join(crate::roles::control::MAVLINK_SUMMARY_FILE),
+    );
     let plan = IsolationPlan::for_this_machine(options.isolation)?;
     eprintln!(
         "supervisor: {} on cores {}: tracker on {} ({}), other roles on {}{}",
@@ -462,6 +467,9 @@ pub fn supervise(options: &RunOptions, child: &ChildCommand) -> Result<RunSummar
         let mut r = eval::Report::read_json(&report)?;
         r.extra.insert("isolation".into(), isolation_at_end.clone());
         r.extra.insert("supervision".into(), supervision.clone());
+        if let Some(m) = crate::roles::control::mavlink_summary(&options.out) {
+            r.extra.insert("mavlink".into(), m);
+        }
         r.write_json(&report)?;
     }
     if let Some(e) = failure {

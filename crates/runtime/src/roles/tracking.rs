@@ -442,6 +442,7 @@ pub fn run<S: Service>(ctx: &RoleContext) -> Result<TrackerOutcome, RuntimeError
     let mut abort_sent_for = 0u64;
     // Delayed mapping: frame count from which the answer to the last messages counts.
     let mut due_at_frame: Option<usize> = None;
+    let mut map_resets = 0u16;
     let interrupted = 'run: loop {
         if ctx.stopping(&transport) {
             break true;
@@ -474,6 +475,10 @@ pub fn run<S: Service>(ctx: &RoleContext) -> Result<TrackerOutcome, RuntimeError
             let idle = due && link.acked() >= sent;
             let (result, messages) =
                 tracker.track(header.index as usize, header.timestamp, view, idle)?;
+            // A new map or a re-initialised one: a new world frame under the poses (MAVLink).
+            map_resets = map_resets.wrapping_add(u16::from(
+                messages.iter().any(|m| matches!(m, MappingInput::Reset)),
+            ));
             drop(guard);
             drop(sample);
             let mut pose = PoseMessage {
@@ -485,6 +490,7 @@ pub fn run<S: Service>(ctx: &RoleContext) -> Result<TrackerOutcome, RuntimeError
                 received_ns,
                 track_ms: result.timings.total_ms,
                 lock_wait_ms,
+                map_resets,
                 ..PoseMessage::default()
             };
             if let Some(p) = &result.world_from_camera {
