@@ -2,7 +2,7 @@
 # The project's test command (README: "the tests"): Rust tests in release mode, then the Python
 # package built with maturin, installed and tested with pytest.
 #
-# It sets itself up: the Python tools (maturin, pytest, numpy, evo, OpenCV: pinned in
+# It sets itself up: the Python tools (maturin, pytest, numpy, evo, OpenCV, pymavlink: pinned in
 # scripts/test-requirements.txt) live in a virtual environment under target/test-venv, created
 # on first use; the wheel is installed there, never into the user's own Python. Its bin/ comes
 # first on PATH while the Rust tests run too, so the evo parity test finds evo_ape there.
@@ -32,6 +32,8 @@ cargo run --release --quiet --bin mobile -- run synthetic:warehouse-loop --frame
     --out target/recording-check >/dev/null
 "$venv_bin/python" scripts/check_recording.py target/recording-check/run.mcap
 export EDGESLAM2_RECORDING="$PWD/target/recording-check/run.mcap"
+# The binary that recording ran, for the MAVLink test (pymavlink decodes a multi-process run).
+export EDGESLAM2_MOBILE="$PWD/target/release/mobile"
 
 rm -rf target/wheels
 "$venv_bin/maturin" build --release --manifest-path pycore/Cargo.toml --out target/wheels \

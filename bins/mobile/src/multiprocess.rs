@@ -26,6 +26,11 @@ pub struct ProcessArgs {
     /// Where control sends MAVLink VISION_POSITION_ESTIMATE (UDP HOST:PORT), or off.
     #[arg(long, default_value = runtime::options::DEFAULT_MAVLINK, requires = "processes")]
     pub mavlink: String,
+    /// The camera on the vehicle for MAVLink's NED/FRD output: ROLL,PITCH,YAW[,FORWARD,RIGHT,DOWN]
+    /// in degrees relative to a level forward-looking camera (pitch -90: looking down) and
+    /// metres from the body origin (FRD).
+    #[arg(long, default_value = "0,0,0", requires = "processes")]
+    pub camera_mount: String,
     /// iceoryx2 instance name (runs with different names do not see each other).
     #[arg(long, default_value = runtime::Instance::DEFAULT, requires = "processes")]
     pub instance: String,
@@ -56,6 +61,8 @@ fn options(args: &RunArgs) -> Result<runtime::RunOptions> {
         p.map_access.name().into(),
         "--mavlink".into(),
         p.mavlink.clone(),
+        "--camera-mount".into(),
+        p.camera_mount.clone(),
         "--instance".into(),
         p.instance.clone(),
         "--mapping".into(),
@@ -134,6 +141,15 @@ pub fn run(args: &RunArgs) -> Result<()> {
         summary.max_pose_gap_ms,
         summary.leftover_files.len()
     );
+    let mavlink = extra(&["mavlink"]);
+    if let Some(address) = mavlink.get("address").and_then(|a| a.as_str()) {
+        println!(
+            "mavlink             {} VISION_POSITION_ESTIMATE + {} HEARTBEAT to {address}, reset_counter {}, UNSCALED (map units)",
+            mavlink["vision_position_estimates_sent"],
+            mavlink["heartbeats_sent"],
+            mavlink["reset_counter"]
+        );
+    }
     println!("outputs in {}", args.out.display());
     Ok(())
 }
