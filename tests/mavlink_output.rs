@@ -201,9 +201,9 @@ fn default_mount_forward_is_north() {
     // Over the first straight-ish second and over the whole first map, NED north is the
     // forward distance (the 8° camera pitch that the default mount ignores costs cos 8°).
     for k in [30, 100, LOST.0 - 1] {
-        let v = got.estimates[k].expect("tracked");
+        let v = got.estimates[k].as_ref().expect("tracked");
         let expected = SCALE_MAP1 * truth.ned_metres(k);
-        let p = position(&v);
+        let p = position(v);
         println!("frame {k}: NED {p:?}, truth (scaled) {expected:?}");
         assert!(expected.x > 0.5 * SCALE_MAP1, "the drive goes forward");
         assert!(
@@ -226,11 +226,11 @@ fn default_mount_forward_is_north() {
 fn true_mount_ned_frames_yaw_covariance_and_resets() {
     let truth = Truth::new();
     let got = run(&truth, TRUE_MOUNT, "true");
-    let tracked: Vec<(usize, VISION_POSITION_ESTIMATE_DATA)> = got
+    let tracked: Vec<(usize, &VISION_POSITION_ESTIMATE_DATA)> = got
         .estimates
         .iter()
         .enumerate()
-        .filter_map(|(k, v)| v.map(|v| (k, v)))
+        .filter_map(|(k, v)| v.as_ref().map(|v| (k, v)))
         .collect();
     assert_eq!(
         tracked.len(),
@@ -249,7 +249,7 @@ fn true_mount_ned_frames_yaw_covariance_and_resets() {
         }
         // Position: the scaled metres in NED (z down: the ramp goes negative).
         let expected = SCALE_MAP1 * truth.ned_metres(k);
-        let p = position(&v);
+        let p = position(v);
         let travelled = SCALE_MAP1 * truth.ned_metres(k).xy().norm();
         assert!(
             (p - expected).norm() < 0.05 + 0.04 * travelled,
@@ -275,14 +275,14 @@ fn true_mount_ned_frames_yaw_covariance_and_resets() {
         "the drive turns (yaw {yaw_min:.2}..{yaw_max:.2} rad)"
     );
     // The ramp: z is down, so climbing 1 m makes z go down by the scaled metre.
-    let z = |k: usize| f64::from(got.estimates[k].expect("tracked").z);
+    let z = |k: usize| f64::from(got.estimates[k].as_ref().expect("tracked").z);
     let climb = z(RAMP.1) - z(RAMP.0);
     assert!(
         (climb + SCALE_MAP1 * RAMP_M).abs() < 0.2 * SCALE_MAP1 * RAMP_M,
         "climbing {RAMP_M} m moved z by {climb} (scale {SCALE_MAP1})"
     );
     // reset_counter: 0 until the relocalisation, then +1 at it, at the correction, at the map.
-    let counter = |k: usize| got.estimates[k].expect("tracked").reset_counter;
+    let counter = |k: usize| got.estimates[k].as_ref().expect("tracked").reset_counter;
     assert_eq!(counter(LOST.0 - 1), 0);
     assert_eq!(counter(LOST.1), 1, "relocalisation");
     assert_eq!(counter(CORRECTION - 1), 1);
@@ -291,12 +291,12 @@ fn true_mount_ned_frames_yaw_covariance_and_resets() {
     assert_eq!(counter(NEW_MAP.1), 3, "new map");
     assert_eq!(counter(truth.world_from_camera.len() - 1), 3);
     // The new map continues from the last pose of the old one, at its heading.
-    let before = position(&got.estimates[NEW_MAP.0 - 1].unwrap());
-    let after = position(&got.estimates[NEW_MAP.1].unwrap());
+    let before = position(&got.estimates[NEW_MAP.0 - 1].as_ref().unwrap());
+    let after = position(&got.estimates[NEW_MAP.1].as_ref().unwrap());
     assert!((after - before).norm() < 1e-4, "{before:?} -> {after:?}");
-    let last = got.estimates.last().unwrap().unwrap();
+    let last = got.estimates.last().unwrap().as_ref().unwrap();
     assert!(
-        position(&last).x > after.x,
+        position(last).x > after.x,
         "north still grows after the new map"
     );
     // What control says about it.
