@@ -291,8 +291,8 @@ fn true_mount_ned_frames_yaw_covariance_and_resets() {
     assert_eq!(counter(NEW_MAP.1), 3, "new map");
     assert_eq!(counter(truth.world_from_camera.len() - 1), 3);
     // The new map continues from the last pose of the old one, at its heading.
-    let before = position(&got.estimates[NEW_MAP.0 - 1].as_ref().unwrap());
-    let after = position(&got.estimates[NEW_MAP.1].as_ref().unwrap());
+    let before = position(got.estimates[NEW_MAP.0 - 1].as_ref().unwrap());
+    let after = position(got.estimates[NEW_MAP.1].as_ref().unwrap());
     assert!((after - before).norm() < 1e-4, "{before:?} -> {after:?}");
     let last = got.estimates.last().unwrap().as_ref().unwrap();
     assert!(
