@@ -36,26 +36,43 @@ fn synthetic_run(points: usize, frames: usize) -> RunData {
         // Looking along the direction of travel (camera z forward, y down: world y is down).
         let heading = UnitQuaternion::from_axis_angle(&Vector3::y_axis(), -angle);
         let pose = Isometry3::from_parts(Translation3::from(position), heading);
-        agent.estimate.push(StampedPose { timestamp_s: t, world_from_camera: pose });
+        agent.estimate.push(StampedPose {
+            timestamp_s: t,
+            world_from_camera: pose,
+        });
         let wobble = Translation3::new(0.05 * (angle * 3.0).sin(), 0.02, 0.0);
         agent.ground_truth.push(StampedPose {
             timestamp_s: t,
-            world_from_camera: Isometry3::from_parts(wobble * Translation3::from(position), heading),
+            world_from_camera: Isometry3::from_parts(
+                wobble * Translation3::from(position),
+                heading,
+            ),
         });
         agent.latency_ms.push((t, 8.0 + 4.0 * random.next()));
         agent.states.push((t, "tracking".into(), 300));
         if i % 10 == 0 {
-            agent.keyframes.push(Keyframe { created_s: t, world_from_camera: pose });
+            agent.keyframes.push(Keyframe {
+                created_s: t,
+                world_from_camera: pose,
+            });
         }
     }
     agent.final_at_s = (frames - 1) as f64 / 30.0;
-    agent.final_keyframes = agent.keyframes.iter().map(|k| k.world_from_camera).collect();
+    agent.final_keyframes = agent
+        .keyframes
+        .iter()
+        .map(|k| k.world_from_camera)
+        .collect();
     agent.points = (0..points)
         .map(|_| {
             let (u, v, w) = (random.next(), random.next(), random.next());
             match (random.next() * 3.0) as u32 {
                 0 => Point3::new(-10.0 + 20.0 * u, -3.0 * v, if w < 0.5 { -6.0 } else { 6.0 }),
-                1 => Point3::new(if w < 0.5 { -10.0 } else { 10.0 }, -3.0 * v, -6.0 + 12.0 * u),
+                1 => Point3::new(
+                    if w < 0.5 { -10.0 } else { 10.0 },
+                    -3.0 * v,
+                    -6.0 + 12.0 * u,
+                ),
                 _ => Point3::new(-10.0 + 20.0 * u, 0.3 * (w - 0.5), -6.0 + 12.0 * v),
             }
         })
@@ -80,7 +97,10 @@ fn main() {
         .and_then(|(w, h)| Some((w.parse().ok()?, h.parse().ok()?)))
         .unwrap_or((1280usize, 800usize));
     let data = synthetic_run(points, 1800);
-    let mut app = ViewerApp::new(Box::new(StaticSource { description: "frame-time bench".into(), data }));
+    let mut app = ViewerApp::new(Box::new(StaticSource {
+        description: "frame-time bench".into(),
+        data,
+    }));
     let mut headless = Headless::new(width, height, 1.0);
     for _ in 0..3 {
         headless.frame(|ui| app.ui(ui));
@@ -91,11 +111,17 @@ fn main() {
         let (_, time) = headless.frame(|ui| app.ui(ui));
         times.push(time);
     }
-    println!("viewer frame time, software path: {points} map points, 1800 poses, 180 keyframes, {width}x{height}, {frames} frames");
-    let mut stage = |name: &str, f: &dyn Fn(&viewer::software::FrameTime) -> Duration| {
+    println!(
+        "viewer frame time, software path: {points} map points, 1800 poses, 180 keyframes, {width}x{height}, {frames} frames"
+    );
+    let stage = |name: &str, f: &dyn Fn(&viewer::software::FrameTime) -> Duration| {
         let mut sorted: Vec<Duration> = times.iter().map(f).collect();
         sorted.sort();
-        println!("  {name:<28} median {:7.2} ms   p95 {:7.2} ms", percentile(&sorted, 50.0), percentile(&sorted, 95.0));
+        println!(
+            "  {name:<28} median {:7.2} ms   p95 {:7.2} ms",
+            percentile(&sorted, 50.0),
+            percentile(&sorted, 95.0)
+        );
         percentile(&sorted, 50.0)
     };
     stage("ui pass (egui layout)", &|t| t.ui);

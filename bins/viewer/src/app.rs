@@ -174,7 +174,7 @@ impl ViewerApp {
         });
         let (start, end) = self.data().time_range();
         ui.horizontal(|ui| {
-            let label = if self.playing { "⏸ pause" } else { "▶ play" };
+            let label = if self.playing { "pause" } else { "play" };
             if ui.button(label).clicked() {
                 if !self.playing && self.time_s >= end {
                     self.time_s = start;
@@ -213,8 +213,9 @@ impl ViewerApp {
         for agent in &agents {
             let colours = agent_colours(agent.agent);
             ui.horizontal(|ui| {
-                ui.colored_label(colours.trajectory, "■");
-                ui.strong(format!("agent {}", agent.agent.0));
+                ui.colored_label(colours.trajectory, format!("agent {}", agent.agent.0));
+                ui.colored_label(colours.keyframes, "keyframes");
+                ui.colored_label(colours.points, "points");
             });
             let run = self.data().agents.iter().find(|a| a.agent == agent.agent);
             if let Some((_, state, tracked)) = run.and_then(|r| latest(&r.states, t, |s| s.0)) {
@@ -247,8 +248,8 @@ impl ViewerApp {
             ui.checkbox(&mut self.layers.ground_truth, "ground truth");
         });
         ui.horizontal(|ui| {
-            ui.colored_label(GROUND_TRUTH, "━ ground truth");
-            ui.colored_label(CURRENT_CAMERA, "△ current camera");
+            ui.colored_label(GROUND_TRUTH, "ground truth");
+            ui.colored_label(CURRENT_CAMERA, "current camera");
         });
         ui.small("drag: turn · right-drag: pan · scroll: zoom · double-click: reset");
     }
@@ -335,9 +336,6 @@ impl ViewerApp {
             if self.layers.points {
                 shapes.push(points_mesh(&projector, rect, &agent.points, colours.points));
             }
-            if self.layers.ground_truth {
-                polyline(&mut shapes, &projector, up_to(&agent.ground_truth, t), 1.5, GROUND_TRUTH);
-            }
             if self.layers.keyframes {
                 for keyframe in keyframes_at(agent, t) {
                     frustum_lines(
@@ -352,7 +350,17 @@ impl ViewerApp {
             }
             let estimate = up_to(&agent.estimate, t);
             if self.layers.trajectory {
-                polyline(&mut shapes, &projector, estimate, 2.0, colours.trajectory);
+                polyline(&mut shapes, &projector, estimate, 3.0, colours.trajectory);
+            }
+            // Over the estimate, thinner: where the two agree both stay visible.
+            if self.layers.ground_truth {
+                polyline(
+                    &mut shapes,
+                    &projector,
+                    up_to(&agent.ground_truth, t),
+                    1.5,
+                    GROUND_TRUTH,
+                );
             }
             if let Some(current) = estimate.last() {
                 frustum_lines(
@@ -367,14 +375,17 @@ impl ViewerApp {
         }
         painter.extend(shapes);
         let (label, colour) = if self.scene.agents.iter().all(|a| a.points.is_empty()) {
-            ("no map points", Color32::from_rgb(255, 190, 60))
+            (
+                format!("no map points · t = {t:.2} s"),
+                Color32::from_rgb(255, 190, 60),
+            )
         } else {
-            ("", Color32::GRAY)
+            (format!("t = {t:.2} s"), Color32::GRAY)
         };
         painter.text(
             rect.left_bottom() + Vec2::new(8.0, -8.0),
             Align2::LEFT_BOTTOM,
-            format!("{label}  t = {t:.2} s"),
+            label,
             FontId::monospace(12.0),
             colour,
         );
@@ -409,7 +420,8 @@ impl ViewerApp {
             && let Some(p) = response.interact_pointer_pos()
             && p.x >= *plot_x.start()
         {
-            let t = start + f64::from((p.x - plot_x.start()) / (plot_x.end() - plot_x.start())) * span;
+            let t =
+                start + f64::from((p.x - plot_x.start()) / (plot_x.end() - plot_x.start())) * span;
             self.set_time(t);
         }
         let painter = ui.painter();
@@ -419,7 +431,12 @@ impl ViewerApp {
 
         // Latency, with the p50/p95/p99 of each agent.
         let latency_rect = row_rects[0];
-        painter.rect_stroke(latency_rect, CornerRadius::ZERO, Stroke::new(1.0, frame), egui::StrokeKind::Inside);
+        painter.rect_stroke(
+            latency_rect,
+            CornerRadius::ZERO,
+            Stroke::new(1.0, frame),
+            egui::StrokeKind::Inside,
+        );
         painter.text(
             Pos2::new(full.left() + 4.0, latency_rect.top()),
             Align2::LEFT_TOP,
@@ -439,8 +456,8 @@ impl ViewerApp {
             latency_rect.bottom() - (ms.min(y_max) / y_max) as f32 * latency_rect.height()
         };
         painter.text(
-            Pos2::new(latency_rect.left() - 4.0, latency_rect.top()),
-            Align2::RIGHT_TOP,
+            Pos2::new(latency_rect.left() + 4.0, latency_rect.top() + 2.0),
+            Align2::LEFT_TOP,
             format!("{y_max:.0} ms"),
             font.clone(),
             text,
@@ -486,7 +503,13 @@ impl ViewerApp {
             }
         }
         if !any_latency {
-            painter.text(latency_rect.center(), Align2::CENTER_CENTER, "not recorded", font.clone(), text);
+            painter.text(
+                latency_rect.center(),
+                Align2::CENTER_CENTER,
+                "not recorded",
+                font.clone(),
+                text,
+            );
         }
 
         // Bandwidth up/down.
@@ -498,10 +521,21 @@ impl ViewerApp {
             font.clone(),
             text,
         );
-        painter.rect_stroke(bandwidth_rect, CornerRadius::ZERO, Stroke::new(1.0, frame), egui::StrokeKind::Inside);
+        painter.rect_stroke(
+            bandwidth_rect,
+            CornerRadius::ZERO,
+            Stroke::new(1.0, frame),
+            egui::StrokeKind::Inside,
+        );
         match &self.source.data().bandwidth {
             None => {
-                painter.text(bandwidth_rect.center(), Align2::CENTER_CENTER, "not recorded", font.clone(), text);
+                painter.text(
+                    bandwidth_rect.center(),
+                    Align2::CENTER_CENTER,
+                    "not recorded",
+                    font.clone(),
+                    text,
+                );
             }
             Some(samples) => {
                 let peak = samples
@@ -510,14 +544,25 @@ impl ViewerApp {
                     .filter(|v| v.is_finite())
                     .fold(0.0f64, f64::max)
                     .max(1.0);
-                let y = |v: f64| bandwidth_rect.bottom() - (v / peak) as f32 * bandwidth_rect.height();
+                let y =
+                    |v: f64| bandwidth_rect.bottom() - (v / peak) as f32 * bandwidth_rect.height();
                 for agent in self.scene.agents.iter().map(|a| a.agent) {
                     let colour = agent_colours(agent).trajectory;
                     let mine = samples.iter().filter(|s| s.agent == agent);
-                    let up: Vec<Pos2> = mine.clone().map(|s| Pos2::new(x_of(s.timestamp_s), y(s.up_bytes_per_s))).collect();
-                    let down: Vec<Pos2> = mine.map(|s| Pos2::new(x_of(s.timestamp_s), y(s.down_bytes_per_s))).collect();
+                    let up: Vec<Pos2> = mine
+                        .clone()
+                        .map(|s| Pos2::new(x_of(s.timestamp_s), y(s.up_bytes_per_s)))
+                        .collect();
+                    let down: Vec<Pos2> = mine
+                        .map(|s| Pos2::new(x_of(s.timestamp_s), y(s.down_bytes_per_s)))
+                        .collect();
                     painter.add(Shape::line(up, Stroke::new(1.0, colour)));
-                    painter.add(Shape::dashed_line(&down, Stroke::new(1.0, colour), 4.0, 3.0));
+                    painter.add(Shape::dashed_line(
+                        &down,
+                        Stroke::new(1.0, colour),
+                        4.0,
+                        3.0,
+                    ));
                 }
                 painter.text(
                     bandwidth_rect.right_top() + Vec2::new(-4.0, 2.0),
@@ -538,7 +583,12 @@ impl ViewerApp {
             font.clone(),
             text,
         );
-        painter.rect_stroke(events_rect, CornerRadius::ZERO, Stroke::new(1.0, frame), egui::StrokeKind::Inside);
+        painter.rect_stroke(
+            events_rect,
+            CornerRadius::ZERO,
+            Stroke::new(1.0, frame),
+            egui::StrokeKind::Inside,
+        );
         let data = self.source.data();
         let mut missing = Vec::new();
         for (events, name, colour) in [
@@ -557,12 +607,20 @@ impl ViewerApp {
         }
         for e in &data.logs {
             let x = x_of(e.timestamp_s);
-            painter.vline(x, events_rect.top()..=events_rect.center().y, Stroke::new(1.0, Color32::from_gray(170)));
+            painter.vline(
+                x,
+                events_rect.top()..=events_rect.center().y,
+                Stroke::new(1.0, Color32::from_gray(170)),
+            );
         }
         let legend = if missing.is_empty() {
             format!("{} log lines", data.logs.len())
         } else {
-            format!("{}: not recorded · {} log lines (ticks)", missing.join(", "), data.logs.len())
+            format!(
+                "{}: not recorded · {} log lines (ticks)",
+                missing.join(", "),
+                data.logs.len()
+            )
         };
         painter.text(
             events_rect.right_center() + Vec2::new(-4.0, 0.0),
@@ -628,7 +686,13 @@ fn points_mesh(projector: &Projector, rect: Rect, points: &[[f32; 3]], colour: C
 }
 
 /// A path through the poses' positions, cut where it passes behind the near plane.
-fn polyline(shapes: &mut Vec<Shape>, projector: &Projector, poses: &[DisplayPose], width: f32, colour: Color32) {
+fn polyline(
+    shapes: &mut Vec<Shape>,
+    projector: &Projector,
+    poses: &[DisplayPose],
+    width: f32,
+    colour: Color32,
+) {
     let mut run: Vec<Pos2> = Vec::new();
     let stroke = Stroke::new(width, colour);
     for pose in poses {
@@ -657,8 +721,15 @@ fn frustum_lines(
     stroke: Stroke,
 ) {
     let rotation: UnitQuaternion<f64> = pose.rotation;
-    let corner = |x: f64, y: f64| pose.position + rotation * (Vector3::new(x * half_width, y * half_height, 1.0) * depth);
-    let corners = [corner(-1.0, -1.0), corner(1.0, -1.0), corner(1.0, 1.0), corner(-1.0, 1.0)];
+    let corner = |x: f64, y: f64| {
+        pose.position + rotation * (Vector3::new(x * half_width, y * half_height, 1.0) * depth)
+    };
+    let corners = [
+        corner(-1.0, -1.0),
+        corner(1.0, -1.0),
+        corner(1.0, 1.0),
+        corner(-1.0, 1.0),
+    ];
     for (i, c) in corners.iter().enumerate() {
         for (a, b) in [(&pose.position, c), (c, &corners[(i + 1) % 4])] {
             if let Some(segment) = projector.project_segment(a, b) {

@@ -8,7 +8,9 @@ use clap::Parser;
 use viewer::{Headless, RecordingSource, ViewerApp, ViewerSource};
 
 #[derive(Parser)]
-#[command(about = "The edgeslam2 viewer: a recording of a run (map, trajectory against ground truth, frame, latency, events)")]
+#[command(
+    about = "The edgeslam2 viewer: a recording of a run (map, trajectory against ground truth, frame, latency, events)"
+)]
 struct Args {
     /// The recording (`mobile run` writes OUT/run.mcap).
     file: PathBuf,
@@ -57,7 +59,9 @@ fn main() -> Result<()> {
         options,
         Box::new(move |_creation| Ok(Box::new(app))),
     )
-    .map_err(|e| anyhow::anyhow!("the viewer window failed: {e} (no display? try --screenshot OUT.png)"))
+    .map_err(|e| {
+        anyhow::anyhow!("the viewer window failed: {e} (no display? try --screenshot OUT.png)")
+    })
 }
 
 fn parse_size(size: &str) -> Result<(usize, usize)> {

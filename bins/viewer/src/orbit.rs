@@ -30,7 +30,7 @@ impl Orbit {
             target: center,
             yaw: 30f64.to_radians(),
             pitch: 50f64.to_radians(),
-            distance: radius / (fov_y / 2.0).sin() * 1.05,
+            distance: radius / (fov_y / 2.0).sin() * 0.9,
             up: up.try_normalize(1e-12).unwrap_or_else(Vector3::z),
             fov_y,
         }
@@ -64,9 +64,9 @@ impl Orbit {
     pub fn pan(&mut self, drag: Vec2, rect: Rect) {
         let projector = self.projector(rect);
         let per_point = self.distance / projector.focal;
-        self.target +=
-            (-f64::from(drag.x) * projector.right + f64::from(drag.y) * projector.camera_up)
-                * per_point;
+        self.target += (-f64::from(drag.x) * projector.right
+            + f64::from(drag.y) * projector.camera_up)
+            * per_point;
     }
 
     /// Scroll: positive comes closer.
@@ -108,12 +108,16 @@ pub struct Projector {
 }
 
 impl Projector {
-    fn to_camera(&self, p: &Vector3<f64>) -> Vector3<f64> {
+    fn camera_coordinates(&self, p: &Vector3<f64>) -> Vector3<f64> {
         let d = p - self.eye;
-        Vector3::new(d.dot(&self.right), d.dot(&self.camera_up), d.dot(&self.forward))
+        Vector3::new(
+            d.dot(&self.right),
+            d.dot(&self.camera_up),
+            d.dot(&self.forward),
+        )
     }
 
-    fn to_screen(&self, c: &Vector3<f64>) -> Pos2 {
+    fn screen_position(&self, c: &Vector3<f64>) -> Pos2 {
         Pos2::new(
             self.center.x + (self.focal * c.x / c.z) as f32,
             self.center.y - (self.focal * c.y / c.z) as f32,
@@ -122,8 +126,8 @@ impl Projector {
 
     /// Screen position of a world point, `None` behind the near plane.
     pub fn project(&self, p: &Vector3<f64>) -> Option<Pos2> {
-        let c = self.to_camera(p);
-        (c.z > NEAR).then(|| self.to_screen(&c))
+        let c = self.camera_coordinates(p);
+        (c.z > NEAR).then(|| self.screen_position(&c))
     }
 
     /// Depth of a world point along the view direction.
@@ -133,15 +137,15 @@ impl Projector {
 
     /// A segment clipped at the near plane, `None` when wholly behind it.
     pub fn project_segment(&self, a: &Vector3<f64>, b: &Vector3<f64>) -> Option<[Pos2; 2]> {
-        let (ca, cb) = (self.to_camera(a), self.to_camera(b));
+        let (ca, cb) = (self.camera_coordinates(a), self.camera_coordinates(b));
         match (ca.z > NEAR, cb.z > NEAR) {
-            (true, true) => Some([self.to_screen(&ca), self.to_screen(&cb)]),
+            (true, true) => Some([self.screen_position(&ca), self.screen_position(&cb)]),
             (false, false) => None,
             (a_in, _) => {
                 let (inside, outside) = if a_in { (ca, cb) } else { (cb, ca) };
                 let s = (inside.z - NEAR) / (inside.z - outside.z);
                 let cut = inside + (outside - inside) * s;
-                let (p, q) = (self.to_screen(&inside), self.to_screen(&cut));
+                let (p, q) = (self.screen_position(&inside), self.screen_position(&cut));
                 Some(if a_in { [p, q] } else { [q, p] })
             }
         }

@@ -68,7 +68,10 @@ fn trajectory(poses: &[StampedPose]) -> Option<Trajectory> {
 }
 
 /// The ground-truth-from-estimate similarity of an agent, when it can be had.
-fn alignment(estimate: &[StampedPose], ground_truth: &[StampedPose]) -> Result<(Sim3, f64), String> {
+fn alignment(
+    estimate: &[StampedPose],
+    ground_truth: &[StampedPose],
+) -> Result<(Sim3, f64), String> {
     if ground_truth.is_empty() {
         return Err("no ground truth".into());
     }
@@ -136,7 +139,12 @@ pub fn prepare(data: &RunData) -> Scene {
     }
     let positions: Vec<Vector3<f64>> = agents
         .iter()
-        .flat_map(|a| a.estimate.iter().chain(&a.ground_truth).chain(&a.final_keyframes))
+        .flat_map(|a| {
+            a.estimate
+                .iter()
+                .chain(&a.ground_truth)
+                .chain(&a.final_keyframes)
+        })
         .map(|p| p.position)
         .filter(|p| p.iter().all(|v| v.is_finite()))
         .collect();
@@ -202,7 +210,7 @@ fn up_direction(agents: &[SceneAgent], positions: &[Vector3<f64>]) -> Vector3<f6
     order.sort_by(|&a, &b| eigen.eigenvalues[a].total_cmp(&eigen.eigenvalues[b]));
     let (smallest, middle) = (eigen.eigenvalues[order[0]], eigen.eigenvalues[order[1]]);
     // A line or a point has no plane: keep the cameras' up.
-    if !(middle > 0.0) || smallest > 0.5 * middle {
+    if middle.is_nan() || middle <= 0.0 || smallest > 0.5 * middle {
         return camera_up;
     }
     let normal = eigen.eigenvectors.column(order[0]).into_owned();

@@ -122,7 +122,12 @@ impl SoftwareRenderer {
     }
 
     /// Paints the primitives (coordinates in points, `pixels_per_point` pixels each).
-    pub fn paint(&self, canvas: &mut Canvas, primitives: &[ClippedPrimitive], pixels_per_point: f32) {
+    pub fn paint(
+        &self,
+        canvas: &mut Canvas,
+        primitives: &[ClippedPrimitive],
+        pixels_per_point: f32,
+    ) {
         for primitive in primitives {
             let Primitive::Mesh(mesh) = &primitive.primitive else {
                 continue; // paint callbacks are GPU-only; the viewer has none
@@ -134,9 +139,11 @@ impl SoftwareRenderer {
             let texture = self.textures.get(&mesh.texture_id);
             for triangle in mesh.indices.chunks_exact(3) {
                 let vertex = |i: u32| mesh.vertices.get(i as usize).copied();
-                let (Some(a), Some(b), Some(c)) =
-                    (vertex(triangle[0]), vertex(triangle[1]), vertex(triangle[2]))
-                else {
+                let (Some(a), Some(b), Some(c)) = (
+                    vertex(triangle[0]),
+                    vertex(triangle[1]),
+                    vertex(triangle[2]),
+                ) else {
                     continue;
                 };
                 rasterise(canvas, clip, texture, [a, b, c], pixels_per_point);
@@ -164,15 +171,41 @@ fn rasterise(canvas: &mut Canvas, clip: Rect, texture: Option<&Texture>, v: [Ver
         (p, v)
     };
     let area = area.abs();
-    let min_x = p.iter().map(|q| q.x).fold(f32::INFINITY, f32::min).max(clip.min.x).max(0.0);
-    let max_x = p.iter().map(|q| q.x).fold(f32::NEG_INFINITY, f32::max).min(clip.max.x).min(canvas.width as f32);
-    let min_y = p.iter().map(|q| q.y).fold(f32::INFINITY, f32::min).max(clip.min.y).max(0.0);
-    let max_y = p.iter().map(|q| q.y).fold(f32::NEG_INFINITY, f32::max).min(clip.max.y).min(canvas.height as f32);
+    let min_x = p
+        .iter()
+        .map(|q| q.x)
+        .fold(f32::INFINITY, f32::min)
+        .max(clip.min.x)
+        .max(0.0);
+    let max_x = p
+        .iter()
+        .map(|q| q.x)
+        .fold(f32::NEG_INFINITY, f32::max)
+        .min(clip.max.x)
+        .min(canvas.width as f32);
+    let min_y = p
+        .iter()
+        .map(|q| q.y)
+        .fold(f32::INFINITY, f32::min)
+        .max(clip.min.y)
+        .max(0.0);
+    let max_y = p
+        .iter()
+        .map(|q| q.y)
+        .fold(f32::NEG_INFINITY, f32::max)
+        .min(clip.max.y)
+        .min(canvas.height as f32);
     if min_x >= max_x || min_y >= max_y {
         return;
     }
-    let (x0, x1) = (min_x.floor() as usize, (max_x.ceil() as usize).min(canvas.width));
-    let (y0, y1) = (min_y.floor() as usize, (max_y.ceil() as usize).min(canvas.height));
+    let (x0, x1) = (
+        min_x.floor() as usize,
+        (max_x.ceil() as usize).min(canvas.width),
+    );
+    let (y0, y1) = (
+        min_y.floor() as usize,
+        (max_y.ceil() as usize).min(canvas.height),
+    );
     // Edge i is opposite vertex i; a pixel exactly on an edge belongs to it when the edge is a
     // top or a left edge.
     let edges = [(p[1], p[2]), (p[2], p[0]), (p[0], p[1])];
@@ -199,7 +232,11 @@ fn rasterise(canvas: &mut Canvas, clip: Rect, texture: Option<&Texture>, v: [Ver
                 continue;
             }
             let q = Vec2::new(px, py);
-            let w = [edge(edges[0].0, edges[0].1, q), edge(edges[1].0, edges[1].1, q), edge(edges[2].0, edges[2].1, q)];
+            let w = [
+                edge(edges[0].0, edges[0].1, q),
+                edge(edges[1].0, edges[1].1, q),
+                edge(edges[2].0, edges[2].1, q),
+            ];
             if (0..3).any(|i| w[i] < 0.0 || (w[i] == 0.0 && !owns[i])) {
                 continue;
             }
@@ -207,7 +244,9 @@ fn rasterise(canvas: &mut Canvas, clip: Rect, texture: Option<&Texture>, v: [Ver
             let colour = if flat_colour {
                 colours[0]
             } else {
-                std::array::from_fn(|k| b[0] * colours[0][k] + b[1] * colours[1][k] + b[2] * colours[2][k])
+                std::array::from_fn(|k| {
+                    b[0] * colours[0][k] + b[1] * colours[1][k] + b[2] * colours[2][k]
+                })
             };
             let texel = match flat_texel {
                 Some(t) => t,
@@ -223,7 +262,9 @@ fn rasterise(canvas: &mut Canvas, clip: Rect, texture: Option<&Texture>, v: [Ver
             let dst = &mut canvas.pixels[y * canvas.width + x];
             let keep = 1.0 - src[3] / 255.0;
             for k in 0..4 {
-                dst[k] = (src[k] + f32::from(dst[k]) * keep).round().clamp(0.0, 255.0) as u8;
+                dst[k] = (src[k] + f32::from(dst[k]) * keep)
+                    .round()
+                    .clamp(0.0, 255.0) as u8;
             }
         }
     }
@@ -325,7 +366,8 @@ impl Headless {
         let tessellated = Instant::now();
         self.renderer.set_textures(&output.textures_delta);
         let mut canvas = Canvas::new(self.width, self.height, CLEAR);
-        self.renderer.paint(&mut canvas, &primitives, output.pixels_per_point);
+        self.renderer
+            .paint(&mut canvas, &primitives, output.pixels_per_point);
         self.renderer.free_textures(&output.textures_delta);
         let painted = Instant::now();
         (
@@ -360,7 +402,11 @@ mod tests {
         };
         headless.frame(draw);
         let (canvas, _) = headless.frame(draw);
-        let count = canvas.pixels.iter().filter(|p| **p == red.to_array()).count();
+        let count = canvas
+            .pixels
+            .iter()
+            .filter(|p| **p == red.to_array())
+            .count();
         // egui feathers the rectangle's edge by one pixel (half inside, half outside).
         assert!((19 * 11..=21 * 13).contains(&count), "{count} red pixels");
         assert_eq!(canvas.pixels[15 * 64 + 20], red.to_array());
@@ -382,6 +428,9 @@ mod tests {
         headless.frame(draw);
         let (canvas, _) = headless.frame(draw);
         let bright = canvas.pixels.iter().filter(|p| p[0] > 200).count();
-        assert!(bright > 40, "{bright} bright pixels: the font atlas was not sampled");
+        assert!(
+            bright > 40,
+            "{bright} bright pixels: the font atlas was not sampled"
+        );
     }
 }

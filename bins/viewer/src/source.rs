@@ -138,9 +138,7 @@ pub fn run_data(recording: &recording::Recording) -> RunData {
     let timestamps: std::collections::BTreeMap<usize, f64> =
         recording.inputs.iter().copied().collect();
     for stat in &recording.stats {
-        agent
-            .latency_ms
-            .push((stat.timestamp_s, stat.latency_ms));
+        agent.latency_ms.push((stat.timestamp_s, stat.latency_ms));
         agent
             .states
             .push((stat.timestamp_s, stat.state.clone(), stat.tracked_points));
@@ -206,16 +204,17 @@ pub fn run_data(recording: &recording::Recording) -> RunData {
         ));
     }
     if agent.ground_truth.is_empty() {
-        data.warnings
-            .push("no ground truth in the recording: the estimate is shown in its own frame".into());
-    }
-    if recording.points.is_empty() {
         data.warnings.push(
-            "no map points in the recording (they are written at the end of a run)".into(),
+            "no ground truth in the recording: the estimate is shown in its own frame".into(),
         );
     }
+    if recording.points.is_empty() {
+        data.warnings
+            .push("no map points in the recording (they are written at the end of a run)".into());
+    }
     if agent.estimate.is_empty() {
-        data.warnings.push("no tracked pose in the recording".into());
+        data.warnings
+            .push("no tracked pose in the recording".into());
     }
     data.agents.push(agent);
     data

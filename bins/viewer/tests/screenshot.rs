@@ -59,10 +59,14 @@ fn record_run(path: &Path) {
                 .unwrap();
             if let (Some(_), Some(pose)) = (result.keyframe, result.world_from_camera) {
                 keyframes.push(pose);
-                recorder.keyframes(frame.timestamp, keyframes.clone()).unwrap();
+                recorder
+                    .keyframes(frame.timestamp, keyframes.clone())
+                    .unwrap();
             }
             if let Some(note) = &result.note {
-                recorder.log(frame.timestamp, LogLevel::Info, note.clone()).unwrap();
+                recorder
+                    .log(frame.timestamp, LogLevel::Info, note.clone())
+                    .unwrap();
             }
         })
         .unwrap();
@@ -107,8 +111,14 @@ fn render(app: &mut ViewerApp) -> Canvas {
 /// Pixels of `colour` (each channel within 8) inside `rect`.
 fn count(canvas: &Canvas, rect: Rect, colour: Color32) -> usize {
     let target = colour.to_array();
-    let (x0, x1) = (rect.left().max(0.0) as usize, (rect.right() as usize).min(canvas.width));
-    let (y0, y1) = (rect.top().max(0.0) as usize, (rect.bottom() as usize).min(canvas.height));
+    let (x0, x1) = (
+        rect.left().max(0.0) as usize,
+        (rect.right() as usize).min(canvas.width),
+    );
+    let (y0, y1) = (
+        rect.top().max(0.0) as usize,
+        (rect.bottom() as usize).min(canvas.height),
+    );
     (y0..y1)
         .flat_map(|y| (x0..x1).map(move |x| (x, y)))
         .filter(|&(x, y)| {
@@ -145,8 +155,14 @@ const MIN_GROUND_TRUTH_PIXELS: usize = 200;
 
 /// Pixels whose largest channel difference exceeds 32, inside `rect`.
 fn differing(a: &Canvas, b: &Canvas, rect: Rect) -> usize {
-    let (x0, x1) = (rect.left().max(0.0) as usize, (rect.right() as usize).min(a.width));
-    let (y0, y1) = (rect.top().max(0.0) as usize, (rect.bottom() as usize).min(a.height));
+    let (x0, x1) = (
+        rect.left().max(0.0) as usize,
+        (rect.right() as usize).min(a.width),
+    );
+    let (y0, y1) = (
+        rect.top().max(0.0) as usize,
+        (rect.bottom() as usize).min(a.height),
+    );
     (y0..y1)
         .flat_map(|y| (x0..x1).map(move |x| y * a.width + x))
         .filter(|&i| (0..4).any(|k| a.pixels[i][k].abs_diff(b.pixels[i][k]) > 32))
@@ -189,10 +205,22 @@ fn the_viewer_on_a_recorded_run_matches_its_screenshot_and_shows_map_and_traject
         found.ground_truth,
         actual.display()
     );
-    assert!(found.trajectory >= MIN_TRAJECTORY_PIXELS, "the trajectory is missing from the 3-D view");
-    assert!(found.points >= MIN_POINT_PIXELS, "the map points are missing from the 3-D view");
-    assert!(found.keyframes >= MIN_KEYFRAME_PIXELS, "the keyframes are missing from the 3-D view");
-    assert!(found.ground_truth >= MIN_GROUND_TRUTH_PIXELS, "the ground truth is missing from the 3-D view");
+    assert!(
+        found.trajectory >= MIN_TRAJECTORY_PIXELS,
+        "the trajectory is missing from the 3-D view"
+    );
+    assert!(
+        found.points >= MIN_POINT_PIXELS,
+        "the map points are missing from the 3-D view"
+    );
+    assert!(
+        found.keyframes >= MIN_KEYFRAME_PIXELS,
+        "the keyframes are missing from the 3-D view"
+    );
+    assert!(
+        found.ground_truth >= MIN_GROUND_TRUTH_PIXELS,
+        "the ground truth is missing from the 3-D view"
+    );
 
     let expected_path = expected_path();
     if std::env::var_os("UPDATE_SNAPSHOTS").is_some() {
@@ -235,8 +263,16 @@ fn the_pixel_checks_fail_when_the_trajectory_or_the_map_points_are_not_drawn() {
     app.layers.ground_truth = false;
     let canvas = render(&mut app);
     let found = counts(&canvas, app.view_rect().unwrap());
-    assert!(found.trajectory < MIN_TRAJECTORY_PIXELS, "{} trajectory pixels with the trajectory hidden", found.trajectory);
-    assert!(found.points < MIN_POINT_PIXELS, "{} point pixels with the points hidden", found.points);
+    assert!(
+        found.trajectory < MIN_TRAJECTORY_PIXELS,
+        "{} trajectory pixels with the trajectory hidden",
+        found.trajectory
+    );
+    assert!(
+        found.points < MIN_POINT_PIXELS,
+        "{} point pixels with the points hidden",
+        found.points
+    );
     assert!(found.keyframes < MIN_KEYFRAME_PIXELS);
     assert!(found.ground_truth < MIN_GROUND_TRUTH_PIXELS);
 }
@@ -249,8 +285,14 @@ fn scrubbing_back_shows_less_of_the_trajectory() {
     let (start, stop) = app.data().time_range();
     app.set_time(start + (stop - start) * 0.4);
     let earlier = render(&mut app);
-    let (at_end, before) = (counts(&end, view).trajectory, counts(&earlier, view).trajectory);
-    assert!(before < at_end, "trajectory pixels {before} at 40 % of the run, {at_end} at its end");
+    let (at_end, before) = (
+        counts(&end, view).trajectory,
+        counts(&earlier, view).trajectory,
+    );
+    assert!(
+        before < at_end,
+        "trajectory pixels {before} at 40 % of the run, {at_end} at its end"
+    );
 }
 
 #[test]
@@ -266,7 +308,10 @@ fn a_truncated_recording_shows_what_was_read_with_a_warning() {
         "warnings: {:?}",
         data.warnings
     );
-    assert!(!data.agents[0].estimate.is_empty(), "the poses before the cut are shown");
+    assert!(
+        !data.agents[0].estimate.is_empty(),
+        "the poses before the cut are shown"
+    );
     let mut app = ViewerApp::new(Box::new(source));
     let canvas = render(&mut app);
     assert_eq!(canvas.pixels.len(), WIDTH * HEIGHT);
@@ -274,7 +319,9 @@ fn a_truncated_recording_shows_what_was_read_with_a_warning() {
 
 #[test]
 fn a_missing_file_is_a_clear_error() {
-    let error = RecordingSource::open("/nonexistent/run.mcap").err().expect("no such file");
+    let error = RecordingSource::open("/nonexistent/run.mcap")
+        .err()
+        .expect("no such file");
     assert_eq!(error.to_string(), "/nonexistent/run.mcap: no such file");
 }
 
@@ -284,5 +331,8 @@ fn a_file_that_is_not_a_recording_is_an_error_not_a_crash() {
     let path = dir.path().join("junk.mcap");
     std::fs::write(&path, b"not an mcap file at all").unwrap();
     let error = RecordingSource::open(&path).err().expect("not a recording");
-    assert!(error.to_string().contains("cannot open the recording"), "{error}");
+    assert!(
+        error.to_string().contains("cannot open the recording"),
+        "{error}"
+    );
 }
