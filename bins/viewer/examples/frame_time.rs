@@ -3,9 +3,25 @@
 //!
 //! `cargo run --release -p viewer --example frame_time -- [POINTS] [FRAMES] [WIDTHxHEIGHT]`
 //! prints the median and p95 of each stage over the frames, the camera turning every frame (so
-//! nothing is reused between frames but the font atlas).
+//! nothing is reused between frames but the font atlas), in wall time and in the thread's CPU
+//! time (on a shared machine the wall time includes other processes' turns).
 
 use std::time::Duration;
+
+/// CPU time of the calling thread (the machine is shared: wall time counts other processes' turns).
+fn thread_cpu_time() -> Duration {
+    let mut ts = libc::timespec {
+        tv_sec: 0,
+        tv_nsec: 0,
+    };
+    // SAFETY: clock_gettime writes one timespec into the pointer given.
+    let ok = unsafe { libc::clock_gettime(libc::CLOCK_THREAD_CPUTIME_ID, &mut ts) } == 0;
+    if ok {
+        Duration::new(ts.tv_sec as u64, ts.tv_nsec as u32)
+    } else {
+        Duration::ZERO
+    }
+}
 
 use nalgebra::{Isometry3, Point3, Translation3, UnitQuaternion, Vector3};
 use viewer::model::{AgentId, AgentRun, Keyframe, RunData, StampedPose};
@@ -106,9 +122,12 @@ fn main() {
         headless.frame(|ui| app.ui(ui));
     }
     let mut times = Vec::with_capacity(frames);
+    let mut cpu = Vec::with_capacity(frames);
     for _ in 0..frames {
         app.orbit_mut().yaw += 0.02;
+        let cpu_before = thread_cpu_time();
         let (_, time) = headless.frame(|ui| app.ui(ui));
+        cpu.push(thread_cpu_time() - cpu_before);
         times.push(time);
     }
     println!(
@@ -128,10 +147,20 @@ fn main() {
     stage("tessellation", &|t| t.tessellate);
     stage("rasterisation (CPU)", &|t| t.rasterise);
     let ui_and_tessellation = stage("ui + tessellation", &|t| t.ui + t.tessellate);
-    let total = stage("total", &|t| t.total());
+    let total = stage("total (wall)", &|t| t.total());
+    let mut cpu_sorted = cpu.clone();
+    cpu_sorted.sort();
+    let cpu_median = percentile(&cpu_sorted, 50.0);
     println!(
-        "  => {:.1} fps with the CPU rasteriser; {:.1} fps of UI + tessellation (the CPU share of a GPU frame)",
+        "  {:<28} median {:7.2} ms   p95 {:7.2} ms",
+        "total (thread CPU time)",
+        cpu_median,
+        percentile(&cpu_sorted, 95.0)
+    );
+    println!(
+        "  => {:.1} fps (wall), {:.1} fps (CPU time) with the CPU rasteriser; {:.1} fps of UI + tessellation (the CPU share of a GPU frame)",
         1e3 / total,
+        1e3 / cpu_median,
         1e3 / ui_and_tessellation
     );
 }

@@ -137,7 +137,21 @@ impl SoftwareRenderer {
                 (primitive.clip_rect.max.to_vec2() * pixels_per_point).to_pos2(),
             );
             let texture = self.textures.get(&mesh.texture_id);
-            for triangle in mesh.indices.chunks_exact(3) {
+            let triangles: Vec<&[u32]> = mesh.indices.chunks_exact(3).collect();
+            let mut i = 0;
+            while i < triangles.len() {
+                // Two triangles making a flat axis-aligned rectangle (fills, map points) are
+                // filled as one: most of a frame's pixels, at a fraction of the cost.
+                if let Some(pair) = triangles.get(i..i + 2)
+                    && let Some((rect, source)) =
+                        flat_rectangle(mesh, pair, texture, pixels_per_point)
+                {
+                    fill_rectangle(canvas, clip, rect, &source);
+                    i += 2;
+                    continue;
+                }
+                let triangle = triangles[i];
+                i += 1;
                 let vertex = |i: u32| mesh.vertices.get(i as usize).copied();
                 let (Some(a), Some(b), Some(c)) = (
                     vertex(triangle[0]),
@@ -148,6 +162,104 @@ impl SoftwareRenderer {
                 };
                 rasterise(canvas, clip, texture, [a, b, c], pixels_per_point);
             }
+        }
+    }
+}
+
+/// The rectangle (in pixels) and premultiplied colour of two triangles that share a diagonal
+/// and cover an axis-aligned rectangle in one colour and one texel.
+fn flat_rectangle(
+    mesh: &egui::Mesh,
+    pair: &[&[u32]],
+    texture: Option<&Texture>,
+    ppp: f32,
+) -> Option<(Rect, [f32; 4])> {
+    let mut corners: [u32; 6] = [0; 6];
+    corners[..3].copy_from_slice(pair[0]);
+    corners[3..].copy_from_slice(pair[1]);
+    let mut distinct: Vec<u32> = corners.to_vec();
+    distinct.sort_unstable();
+    distinct.dedup();
+    if distinct.len() != 4 {
+        return None;
+    }
+    let vertices: Vec<Vertex> = distinct
+        .iter()
+        .map(|&i| mesh.vertices.get(i as usize).copied())
+        .collect::<Option<_>>()?;
+    let first = vertices[0];
+    if vertices
+        .iter()
+        .any(|v| v.color != first.color || v.uv != first.uv)
+    {
+        return None;
+    }
+    let xs: Vec<f32> = vertices.iter().map(|v| v.pos.x * ppp).collect();
+    let ys: Vec<f32> = vertices.iter().map(|v| v.pos.y * ppp).collect();
+    let (x_lo, x_hi) = (
+        xs.iter().copied().fold(f32::INFINITY, f32::min),
+        xs.iter().copied().fold(f32::NEG_INFINITY, f32::max),
+    );
+    let (y_lo, y_hi) = (
+        ys.iter().copied().fold(f32::INFINITY, f32::min),
+        ys.iter().copied().fold(f32::NEG_INFINITY, f32::max),
+    );
+    // Every corner on the box's corners, two on each side, and the shared edge a diagonal:
+    // then the two triangles tile the box exactly.
+    let on_x = |x: f32| x == x_lo || x == x_hi;
+    let on_y = |y: f32| y == y_lo || y == y_hi;
+    if !(xs.iter().all(|&x| on_x(x)) && ys.iter().all(|&y| on_y(y))) {
+        return None;
+    }
+    if xs.iter().filter(|&&x| x == x_lo).count() != 2
+        || ys.iter().filter(|&&y| y == y_lo).count() != 2
+    {
+        return None;
+    }
+    let shared: Vec<u32> = pair[0]
+        .iter()
+        .copied()
+        .filter(|i| pair[1].contains(i))
+        .collect();
+    if shared.len() != 2 {
+        return None;
+    }
+    let (a, b) = (
+        &mesh.vertices[shared[0] as usize],
+        &mesh.vertices[shared[1] as usize],
+    );
+    if a.pos.x == b.pos.x || a.pos.y == b.pos.y {
+        return None;
+    }
+    let texel = texture.map_or([255.0; 4], |t| t.sample(first.uv));
+    let colour = first.color.to_array().map(f32::from);
+    let source = std::array::from_fn(|k| colour[k] * texel[k] / 255.0);
+    Some((
+        Rect::from_min_max(Pos2::new(x_lo, y_lo), Pos2::new(x_hi, y_hi)),
+        source,
+    ))
+}
+
+/// Blends `source` into the pixels whose centres are in `rect` and in `clip`.
+fn fill_rectangle(canvas: &mut Canvas, clip: Rect, rect: Rect, source: &[f32; 4]) {
+    let rect = rect.intersect(clip);
+    // Pixel x is covered when its centre x + 0.5 is in [min, max).
+    let first = |v: f32| (v - 0.5).ceil().max(0.0) as usize;
+    let (x0, x1) = (first(rect.min.x), first(rect.max.x).min(canvas.width));
+    let (y0, y1) = (first(rect.min.y), first(rect.max.y).min(canvas.height));
+    if x0 >= x1 || y0 >= y1 {
+        return;
+    }
+    if source[3] >= 254.5 {
+        let pixel = source.map(|v| v.round().clamp(0.0, 255.0) as u8);
+        for y in y0..y1 {
+            canvas.pixels[y * canvas.width + x0..y * canvas.width + x1].fill(pixel);
+        }
+        return;
+    }
+    for y in y0..y1 {
+        for dst in &mut canvas.pixels[y * canvas.width + x0..y * canvas.width + x1] {
+            blend(dst, source);
         }
     }
 }
@@ -221,12 +333,36 @@ fn rasterise(canvas: &mut Canvas, clip: Rect, texture: Option<&Texture>, v: [Ver
         (true, None) => Some([255.0; 4]),
         _ => None,
     };
+    // Flat triangles (most of them: fills, lines, point squares) blend one colour.
+    let flat_source: Option<[f32; 4]> = match (flat_colour, flat_texel) {
+        (true, Some(texel)) => Some(std::array::from_fn(|k| colours[0][k] * texel[k] / 255.0)),
+        _ => None,
+    };
     for y in y0..y1 {
         let py = y as f32 + 0.5;
         if py < clip.min.y || py >= clip.max.y {
             continue;
         }
-        for x in x0..x1 {
+        // Each edge function is linear in x along the row: w = c - dy·x. The span where all
+        // three are ≥ 0, widened by a pixel, bounds the pixels tested exactly below.
+        let (mut lo, mut hi) = (x0 as f32, x1 as f32);
+        for (a, b) in edges {
+            let dy = b.y - a.y;
+            let c = (b.x - a.x) * (py - a.y) + dy * a.x;
+            if dy > 0.0 {
+                hi = hi.min(c / dy + 1.0);
+            } else if dy < 0.0 {
+                lo = lo.max(c / dy - 1.0);
+            } else if c < 0.0 {
+                hi = lo;
+            }
+        }
+        if !(lo < hi) {
+            continue;
+        }
+        let (span_start, span_end) = ((lo.floor() as usize).max(x0), (hi.ceil() as usize).min(x1));
+        let row = y * canvas.width;
+        for x in span_start..span_end {
             let px = x as f32 + 0.5;
             if px < clip.min.x || px >= clip.max.x {
                 continue;
@@ -240,33 +376,46 @@ fn rasterise(canvas: &mut Canvas, clip: Rect, texture: Option<&Texture>, v: [Ver
             if (0..3).any(|i| w[i] < 0.0 || (w[i] == 0.0 && !owns[i])) {
                 continue;
             }
-            let b = w.map(|w| w / area);
-            let colour = if flat_colour {
-                colours[0]
-            } else {
-                std::array::from_fn(|k| {
-                    b[0] * colours[0][k] + b[1] * colours[1][k] + b[2] * colours[2][k]
-                })
-            };
-            let texel = match flat_texel {
-                Some(t) => t,
+            let src = match flat_source {
+                Some(src) => src,
                 None => {
-                    let uv = Pos2::new(
-                        b[0] * v[0].uv.x + b[1] * v[1].uv.x + b[2] * v[2].uv.x,
-                        b[0] * v[0].uv.y + b[1] * v[1].uv.y + b[2] * v[2].uv.y,
-                    );
-                    texture.map_or([255.0; 4], |t| t.sample(uv))
+                    let b = w.map(|w| w / area);
+                    let colour: [f32; 4] = if flat_colour {
+                        colours[0]
+                    } else {
+                        std::array::from_fn(|k| {
+                            b[0] * colours[0][k] + b[1] * colours[1][k] + b[2] * colours[2][k]
+                        })
+                    };
+                    let texel = match flat_texel {
+                        Some(t) => t,
+                        None => {
+                            let uv = Pos2::new(
+                                b[0] * v[0].uv.x + b[1] * v[1].uv.x + b[2] * v[2].uv.x,
+                                b[0] * v[0].uv.y + b[1] * v[1].uv.y + b[2] * v[2].uv.y,
+                            );
+                            texture.map_or([255.0; 4], |t| t.sample(uv))
+                        }
+                    };
+                    std::array::from_fn(|k| colour[k] * texel[k] / 255.0)
                 }
             };
-            let src: [f32; 4] = std::array::from_fn(|k| colour[k] * texel[k] / 255.0);
-            let dst = &mut canvas.pixels[y * canvas.width + x];
-            let keep = 1.0 - src[3] / 255.0;
-            for k in 0..4 {
-                dst[k] = (src[k] + f32::from(dst[k]) * keep)
-                    .round()
-                    .clamp(0.0, 255.0) as u8;
-            }
+            blend(&mut canvas.pixels[row + x], &src);
         }
+    }
+}
+
+/// Premultiplied "over": `dst = src + dst · (1 − src alpha)`.
+fn blend(dst: &mut [u8; 4], src: &[f32; 4]) {
+    if src[3] >= 254.5 {
+        *dst = src.map(|v| v.round().clamp(0.0, 255.0) as u8);
+        return;
+    }
+    let keep = 1.0 - src[3] / 255.0;
+    for k in 0..4 {
+        dst[k] = (src[k] + f32::from(dst[k]) * keep)
+            .round()
+            .clamp(0.0, 255.0) as u8;
     }
 }
 
