@@ -174,19 +174,25 @@ fn flat_rectangle(
     texture: Option<&Texture>,
     ppp: f32,
 ) -> Option<(Rect, [f32; 4])> {
-    let mut corners: [u32; 6] = [0; 6];
-    corners[..3].copy_from_slice(pair[0]);
-    corners[3..].copy_from_slice(pair[1]);
-    let mut distinct: Vec<u32> = corners.to_vec();
-    distinct.sort_unstable();
-    distinct.dedup();
-    if distinct.len() != 4 {
+    let mut distinct = [pair[0][0], pair[0][1], pair[0][2], 0];
+    // The second triangle must add exactly one vertex to the first's three.
+    let mut added = None;
+    for &i in pair[1] {
+        if !distinct[..3].contains(&i) {
+            if added.is_some() {
+                return None;
+            }
+            added = Some(i);
+        }
+    }
+    distinct[3] = added?;
+    if distinct[0] == distinct[1] || distinct[1] == distinct[2] || distinct[0] == distinct[2] {
         return None;
     }
-    let vertices: Vec<Vertex> = distinct
-        .iter()
-        .map(|&i| mesh.vertices.get(i as usize).copied())
-        .collect::<Option<_>>()?;
+    let mut vertices = [Vertex::default(); 4];
+    for (slot, &i) in vertices.iter_mut().zip(&distinct) {
+        *slot = *mesh.vertices.get(i as usize)?;
+    }
     let first = vertices[0];
     if vertices
         .iter()
@@ -194,40 +200,36 @@ fn flat_rectangle(
     {
         return None;
     }
-    let xs: Vec<f32> = vertices.iter().map(|v| v.pos.x * ppp).collect();
-    let ys: Vec<f32> = vertices.iter().map(|v| v.pos.y * ppp).collect();
+    let xs = vertices.map(|v| v.pos.x * ppp);
+    let ys = vertices.map(|v| v.pos.y * ppp);
     let (x_lo, x_hi) = (
-        xs.iter().copied().fold(f32::INFINITY, f32::min),
-        xs.iter().copied().fold(f32::NEG_INFINITY, f32::max),
+        xs.into_iter().fold(f32::INFINITY, f32::min),
+        xs.into_iter().fold(f32::NEG_INFINITY, f32::max),
     );
     let (y_lo, y_hi) = (
-        ys.iter().copied().fold(f32::INFINITY, f32::min),
-        ys.iter().copied().fold(f32::NEG_INFINITY, f32::max),
+        ys.into_iter().fold(f32::INFINITY, f32::min),
+        ys.into_iter().fold(f32::NEG_INFINITY, f32::max),
     );
-    // Every corner on the box's corners, two on each side, and the shared edge a diagonal:
-    // then the two triangles tile the box exactly.
-    let on_x = |x: f32| x == x_lo || x == x_hi;
-    let on_y = |y: f32| y == y_lo || y == y_hi;
-    if !(xs.iter().all(|&x| on_x(x)) && ys.iter().all(|&y| on_y(y))) {
-        return None;
+    // The four vertices on the box's four corners, one each, and the shared edge a diagonal:
+    // then the two triangles tile the box exactly. (A line's tessellation has pairs of
+    // vertices at one place, which make degenerate "boxes" of two points otherwise.)
+    let corner = |x: f32, y: f32| usize::from(x == x_hi) + 2 * usize::from(y == y_hi);
+    let mut seen = [false; 4];
+    for (&x, &y) in xs.iter().zip(&ys) {
+        if (x != x_lo && x != x_hi) || (y != y_lo && y != y_hi) || x_lo == x_hi || y_lo == y_hi {
+            return None;
+        }
+        let c = corner(x, y);
+        if seen[c] {
+            return None;
+        }
+        seen[c] = true;
     }
-    if xs.iter().filter(|&&x| x == x_lo).count() != 2
-        || ys.iter().filter(|&&y| y == y_lo).count() != 2
-    {
+    let mut shared = pair[0].iter().copied().filter(|i| pair[1].contains(i));
+    let (Some(a), Some(b), None) = (shared.next(), shared.next(), shared.next()) else {
         return None;
-    }
-    let shared: Vec<u32> = pair[0]
-        .iter()
-        .copied()
-        .filter(|i| pair[1].contains(i))
-        .collect();
-    if shared.len() != 2 {
-        return None;
-    }
-    let (a, b) = (
-        &mesh.vertices[shared[0] as usize],
-        &mesh.vertices[shared[1] as usize],
-    );
+    };
+    let (a, b) = (&mesh.vertices[a as usize], &mesh.vertices[b as usize]);
     if a.pos.x == b.pos.x || a.pos.y == b.pos.y {
         return None;
     }
@@ -357,7 +359,7 @@ fn rasterise(canvas: &mut Canvas, clip: Rect, texture: Option<&Texture>, v: [Ver
                 hi = lo;
             }
         }
-        if !(lo < hi) {
+        if lo.is_nan() || hi.is_nan() || lo >= hi {
             continue;
         }
         let (span_start, span_end) = ((lo.floor() as usize).max(x0), (hi.ceil() as usize).min(x1));
@@ -560,6 +562,22 @@ mod tests {
         assert!((19 * 11..=21 * 13).contains(&count), "{count} red pixels");
         assert_eq!(canvas.pixels[15 * 64 + 20], red.to_array());
         assert_eq!(canvas.pixels[2 * 64 + 2], CLEAR.to_array());
+    }
+
+    #[test]
+    fn a_thin_diagonal_line_is_not_taken_for_a_rectangle() {
+        let mut headless = Headless::new(40, 30, 1.0);
+        let red = Color32::from_rgb(200, 10, 20);
+        let draw = |ui: &mut egui::Ui| {
+            ui.painter().line_segment(
+                [Pos2::new(10.0, 10.0), Pos2::new(30.0, 17.0)],
+                egui::Stroke::new(1.0, red),
+            );
+        };
+        headless.frame(draw);
+        let (canvas, _) = headless.frame(draw);
+        // The corner of the segment's bounding box away from the line stays background.
+        assert_eq!(canvas.pixels[16 * 40 + 11], CLEAR.to_array());
     }
 
     #[test]

@@ -169,6 +169,20 @@ fn differing(a: &Canvas, b: &Canvas, rect: Rect) -> usize {
         .count()
 }
 
+/// The expected screenshot dimmed, with the pixels that differ in red (for looking at a failure).
+fn write_difference(actual: &Canvas, expected: &Canvas, path: &Path) {
+    let mut picture = expected.clone();
+    for (p, a) in picture.pixels.iter_mut().zip(&actual.pixels) {
+        let differs = (0..4).any(|k| p[k].abs_diff(a[k]) > 32);
+        *p = if differs {
+            [255, 0, 0, 255]
+        } else {
+            [p[0] / 3, p[1] / 3, p[2] / 3, 255]
+        };
+    }
+    picture.to_image().save(path).unwrap();
+}
+
 fn expected_path() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("../../fixtures/viewer/screenshot.png")
 }
@@ -231,6 +245,7 @@ fn the_viewer_on_a_recorded_run_matches_its_screenshot_and_shows_map_and_traject
     let expected = load(&expected_path);
     assert_eq!((expected.width, expected.height), (WIDTH, HEIGHT));
     let whole = Rect::from_min_size(egui::Pos2::ZERO, egui::vec2(WIDTH as f32, HEIGHT as f32));
+    write_difference(&canvas, &expected, &actual.with_extension("diff.png"));
     let in_view = differing(&canvas, &expected, view);
     let in_all = differing(&canvas, &expected, whole);
     let view_pixels = (view.width() * view.height()) as usize;
