@@ -81,12 +81,12 @@ fn record_run(path: &Path) {
     recorder.finish().unwrap();
 }
 
-/// The recording, made once per test binary.
+/// The recording, made once per run of this test binary.
 fn recording() -> PathBuf {
     static PATH: std::sync::OnceLock<PathBuf> = std::sync::OnceLock::new();
     PATH.get_or_init(|| {
-        let dir = tempfile::tempdir().unwrap().keep();
-        let path = dir.join("run.mcap");
+        // Beside the rendered screenshot, to open it in the viewer after a failure.
+        let path = Path::new(env!("CARGO_TARGET_TMPDIR")).join("viewer-test-run.mcap");
         record_run(&path);
         path
     })
