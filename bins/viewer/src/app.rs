@@ -200,7 +200,10 @@ impl ViewerApp {
             .cloned()
             .collect();
         for warning in warnings {
-            ui.colored_label(Color32::from_rgb(255, 190, 60), format!("warning: {warning}"));
+            ui.colored_label(
+                Color32::from_rgb(255, 190, 60),
+                format!("warning: {warning}"),
+            );
         }
     }
 
