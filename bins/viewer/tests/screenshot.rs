@@ -145,9 +145,9 @@ fn counts(canvas: &Canvas, rect: Rect) -> Counts {
     }
 }
 
-// Below these the 3-D view does not show the layer: a 2-pixel-wide trajectory across a view of
-// ~700 × 400 pixels covers well over a thousand pixels, the final map some hundreds of 2 × 2
-// squares; with the layer hidden each count is 0.
+// Below these a layer counts as missing from the 3-D view. Measured on this run: trajectory
+// 834 px (3 px wide, partly under the ground truth), map points 6 008, keyframes 223, ground
+// truth 610; with a layer hidden its count is 0 (second test).
 const MIN_TRAJECTORY_PIXELS: usize = 400;
 const MIN_POINT_PIXELS: usize = 400;
 const MIN_KEYFRAME_PIXELS: usize = 100;
