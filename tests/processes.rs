@@ -5,7 +5,12 @@
 //!   snapshot, and the run's ATE is at most 20 % above an undisturbed run's;
 //! * the multi-process run reproduces the single-process run (ATE within 5 %);
 //! * no shared memory remains after a clean exit, nor after the next start following a
-//!   killed run.
+//!   killed run;
+//! * issue 24: every role killed at frame 100 (and the tracker, then local_ba 50 frames
+//!   later, in one run) against the run without a kill, the issue's table printed from
+//!   `report.json` and its guarantees checked (`scripts/kill_table.sh` runs the same over the
+//!   whole sequence);
+//! * a run in which no image can be read ends with a report that says so.
 //!
 //! A plain `main` (harness = false): the children need this binary to be a role runner.
 
@@ -58,8 +63,10 @@ fn main() {
         return;
     }
     let filter = args.iter().skip(1).find(|a| !a.starts_with('-')).cloned();
-    let tests: [(&str, fn()); 3] = [
+    let tests: [(&str, fn()); 5] = [
         ("kill_local_ba_mid_run", kill_local_ba_mid_run),
+        ("every_role_killed", every_role_killed),
+        ("every_frame_unreadable", every_frame_unreadable),
         (
             "matches_the_single_process_run",
             matches_the_single_process_run,
@@ -169,7 +176,7 @@ fn kill_local_ba_mid_run() {
     let (_, calm_report) = run_with_punctual_camera(&calm);
     let mut hit = options("kill");
     hit.mapping = MappingSync::Delayed;
-    hit.kill = Some((Role::LocalBa, 100));
+    hit.kills = vec![(Role::LocalBa, 100)];
     let (summary, report) = run_with_punctual_camera(&hit);
     let calm_ate = calm_report.ate_rmse_m.unwrap();
     let ate = report.ate_rmse_m.unwrap();
@@ -291,4 +298,226 @@ fn no_shared_memory_left_behind() {
     assert!(instance.leftover_files().is_empty());
     let _ = std::fs::remove_dir_all(&o.out);
     let _ = std::fs::remove_dir_all(&next.out);
+}
+
+/// Issue 24's sequence in CI: the first 300 frames of warehouse-drive, so that 200 follow the
+/// kill at frame 100 (the issue's own runs take the whole 600: `scripts/kill_table.sh` sets
+/// `EDGESLAM2_KILL_SPEC=synthetic:warehouse-drive`).
+const KILL_SPEC: &str = "synthetic:warehouse-drive?frames=300";
+const KILL_FRAME: usize = 100;
+/// The second kill of the two-kill run comes this many frames after the first (the issue's).
+const SECOND_KILL_AFTER: usize = 50;
+/// Issue 24: a tracker crash gaps poses by at most 0.5 s, and the run tracks at least 97 % of
+/// its frames.
+const TRACKER_MAX_GAP_MS: f64 = 500.0;
+const TRACKER_MIN_TRACKED: f64 = 0.97;
+/// Issue 24: any other crash keeps the tracked fraction within 0.5 % (points) of the run
+/// without a kill, and the ATE within 10 % of it.
+const OTHER_TRACKED_TOLERANCE: f64 = 0.005;
+const KILL_ATE_TOLERANCE_24: f64 = 0.10;
+
+/// One row of the issue's table.
+struct KillRow {
+    label: String,
+    tracker_killed: bool,
+    summary: RunSummary,
+    report: eval::Report,
+    frames_csv_rows: usize,
+    restarting_rows: usize,
+}
+
+fn kill_row(label: &str, kills: &[(Role, usize)], spec: &str) -> KillRow {
+    let mut o = options(&format!("k{}", label.replace([' ', ',', '@', '_'], "")));
+    o.spec = spec.into();
+    // Delayed mapping: the run without a kill is reproducible, so the comparison measures
+    // the kill (see `kill_local_ba_mid_run`).
+    o.mapping = MappingSync::Delayed;
+    o.kills = kills.to_vec();
+    // A camera stall is the measurement when the camera is the one killed.
+    let (summary, report) = if kills.iter().any(|(r, _)| *r == Role::Camera) {
+        run(&o)
+    } else {
+        run_with_punctual_camera(&o)
+    };
+    let csv = std::fs::read_to_string(o.out.join("frames.csv")).unwrap_or_default();
+    let frames_csv_rows = csv.lines().count().saturating_sub(1);
+    let restarting_rows = csv
+        .lines()
+        .filter(|l| l.contains("the tracker was restarting"))
+        .count();
+    let _ = std::fs::remove_dir_all(&o.out);
+    KillRow {
+        label: label.into(),
+        tracker_killed: kills.iter().any(|(r, _)| *r == Role::Tracker),
+        summary,
+        report,
+        frames_csv_rows,
+        restarting_rows,
+    }
+}
+
+fn every_role_killed() {
+    let spec = std::env::var("EDGESLAM2_KILL_SPEC").unwrap_or_else(|_| KILL_SPEC.into());
+    let calm = kill_row("none", &[], &spec);
+    let mut rows = Vec::new();
+    for role in [Role::LocalBa, Role::Control, Role::Camera, Role::Tracker] {
+        rows.push(kill_row(role.name(), &[(role, KILL_FRAME)], &spec));
+    }
+    let second = KILL_FRAME + SECOND_KILL_AFTER;
+    rows.push(kill_row(
+        &format!("tracker@{KILL_FRAME},local_ba@{second}"),
+        &[(Role::Tracker, KILL_FRAME), (Role::LocalBa, second)],
+        &spec,
+    ));
+    let calm_ate = calm.report.ate_rmse_m.unwrap_or(f64::NAN);
+    println!("  {spec}, killed after frame {KILL_FRAME} is posed (delayed mapping):");
+    println!(
+        "  | killed role | restarts | max pose gap | gap around the kill | tracked | ATE | maps retired |"
+    );
+    println!("  |---|---|---|---|---|---|---|");
+    let mut failures = Vec::new();
+    for row in std::iter::once(&calm).chain(&rows) {
+        let r = &row.report;
+        let restarts: u32 = row.summary.restarts.values().sum();
+        let not_posed = (r.frames as f64 * (1.0 - r.tracked_fraction)).round();
+        println!(
+            "  | {} | {} | {:.0} ms | {} | {:.1} % ({not_posed} of {} not posed) | {} | {} |",
+            row.label,
+            if row.label == "none" {
+                "—".to_string()
+            } else {
+                restarts.to_string()
+            },
+            row.summary.max_pose_gap_ms,
+            row.summary
+                .max_recovery_gap_ms
+                .map_or("—".into(), |g| format!("{g:.0} ms")),
+            100.0 * r.tracked_fraction,
+            r.frames,
+            r.ate_rmse_m.map_or("n/a".into(), |a| format!("{a:.4} m")),
+            get(r, &["maps_retired"]),
+        );
+        let mut check = |ok: bool, what: String| {
+            if !ok {
+                failures.push(format!("{}: {what}", row.label));
+            }
+        };
+        // Every frame has its line in frames.csv, posed or not.
+        check(
+            row.frames_csv_rows as u64 == r.frames,
+            format!(
+                "{} rows in frames.csv for {} frames",
+                row.frames_csv_rows, r.frames
+            ),
+        );
+        if row.label == "none" {
+            continue;
+        }
+        let gap = row.summary.max_recovery_gap_ms.unwrap_or(f64::INFINITY);
+        let ate = r.ate_rmse_m.unwrap_or(f64::INFINITY);
+        check(
+            restarts as usize
+                == row.summary.supervision["faults"]
+                    .as_array()
+                    .map_or(0, Vec::len),
+            format!("{restarts} restarts for the kills"),
+        );
+        if row.tracker_killed {
+            check(
+                gap <= TRACKER_MAX_GAP_MS,
+                format!("pose gap {gap:.0} ms > {TRACKER_MAX_GAP_MS} ms"),
+            );
+            check(
+                r.tracked_fraction >= TRACKER_MIN_TRACKED,
+                format!("tracked {:.3} < {TRACKER_MIN_TRACKED}", r.tracked_fraction),
+            );
+            // The same map: resumed in it, none given up.
+            check(
+                get(r, &["multiprocess", "restart", "resumed_in_map"]) == serde_json::json!(true),
+                "the restarted tracker did not resume in the map".into(),
+            );
+            check(
+                get(r, &["maps_retired"]).as_u64() == Some(0),
+                format!("{} maps given up", get(r, &["maps_retired"])),
+            );
+            check(
+                row.restarting_rows > 0 || gap < FRAME_PERIOD_MS,
+                "no frames.csv record of the frames missed while restarting".into(),
+            );
+        } else {
+            check(
+                gap <= MAX_GAP_FRAMES * FRAME_PERIOD_MS,
+                format!("pose gap {gap:.0} ms > {MAX_GAP_FRAMES} frame periods"),
+            );
+            check(
+                (r.tracked_fraction - calm.report.tracked_fraction).abs()
+                    <= OTHER_TRACKED_TOLERANCE,
+                format!(
+                    "tracked {:.4} vs {:.4} without a kill",
+                    r.tracked_fraction, calm.report.tracked_fraction
+                ),
+            );
+        }
+        // One-sided, as in `kill_local_ba_mid_run`: a kill must not cost accuracy; a restart
+        // changes keyframe timing, which moves the ATE either way.
+        check(
+            ate <= (1.0 + KILL_ATE_TOLERANCE_24) * calm_ate,
+            format!("ATE {ate:.4} m vs {calm_ate:.4} m without a kill"),
+        );
+    }
+    assert!(
+        failures.is_empty(),
+        "issue-24 guarantees not met: {failures:#?}"
+    );
+}
+
+/// A folder of images none of which decodes: the run ends, with a report saying why.
+fn every_frame_unreadable() {
+    let mut o = options("bad");
+    let images = o.out.with_extension("images");
+    let _ = std::fs::remove_dir_all(&images);
+    std::fs::create_dir_all(&images).unwrap();
+    std::fs::write(
+        images.join("calib.yaml"),
+        "width: 640\nheight: 480\nfx: 500.0\nfy: 500.0\ncx: 319.5\ncy: 239.5\nk1: 0.0\nfps: 30\n",
+    )
+    .unwrap();
+    const FRAMES: usize = 12;
+    for i in 0..FRAMES {
+        std::fs::write(images.join(format!("{i:03}.png")), b"not a png at all").unwrap();
+    }
+    o.spec = format!("images:{}", images.display());
+    o.pacing = Pacing::Lockstep;
+    let (summary, report) = run(&o);
+    println!(
+        "  {FRAMES} corrupt images: tracked {:.1} %, failure: {}",
+        100.0 * report.tracked_fraction,
+        get(&report, &["multiprocess", "failure"])
+    );
+    assert_eq!(report.frames, FRAMES as u64);
+    assert_eq!(report.tracked_fraction, 0.0);
+    assert_eq!(
+        get(&report, &["multiprocess", "frames_unreadable"]).as_u64(),
+        Some(FRAMES as u64)
+    );
+    let failure = get(&report, &["multiprocess", "failure"]);
+    assert!(
+        failure
+            .as_str()
+            .is_some_and(|f| f.contains("could not read 12 of 12")),
+        "{failure}"
+    );
+    assert!(
+        summary.restarts.values().all(|&n| n == 0),
+        "{:?}",
+        summary.restarts
+    );
+    let csv = std::fs::read_to_string(o.out.join("frames.csv")).unwrap();
+    assert_eq!(csv.lines().count(), FRAMES + 1);
+    assert!(
+        csv.lines().skip(1).all(|l| l.contains("could not read it")),
+        "{csv}"
+    );
+    let _ = std::fs::remove_dir_all(&o.out);
+    let _ = std::fs::remove_dir_all(&images);
 }

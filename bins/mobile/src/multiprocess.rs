@@ -35,7 +35,8 @@ pub struct ProcessArgs {
     /// keyframe (3 frames, an initial map 1): reproducible while local mapping keeps up).
     #[arg(long, default_value = "concurrent", requires = "processes")]
     pub mapping: runtime::MappingSync,
-    /// Fault injection: SIGKILL ROLE once frame FRAME is posed (e.g. local_ba@100).
+    /// Fault injection: SIGKILL ROLE once frame FRAME is posed (e.g. local_ba@100); several
+    /// kills separated by commas (tracker@100,local_ba@150).
     #[arg(long, requires = "processes")]
     pub kill: Option<String>,
 }
@@ -134,7 +135,23 @@ pub fn run(args: &RunArgs) -> Result<()> {
         summary.max_pose_gap_ms,
         summary.leftover_files.len()
     );
+    for fault in summary.supervision["faults"]
+        .as_array()
+        .into_iter()
+        .flatten()
+    {
+        println!(
+            "fault               {} after frame {}: restarted after {} ms, max pose gap {} ms",
+            fault["role"].as_str().unwrap_or("?"),
+            fault["frame"],
+            f(fault["restarted_after_ms"].clone()),
+            f(fault["max_pose_gap_ms"].clone())
+        );
+    }
     println!("outputs in {}", args.out.display());
+    if let Some(why) = extra(&["multiprocess", "failure"]).as_str() {
+        anyhow::bail!("{why} (report: {})", summary.report.display());
+    }
     Ok(())
 }
 

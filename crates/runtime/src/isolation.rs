@@ -274,6 +274,35 @@ pub fn apply_to_current_thread(cores: Option<&[usize]>, fifo: Option<i32>) -> Ap
     applied
 }
 
+/// [`apply_to_current_thread`] for every thread the process has now (a spare activated
+/// late: its sequence reader and thread pools started before it knew its placement).
+pub fn apply_to_process(cores: Option<&[usize]>, fifo: Option<i32>) -> Applied {
+    let mut applied = apply_to_current_thread(cores, fifo);
+    let Ok(tasks) = std::fs::read_dir("/proc/self/task") else {
+        return applied;
+    };
+    // SAFETY: gettid(2) has no preconditions.
+    let me = unsafe { libc::gettid() };
+    for tid in tasks
+        .flatten()
+        .filter_map(|e| e.file_name().to_str().and_then(|s| s.parse::<i32>().ok()))
+        .filter(|&tid| tid != me)
+    {
+        if let Some(cores) = cores
+            && !cores.is_empty()
+            && let Err(e) = set_affinity(tid, cores)
+        {
+            applied.errors.push(e.to_string());
+        }
+        if (fifo.is_some() || scheduler_of(tid).0 != "SCHED_OTHER")
+            && let Err(e) = set_scheduler(tid, fifo)
+        {
+            applied.errors.push(e.to_string());
+        }
+    }
+    applied
+}
+
 /// Parses a core list like `0`, `1-3` or `0,2,4-5`.
 pub fn parse_cores(text: &str) -> Result<Vec<usize>, String> {
     let mut cores = Vec::new();

@@ -9,6 +9,8 @@
 //! * [`supervisor`]: starts the roles as child processes, heartbeats, restarts a crashed
 //!   role (a restarted local mapping resumes from the tracker's newest snapshot), clean
 //!   shutdown on SIGINT/SIGTERM, stale shared memory of a killed run removed at start.
+//! * [`journal`]: what a restarted tracker resumes from (the messages it sent local mapping,
+//!   with their keyframe features, and every frame's result).
 //! * [`options`]: the run's options and their command-line grammar (what the supervisor hands
 //!   each child).
 //! * [`steal`]: how long the host took a CPU away (this machine is a VM).
@@ -20,6 +22,7 @@
 
 mod error;
 pub mod isolation;
+pub mod journal;
 pub mod maplock;
 pub mod options;
 pub mod roles;
@@ -34,12 +37,9 @@ pub use supervisor::{ChildCommand, RunSummary, supervise};
 
 /// Runs one role as a process: `args` are what follows `role` on the command line (the role
 /// name, then [`RunOptions::to_args`] and the supervisor's placement: `--cores`, `--fifo`,
-/// `--helper-cores`, `--helper-fifo`, `--restarted`). The placement is applied before any thread starts, so
-/// every thread of the role inherits it.
-/// Runs one role as a process: `args` are what follows `role` on the command line (the role
-/// name, then [`RunOptions::to_args`] and the supervisor's placement: `--cores`, `--fifo`,
-/// `--helper-cores`, `--helper-fifo`, `--restarted`). The placement is applied before any thread starts, so
-/// every thread of the role inherits it.
+/// `--helper-cores`, `--helper-fifo`, `--restarted`, and for a spare `--standby 1
+/// --spare-cores …`). The placement is applied before any thread starts (a spare's when it is
+/// activated), so every thread of the role inherits it.
 pub fn child_main(args: &[String]) -> Result<(), RuntimeError> {
     let (name, rest) = args.split_first().ok_or_else(|| RuntimeError::BadOption {
         option: "role",
@@ -55,6 +55,8 @@ pub fn child_main(args: &[String]) -> Result<(), RuntimeError> {
     let mut helper_cores = None;
     let mut helper_fifo = None;
     let mut restarted = false;
+    let mut standby = false;
+    let mut spare_cores = None;
     for (key, value) in extra {
         let bad = |why: String| RuntimeError::BadOption {
             option: "placement",
@@ -80,10 +82,18 @@ pub fn child_main(args: &[String]) -> Result<(), RuntimeError> {
                 )
             }
             "--restarted" => restarted = value == "1",
+            "--standby" => standby = value == "1",
+            "--spare-cores" => spare_cores = Some(isolation::parse_cores(&value).map_err(bad)?),
             other => return Err(bad(format!("unknown argument `{other}`"))),
         }
     }
-    let applied = isolation::apply_to_current_thread(cores.as_deref(), fifo);
+    // A spare waits off the tracker's core at normal priority; it takes the role's placement
+    // when activated.
+    let applied = if standby {
+        isolation::apply_to_current_thread(spare_cores.as_deref(), None)
+    } else {
+        isolation::apply_to_current_thread(cores.as_deref(), fifo)
+    };
     if !applied.errors.is_empty() {
         eprintln!(
             "{}: placement not fully applied: {:?}",
@@ -95,5 +105,6 @@ pub fn child_main(args: &[String]) -> Result<(), RuntimeError> {
     ctx.helper_cores = helper_cores;
     ctx.helper_fifo = helper_fifo;
     ctx.restarted = restarted;
+    ctx.standby = standby.then_some(roles::Placement { cores, fifo });
     run_role::<iceoryx2::prelude::ipc::Service>(role, &ctx)
 }

@@ -91,8 +91,9 @@ pub struct RunOptions {
     pub isolation: IsolationMode,
     /// Where the control role sends MAVLink `VISION_POSITION_ESTIMATE`; `None`: nowhere.
     pub mavlink: Option<SocketAddr>,
-    /// Fault injection: SIGKILL this role once the tracker has posed this frame.
-    pub kill: Option<(Role, usize)>,
+    /// Fault injection: SIGKILL each of these roles once the tracker has posed its frame
+    /// (in the order given; `--kill tracker@100,local_ba@150`).
+    pub kills: Vec<(Role, usize)>,
     /// The camera starts here (a restarted camera resumes after the last posed frame).
     pub start_frame: usize,
     pub quiet: bool,
@@ -120,7 +121,7 @@ impl RunOptions {
             map_delay_frames: DEFAULT_MAP_DELAY_FRAMES,
             isolation: IsolationMode::Isolated,
             mavlink: DEFAULT_MAVLINK.parse().ok(),
-            kill: None,
+            kills: Vec::new(),
             start_frame: 0,
             quiet: false,
         }
@@ -158,8 +159,13 @@ impl RunOptions {
             "--mavlink",
             self.mavlink.map_or("off".into(), |a| a.to_string()),
         );
-        if let Some((role, frame)) = self.kill {
-            push("--kill", format!("{}@{frame}", role.name()));
+        if !self.kills.is_empty() {
+            let kills: Vec<String> = self
+                .kills
+                .iter()
+                .map(|(role, frame)| format!("{}@{frame}", role.name()))
+                .collect();
+            push("--kill", kills.join(","));
         }
         push("--start-frame", self.start_frame.to_string());
         if self.quiet {
@@ -240,14 +246,19 @@ impl RunOptions {
                     }
                 }
                 "--kill" => {
-                    let (role, frame) = value
-                        .split_once('@')
-                        .ok_or_else(|| bad("kill", format!("`{value}`: expected ROLE@FRAME")))?;
-                    let role: Role = role.parse().map_err(|e| bad("kill", e))?;
-                    let frame = frame
-                        .parse()
-                        .map_err(|_| bad("kill", format!("`{frame}` is not a frame index")))?;
-                    o.kill = Some((role, frame));
+                    for kill in value.split(',') {
+                        let (role, frame) = kill.split_once('@').ok_or_else(|| {
+                            bad(
+                                "kill",
+                                format!("`{kill}`: expected ROLE@FRAME[,ROLE@FRAME…]"),
+                            )
+                        })?;
+                        let role: Role = role.parse().map_err(|e| bad("kill", e))?;
+                        let frame = frame
+                            .parse()
+                            .map_err(|_| bad("kill", format!("`{frame}` is not a frame index")))?;
+                        o.kills.push((role, frame));
+                    }
                 }
                 "--start-frame" => {
                     o.start_frame = value.parse().map_err(|_| {
@@ -321,7 +332,7 @@ mod tests {
         o.map_delay_frames = 9;
         o.isolation = IsolationMode::Shared;
         o.mavlink = None;
-        o.kill = Some((Role::LocalBa, 77));
+        o.kills = vec![(Role::Tracker, 77), (Role::LocalBa, 127)];
         o.start_frame = 5;
         o.quiet = true;
         o.instance = Instance::new("t1").unwrap();
@@ -332,6 +343,11 @@ mod tests {
         assert_eq!(rest, vec![("--cores".to_string(), "1".to_string())]);
         assert!(RunOptions::parse(&["--pacing".into(), "fast".into()]).is_err());
         assert!(RunOptions::parse(&["--spec".into()]).is_err());
+        let kill =
+            |v: &str| RunOptions::parse(&["--spec".into(), "s".into(), "--kill".into(), v.into()]);
+        assert_eq!(kill("camera@3").unwrap().0.kills, vec![(Role::Camera, 3)]);
+        assert!(kill("camera@3,").is_err());
+        assert!(kill("camera").is_err());
         assert!(Instance::new("a/b").is_err());
     }
 }

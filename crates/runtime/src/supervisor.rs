@@ -5,8 +5,9 @@
 //! run left in shared memory; a clean exit leaves nothing.
 
 use std::collections::BTreeMap;
+use std::io::Write as _;
 use std::path::PathBuf;
-use std::process::{Child, Command};
+use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
 use iceoryx2::prelude::ipc;
@@ -41,6 +42,11 @@ const READ_BACK_PERIOD: Duration = Duration::from_secs(1);
 const STEAL_SAMPLE_PERIOD: Duration = Duration::from_millis(10);
 /// How many of the largest pose gaps the report lists.
 const WORST_GAPS: usize = 5;
+/// Roles with a spare process waiting (issue 24): opening the sequence takes 0.5 s (a
+/// synthetic one), and while either is down no pose comes out. The spare opens it ahead
+/// and is made the role at once when the role dies. Local mapping and control restart
+/// without one: tracking goes on meanwhile.
+const SPARE_ROLES: [Role; 2] = [Role::Camera, Role::Tracker];
 /// The order roles start in: consumers before producers, so nothing is published unheard.
 const START_ORDER: [Role; 4] = [Role::LocalBa, Role::Control, Role::Tracker, Role::Camera];
 
@@ -90,8 +96,37 @@ struct Running {
 struct Fault {
     role: Role,
     at: Instant,
+    /// Frame posed last when it happened.
+    frame: Option<u64>,
+    /// Injected (`--kill`) rather than a crash of its own.
+    injected: bool,
     /// First heartbeat of the replacement.
     recovered: Option<Instant>,
+    /// The largest pose gap from the fault to [`RECOVERY_WINDOW`] after the recovery.
+    max_gap_ms: Option<f64>,
+}
+
+impl Fault {
+    fn new(role: Role, frame: Option<u64>, injected: bool) -> Self {
+        Self {
+            role,
+            at: Instant::now(),
+            frame,
+            injected,
+            recovered: None,
+            max_gap_ms: None,
+        }
+    }
+
+    fn to_json(&self) -> Value {
+        json!({
+            "role": self.role.name(),
+            "frame": self.frame,
+            "injected": self.injected,
+            "restarted_after_ms": self.recovered.map(|t| t.duration_since(self.at).as_secs_f64() * 1e3),
+            "max_pose_gap_ms": self.max_gap_ms,
+        })
+    }
 }
 
 /// Runs the mobile side as processes until the sequence is done (or SIGINT/SIGTERM).
@@ -110,6 +145,10 @@ pub fn supervise(options: &RunOptions, child: &ChildCommand) -> Result<RunSummar
         source,
     })?;
     let _ = std::fs::remove_file(options.out.join("control_poses.csv"));
+    // A journal of an earlier run in this folder is not this run's.
+    let _ = std::fs::remove_file(crate::journal::path_in(&options.out));
+    let _ = std::fs::remove_file(options.out.join("report.json"));
+    let _ = std::fs::remove_file(crate::roles::camera::unreadable_path(&options.out));
     let plan = IsolationPlan::for_this_machine(options.isolation)?;
     eprintln!(
         "supervisor: {} on cores {}: tracker on {} ({}), other roles on {}{}",
@@ -137,14 +176,17 @@ pub fn supervise(options: &RunOptions, child: &ChildCommand) -> Result<RunSummar
     let mut steal = StealClock::new();
     let mut last_steal_sample: Option<Instant> = None;
     let mut max_gap_ms = 0.0f64;
-    let mut recovery_gap_ms: Option<f64> = None;
     let mut poses_seen = 0u64;
-    let mut fault: Option<Fault> = None;
-    let mut killed = false;
+    let mut faults: Vec<Fault> = Vec::new();
+    let mut kills_done = 0usize;
     let mut interrupted = false;
     let mut failure: Option<RuntimeError> = None;
 
-    let spawn = |role: Role, restarted: bool, start_frame: usize| -> Result<Child, RuntimeError> {
+    let spawn = |role: Role,
+                 restarted: bool,
+                 start_frame: usize,
+                 standby: bool|
+     -> Result<Child, RuntimeError> {
         let mut o = options.clone();
         o.start_frame = start_frame;
         let mut args = child.args.clone();
@@ -165,7 +207,13 @@ pub fn supervise(options: &RunOptions, child: &ChildCommand) -> Result<RunSummar
             args.push("--restarted".into());
             args.push("1".into());
         }
-        Command::new(&child.program)
+        let mut command = Command::new(&child.program);
+        if standby {
+            args.extend(["--standby".into(), "1".into(), "--spare-cores".into()]);
+            args.push(format_cores(&plan.other_cores));
+            command.stdin(Stdio::piped());
+        }
+        command
             .args(&args)
             .env("IOX2_LOG_LEVEL", "Error")
             .spawn()
@@ -177,7 +225,7 @@ pub fn supervise(options: &RunOptions, child: &ChildCommand) -> Result<RunSummar
 
     // Start the roles one by one, each once the previous one is up.
     for role in START_ORDER {
-        let child = spawn(role, false, 0)?;
+        let child = spawn(role, false, 0, false)?;
         let pid = child.id();
         running.insert(
             role,
@@ -236,6 +284,9 @@ pub fn supervise(options: &RunOptions, child: &ChildCommand) -> Result<RunSummar
             );
         }
     }
+    // Spares for the roles whose start is slow.
+    let mut spares: BTreeMap<Role, Child> = BTreeMap::new();
+    let mut spares_started: BTreeMap<Role, u32> = BTreeMap::new();
     // Read back while the roles are alive (the tracker's threads exist once it tracks).
     let mut isolation_at_end = Value::Null;
     let mut last_read_back: Option<Instant> = None;
@@ -274,10 +325,10 @@ pub fn supervise(options: &RunOptions, child: &ChildCommand) -> Result<RunSummar
                 worst_gaps.push((gap, p.frame_index, camera_gap, stolen));
                 worst_gaps.sort_by(|a, b| b.0.total_cmp(&a.0));
                 worst_gaps.truncate(WORST_GAPS);
-                if let Some(f) = &fault {
+                for f in &mut faults {
                     let in_window = f.recovered.is_none_or(|t| t.elapsed() < RECOVERY_WINDOW);
                     if in_window {
-                        recovery_gap_ms = Some(recovery_gap_ms.unwrap_or(0.0).max(gap));
+                        f.max_gap_ms = Some(f.max_gap_ms.unwrap_or(0.0).max(gap));
                     }
                 }
             }
@@ -292,17 +343,16 @@ pub fn supervise(options: &RunOptions, child: &ChildCommand) -> Result<RunSummar
                 && r.child.id() == beat.pid
             {
                 if r.last_beat.is_none()
-                    && let Some(f) = fault.as_mut()
-                    && f.role == role
-                    && f.recovered.is_none()
+                    && let Some(f) = faults
+                        .iter_mut()
+                        .find(|f| f.role == role && f.recovered.is_none())
                 {
                     f.recovered = Some(Instant::now());
                 }
                 r.last_beat = Some(Instant::now());
             }
         }
-        if let Some((role, frame)) = options.kill
-            && !killed
+        if let Some(&(role, frame)) = options.kills.get(kills_done)
             && last_posed.is_some_and(|f| f >= frame as u64)
             && let Some(r) = running.get(&role)
         {
@@ -312,12 +362,8 @@ pub fn supervise(options: &RunOptions, child: &ChildCommand) -> Result<RunSummar
                 r.child.id()
             );
             signal(r.child.id(), libc::SIGKILL);
-            killed = true;
-            fault = Some(Fault {
-                role,
-                at: Instant::now(),
-                recovered: None,
-            });
+            kills_done += 1;
+            faults.push(Fault::new(role, last_posed, true));
         }
         if last_read_back.is_none_or(|t| t.elapsed() > READ_BACK_PERIOD) {
             let fresh = isolation_json(&plan, &running);
@@ -326,6 +372,27 @@ pub fn supervise(options: &RunOptions, child: &ChildCommand) -> Result<RunSummar
                 isolation_at_end = fresh;
             }
             last_read_back = Some(Instant::now());
+        }
+        for role in SPARE_ROLES {
+            if let Some(spare) = spares.get_mut(&role)
+                && !matches!(spare.try_wait(), Ok(None))
+            {
+                eprintln!("supervisor: the {} spare exited", role.name());
+                spares.remove(&role);
+            }
+            // Not while a restart settles: the spare's start would compete with it.
+            let settling = faults.iter().any(|f| {
+                f.role == role && f.recovered.is_none_or(|t| t.elapsed() < RECOVERY_WINDOW)
+            });
+            let started = spares_started.get(&role).copied().unwrap_or(0);
+            if failure.is_none()
+                && !spares.contains_key(&role)
+                && !settling
+                && started <= MAX_RESTARTS
+            {
+                spares.insert(role, spawn(role, true, 0, true)?);
+                spares_started.insert(role, started + 1);
+            }
         }
         let mut tracker_done = false;
         let mut to_restart = Vec::new();
@@ -377,13 +444,28 @@ pub fn supervise(options: &RunOptions, child: &ChildCommand) -> Result<RunSummar
                 Role::Camera => last_posed.map_or(0, |f| f as usize + 1),
                 _ => 0,
             };
-            let child = spawn(role, true, start_frame)?;
-            if fault.as_ref().is_none_or(|f| f.role != role) {
-                fault = Some(Fault {
-                    role,
-                    at: Instant::now(),
-                    recovered: None,
-                });
+            let child = match spares.remove(&role) {
+                Some(mut spare) => {
+                    if activate(&mut spare, start_frame) {
+                        eprintln!(
+                            "supervisor: {} spare (pid {}) takes over from frame {start_frame}",
+                            role.name(),
+                            spare.id()
+                        );
+                        spare
+                    } else {
+                        let _ = spare.kill();
+                        let _ = spare.wait();
+                        spawn(role, true, start_frame, false)?
+                    }
+                }
+                None => spawn(role, true, start_frame, false)?,
+            };
+            if !faults
+                .iter()
+                .any(|f| f.role == role && f.recovered.is_none())
+            {
+                faults.push(Fault::new(role, last_posed, false));
             }
             running.insert(
                 role,
@@ -401,6 +483,11 @@ pub fn supervise(options: &RunOptions, child: &ChildCommand) -> Result<RunSummar
         isolation_at_end = isolation_json(&plan, &running);
     }
 
+    // Spares hold nothing yet (no shared memory before activation).
+    for (_, mut spare) in std::mem::take(&mut spares) {
+        let _ = spare.kill();
+        let _ = spare.wait();
+    }
     // Stop what is still running.
     let restarts: BTreeMap<&'static str, u32> = running
         .iter()
@@ -446,11 +533,8 @@ pub fn supervise(options: &RunOptions, child: &ChildCommand) -> Result<RunSummar
         "largest_pose_gaps": worst_gaps.iter().map(|(gap, frame, camera, stolen)| json!({
             "frame": frame, "gap_ms": gap, "camera_gap_ms": camera, "host_steal_ms": stolen,
         })).collect::<Vec<_>>(),
-        "fault": fault.as_ref().map(|f| json!({
-            "role": f.role.name(),
-            "restarted_after_ms": f.recovered.map(|t| t.duration_since(f.at).as_secs_f64() * 1e3),
-            "max_pose_gap_ms": recovery_gap_ms,
-        })),
+        "fault": faults.first().map(Fault::to_json),
+        "faults": faults.iter().map(Fault::to_json).collect::<Vec<_>>(),
         "stale_nodes_removed_at_start": stale_nodes_removed,
         "forced_kills_at_stop": forced,
         "leftover_shared_memory_files": leftover_files.iter().map(|p| p.display().to_string()).collect::<Vec<_>>(),
@@ -467,6 +551,7 @@ pub fn supervise(options: &RunOptions, child: &ChildCommand) -> Result<RunSummar
     if let Some(e) = failure {
         return Err(e);
     }
+    let recovery_gap_ms = faults.iter().filter_map(|f| f.max_gap_ms).reduce(f64::max);
     Ok(RunSummary {
         report,
         isolation: isolation_at_end,
@@ -477,6 +562,18 @@ pub fn supervise(options: &RunOptions, child: &ChildCommand) -> Result<RunSummar
         max_recovery_gap_ms: recovery_gap_ms,
         restarts,
         interrupted,
+    })
+}
+
+/// Makes a waiting spare the role, starting at `start_frame` (false: it is gone).
+fn activate(spare: &mut Child, start_frame: usize) -> bool {
+    if !matches!(spare.try_wait(), Ok(None)) {
+        return false;
+    }
+    spare.stdin.as_mut().is_some_and(|stdin| {
+        writeln!(stdin, "{} {start_frame}", crate::roles::ACTIVATE)
+            .and_then(|()| stdin.flush())
+            .is_ok()
     })
 }
 

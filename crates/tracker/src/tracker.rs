@@ -453,6 +453,25 @@ impl Tracker {
         self.probation = None;
     }
 
+    /// Resumes tracking in `snapshot` after the tracking process restarted (issue 24: local
+    /// mapping kept the map, the journal the keyframe features): the snapshot replaces whatever
+    /// the tracker had and the next frame relocalises, as [`Tracker::localise_in`], but then
+    /// tracking goes on as before (keyframes, and a new map if relocalisation fails for
+    /// `RECENTLY_LOST_SECONDS` from `first_frame`), numbering new keyframes from
+    /// `next_keyframe_id` on (past every id the previous process gave out).
+    pub fn resume_in(
+        &mut self,
+        snapshot: MapSnapshot,
+        next_keyframe_id: KeyframeId,
+        first_frame: usize,
+    ) {
+        self.localise_in(snapshot);
+        self.localisation_only = false;
+        self.lost_since = Some(first_frame);
+        self.last_keyframe_frame = first_frame;
+        self.next_keyframe_id = self.next_keyframe_id.max(next_keyframe_id.0);
+    }
+
     fn max_frames(&self) -> usize {
         self.settings.frame_rate_hz.round().max(1.0) as usize
     }

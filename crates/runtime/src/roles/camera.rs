@@ -2,7 +2,9 @@
 //! ([`Pacing::Realtime`]) or each as soon as the tracker has posed the previous one
 //! ([`Pacing::Lockstep`]), then an end-of-stream marker, then idles until stopped.
 
-use std::collections::VecDeque;
+use std::collections::{BTreeMap, VecDeque};
+use std::io::Write as _;
+use std::path::{Path, PathBuf};
 use std::sync::Arc;
 use std::sync::mpsc;
 use std::time::{Duration, Instant};
@@ -25,10 +27,57 @@ const TRACKER_WAIT: Duration = Duration::from_secs(60);
 /// Lockstep: a frame whose pose does not come within this is given up on (tracker dead or
 /// restarting), and the next one is sent.
 const LOCKSTEP_TIMEOUT: Duration = Duration::from_secs(10);
+/// A restarted camera publishes once this many frames are read (issue 24: the run is under
+/// way, the tracker waits; filling the whole read-ahead first regenerated the rest of
+/// warehouse-drive, a 12.7 s gap). It seeks to its start frame: synthetic frames render on
+/// demand by index, image folders load by index.
+const RESTART_READ_AHEAD: usize = 1;
+/// A restarted camera reads at most this many frames ahead, above local mapping's priority:
+/// enough to absorb a slow frame, not so many that reading them holds local mapping off
+/// (a second's worth, 0.5 s of rendering, made its answers late and doubled one run's ATE).
+const RESTART_URGENT_FRAMES: usize = 4;
+
+/// Where the camera lists the frames it could not read: `index,error` per line, appended
+/// (a restarted camera adds to it).
+pub fn unreadable_path(out: &Path) -> PathBuf {
+    out.join("unreadable_frames.csv")
+}
+
+fn note_unreadable(out: &Path, index: usize, why: &str) {
+    let path = unreadable_path(out);
+    let written = std::fs::OpenOptions::new()
+        .create(true)
+        .append(true)
+        .open(&path)
+        .and_then(|mut f| writeln!(f, "{index},{}", why.replace(['\n', '\r'], " ")));
+    if let Err(e) = written {
+        eprintln!("camera: {}: {e}", path.display());
+    }
+}
+
+/// The frames [`note_unreadable`] listed, by index (the first error of each).
+pub fn read_unreadable(out: &Path) -> BTreeMap<usize, String> {
+    let mut frames = BTreeMap::new();
+    let Ok(text) = std::fs::read_to_string(unreadable_path(out)) else {
+        return frames;
+    };
+    for line in text.lines() {
+        if let Some((index, why)) = line.split_once(',')
+            && let Ok(index) = index.parse()
+        {
+            frames.entry(index).or_insert_with(|| why.to_string());
+        }
+    }
+    frames
+}
 
 pub fn run<S: Service>(ctx: &RoleContext) -> Result<(), RuntimeError> {
     let o = &ctx.options;
     let sequence = Arc::new(o.open_sequence()?);
+    // A spare has opened the sequence (the long part) and waits here to be the camera.
+    let Some(start_frame) = ctx.activate()? else {
+        return Ok(());
+    };
     let (width, height) = (sequence.camera.width, sequence.camera.height);
     let transport = Transport::<S>::new(&o.instance, "camera")?;
     let frames = transport.frame_sender(width as usize * height as usize)?;
@@ -52,14 +101,30 @@ pub fn run<S: Service>(ctx: &RoleContext) -> Result<(), RuntimeError> {
         std::thread::sleep(Duration::from_millis(10));
     }
 
-    let start = o.start_frame.min(sequence.len());
+    let start = start_frame.min(sequence.len());
+    // A restarted camera has nothing read ahead: it reads just below its publishing
+    // priority (SCHED_FIFO does not share a core between equals: a reader at the same
+    // priority kept the first frame from going out until the channel was full, 0.4 s).
+    let reader_fifo = match crate::isolation::scheduler_of(0) {
+        ("SCHED_FIFO", priority) if ctx.restarted => Some(priority - 1),
+        _ => None,
+    };
     let read_ahead = (READ_AHEAD_BYTES / (width as usize * height as usize).max(1)).max(1);
-    let (tx, rx) = mpsc::sync_channel(read_ahead);
+    // A restarted camera reads a few frames ahead, just below its publishing priority: it has
+    // no frames in hand, and local mapping (SCHED_FIFO below the camera in delayed mode) would
+    // otherwise hold the reading off for whole steps (frames 150 ms late, measured).
+    let capacity = if ctx.restarted {
+        RESTART_URGENT_FRAMES
+    } else {
+        read_ahead
+    };
+    let (tx, rx) = mpsc::sync_channel(capacity);
     let reader = {
         let sequence = Arc::clone(&sequence);
         std::thread::spawn(move || {
-            // Reading is not time-critical: normal priority even if publishing is real-time.
-            crate::isolation::apply_to_current_thread(None, None);
+            // Otherwise reading is not time-critical with the sequence read ahead: normal
+            // priority even if publishing is real-time.
+            crate::isolation::apply_to_current_thread(None, reader_fifo);
             for i in start..sequence.len() {
                 if tx.send((i, sequence.frame(i))).is_err() {
                     break;
@@ -68,7 +133,12 @@ pub fn run<S: Service>(ctx: &RoleContext) -> Result<(), RuntimeError> {
         })
     };
     let mut queue = VecDeque::new();
-    let wanted = read_ahead.min(sequence.len() - start);
+    let wanted = if ctx.restarted {
+        RESTART_READ_AHEAD
+    } else {
+        read_ahead
+    }
+    .min(sequence.len() - start);
     while queue.len() < wanted {
         if ctx.stopping(&transport) {
             return Ok(());
@@ -85,7 +155,10 @@ pub fn run<S: Service>(ctx: &RoleContext) -> Result<(), RuntimeError> {
     let mut published = 0u64;
     let mut last_index = None;
     loop {
-        while let Ok(item) = rx.try_recv() {
+        // (A restarted camera leaves them in the bounded channel, which paces its reader.)
+        while !ctx.restarted
+            && let Ok(item) = rx.try_recv()
+        {
             queue.push_back(item);
         }
         let Some((index, frame)) = queue.pop_front().or_else(|| rx.recv().ok()) else {
@@ -122,6 +195,8 @@ pub fn run<S: Service>(ctx: &RoleContext) -> Result<(), RuntimeError> {
             Ok(frame) => frame,
             Err(e) => {
                 eprintln!("camera: frame {index}: {e}");
+                // For the run's report (the tracker records the frame as never arrived).
+                note_unreadable(&o.out, index, &e.to_string());
                 continue;
             }
         };

@@ -154,6 +154,9 @@ pub fn run<S: Service>(ctx: &RoleContext) -> Result<(), RuntimeError> {
         }
         wanted_resume = wants_resume;
         pulse.beat_with(m.processed, wants_resume, resume_request);
+        // A restarted tracker subscribing meanwhile gets the newest snapshot now, not at the
+        // next keyframe (it resumes in that map; issue 24).
+        snapshots.update_connections();
         inbox.wait(Duration::from_millis(20));
         while let Some(sample) = inbox.receive()? {
             match ToMapper::decode(sample.payload()) {

@@ -34,7 +34,21 @@ pub struct RoleContext {
     pub helper_fifo: Option<i32>,
     /// This process replaces one that died (local mapping then asks for a resume at once).
     pub restarted: bool,
+    /// A spare (issue 24): the role prepares what takes long (opening the sequence, building
+    /// the tracker), then waits for [`RoleContext::activate`]; this is the placement it
+    /// takes then.
+    pub standby: Option<Placement>,
 }
+
+/// Cores and SCHED_FIFO priority of a role's main thread.
+#[derive(Debug, Clone, Default)]
+pub struct Placement {
+    pub cores: Option<Vec<usize>>,
+    pub fifo: Option<i32>,
+}
+
+/// What the supervisor writes to a spare's stdin to make it the role: `go START_FRAME`.
+pub const ACTIVATE: &str = "go";
 
 impl RoleContext {
     pub fn new(options: RunOptions) -> Self {
@@ -44,7 +58,45 @@ impl RoleContext {
             helper_cores: None,
             helper_fifo: None,
             restarted: false,
+            standby: None,
         }
+    }
+
+    /// Where the role starts: at once for a role started as itself; for a spare, when the
+    /// supervisor says so on stdin (`go START_FRAME`), in the role's placement. `None`: the
+    /// supervisor closed stdin without needing the spare (the run is over).
+    pub fn activate(&self) -> Result<Option<usize>, RuntimeError> {
+        let Some(placement) = &self.standby else {
+            return Ok(Some(self.options.start_frame));
+        };
+        // Waiting costs nothing; waking up must not wait for whatever runs on the role's
+        // cores (local mapping's SCHED_FIFO steps held a spare at normal priority ~50 ms).
+        crate::isolation::apply_to_current_thread(placement.cores.as_deref(), placement.fifo);
+        let mut line = String::new();
+        let n = std::io::stdin()
+            .read_line(&mut line)
+            .map_err(|source| RuntimeError::Os {
+                what: "waiting on stdin for the supervisor (spare)".into(),
+                source,
+            })?;
+        if n == 0 {
+            return Ok(None);
+        }
+        let start = line
+            .trim()
+            .strip_prefix(ACTIVATE)
+            .map(str::trim)
+            .and_then(|s| s.parse().ok())
+            .ok_or_else(|| RuntimeError::BadOption {
+                option: "activation",
+                why: format!("`{}`: expected `{ACTIVATE} START_FRAME`", line.trim()),
+            })?;
+        let applied =
+            crate::isolation::apply_to_process(placement.cores.as_deref(), placement.fifo);
+        if !applied.errors.is_empty() {
+            eprintln!("spare: placement not fully applied: {:?}", applied.errors);
+        }
+        Ok(Some(start))
     }
 
     pub fn stopping<S: Service>(&self, transport: &Transport<S>) -> bool {

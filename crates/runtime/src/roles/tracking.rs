@@ -28,11 +28,12 @@ use local_ba::StepReport;
 use map::{KeyframeFeatures, KeyframeId, Map, MapSnapshot, MappingInput};
 use serde_json::json;
 use slam::{FrameRecord, SlamRun};
-use tracker::{RelativePose, Tracker, TrackerError};
+use tracker::{RelativePose, TrackResult, Tracker, TrackerError};
 
-use super::{Pulse, RoleContext};
+use super::{Pulse, RoleContext, camera};
 use crate::RuntimeError;
 use crate::isolation;
+use crate::journal::{self, Journal, JournalWriter};
 use crate::maplock::MapLock;
 use crate::options::{MapAccess, MappingSync};
 use ipc::messages::{
@@ -56,6 +57,13 @@ const FINAL_WAIT_INTERRUPTED: Duration = Duration::from_secs(3);
 const INITIAL_MAP_DELAY_FRAMES: usize = 1;
 /// Sequential mapping: how long tracking waits for a snapshot before going on without it.
 const SEQUENTIAL_WAIT: Duration = Duration::from_secs(60);
+/// The note of a frame the tracker never received (a restart's own frames say so instead).
+const NEVER_ARRIVED: &str = "not tracked: the frame never arrived";
+/// A restarted tracker waits this long (from its start) for local mapping's newest snapshot
+/// before giving the map up; the snapshot is handed over as soon as local mapping's loop
+/// next turns (within its 20 ms wait), and the whole restart must stay under the issue's
+/// 0.5 s pose gap.
+const RESUME_WAIT: Duration = Duration::from_millis(300);
 
 /// What the run's record says about how it went over processes.
 #[derive(Debug, Clone, Default)]
@@ -89,6 +97,16 @@ struct Shared {
 enum Command {
     Send(Sequenced),
     Dispose(MapSnapshot),
+    /// A frame's result, for the journal.
+    Record(Box<TrackResult>),
+}
+
+/// What the map link starts with: a fresh journal, or (a restarted tracker) the stream of
+/// the tracker before it, read back from its journal.
+struct LinkStart {
+    journal: Option<JournalWriter>,
+    /// Messages already sent in this session (a restarted tracker's predecessor's).
+    sent: Vec<Sequenced>,
 }
 
 /// The map link thread and its channels.
@@ -105,6 +123,7 @@ impl Link {
         session: u64,
         cores: Option<Vec<usize>>,
         fifo: Option<i32>,
+        start: LinkStart,
     ) -> Result<Self, RuntimeError> {
         let shared = Arc::new(Shared {
             latest: ArcSwapOption::empty(),
@@ -129,8 +148,9 @@ impl Link {
                     if !applied.errors.is_empty() {
                         eprintln!("tracker: map link placement: {:?}", applied.errors);
                     }
-                    let result =
-                        link_loop::<S>(&instance, session, &shared, &inbox, &stop, &ready_tx);
+                    let result = link_loop::<S>(
+                        &instance, session, &shared, &inbox, &stop, &ready_tx, start,
+                    );
                     if let Err(e) = result {
                         let _ = ready_tx.send(Err(e.to_string()));
                         if let Ok(mut slot) = shared.error.lock() {
@@ -174,6 +194,12 @@ impl Link {
 
     fn dispose(&self, snapshot: MapSnapshot) {
         let _ = self.commands.send(Command::Dispose(snapshot));
+    }
+
+    fn journal(&self, result: &TrackResult) {
+        let _ = self
+            .commands
+            .send(Command::Record(Box::new(result.clone())));
     }
 
     fn failure(&self) -> RuntimeError {
@@ -238,6 +264,7 @@ fn link_loop<S: Service>(
     inbox: &mpsc::Receiver<Command>,
     stop: &AtomicBool,
     ready: &mpsc::Sender<Result<(), String>>,
+    start: LinkStart,
 ) -> Result<(), RuntimeError> {
     let transport = Transport::<S>::new(instance, "tracker_link")?;
     let outbox = transport.keyframe_sender()?;
@@ -246,12 +273,23 @@ fn link_loop<S: Service>(
     let _ = ready.send(Ok(()));
     let mut features: BTreeMap<KeyframeId, Arc<KeyframeFeatures>> = BTreeMap::new();
     let mut pending: VecDeque<Sequenced> = VecDeque::new();
+    let sent_before = !start.sent.is_empty();
+    for message in start.sent {
+        remember_features(&message, &mut features);
+        pending.push_back(message);
+    }
+    let mut journal = start.journal;
+    // A journal that cannot be written costs the ability to resume, not the run.
+    let journal_failed = |journal: &mut Option<JournalWriter>, e: RuntimeError| {
+        eprintln!("tracker: journal: {e}; a restarted tracker will start a new map");
+        *journal = None;
+    };
     // The newest snapshot: the message it answers and local mapping's map after it (`None`:
     // local mapping held no map then, after a reset). A resume starts from there.
     let mut base: Option<(u64, Option<MapSnapshot>)> = None;
     let no_map = Map::new();
     let mut served: HashSet<(u32, u64)> = HashSet::new();
-    let mut sent_any = false;
+    let mut sent_any = sent_before;
     let mut buf = Vec::new();
     let stats = |f: &mut dyn FnMut(&mut LinkStats)| {
         if let Ok(mut s) = shared.stats.lock() {
@@ -264,6 +302,14 @@ fn link_loop<S: Service>(
             match command {
                 Command::Send(message) => {
                     remember_features(&message, &mut features);
+                    // Journalled before it is sent: whatever local mapping may have, a
+                    // restarted tracker has too.
+                    if let Some(j) = journal.as_mut() {
+                        j.message(session, &message);
+                        if let Err(e) = j.flush() {
+                            journal_failed(&mut journal, e);
+                        }
+                    }
                     let mut w = Writer::reuse(std::mem::take(&mut buf));
                     encode_next(&mut w, session, &message);
                     outbox.send((), &w.buf)?;
@@ -277,7 +323,17 @@ fn link_loop<S: Service>(
                     sent_any = true;
                 }
                 Command::Dispose(snapshot) => drop(snapshot),
+                Command::Record(result) => {
+                    if let Some(j) = journal.as_mut() {
+                        j.frame(&result);
+                    }
+                }
             }
+        }
+        if let Some(j) = journal.as_mut()
+            && let Err(e) = j.flush()
+        {
+            journal_failed(&mut journal, e);
         }
         if let Some(sample) = snapshots.receive_latest()? {
             let start = Instant::now();
@@ -418,16 +474,86 @@ pub fn run<S: Service>(ctx: &RoleContext) -> Result<TrackerOutcome, RuntimeError
     let sequence = o.open_sequence()?;
     let settings = o.tracker_settings(&sequence);
     let mut tracker = Tracker::new(settings)?;
+    // A spare has done the long part (opening the sequence: 0.5 s for a synthetic one) and
+    // waits here to be the tracker.
+    if ctx.activate()?.is_none() {
+        return Ok(TrackerOutcome {
+            frames: 0,
+            latencies: FrameLatencies::default(),
+            link: LinkStats::default(),
+            final_from_local_ba: false,
+            interrupted: true,
+        });
+    }
     let transport = Transport::<S>::new(&o.instance, "tracker")?;
     let poses = transport.pose_sender()?;
     let abort = transport.abort_sender()?;
     let mut pulse = Pulse::new(&transport, Role::Tracker)?;
-    let session = now_ns() ^ (u64::from(std::process::id()) << 40);
+    let journal_path = journal::path_in(&o.out);
+    // A restarted tracker resumes its predecessor's run from the journal (issue 24).
+    let previous = if ctx.restarted {
+        match Journal::read(&journal_path) {
+            Ok(j) => Some(j),
+            Err(e) => {
+                eprintln!("tracker: restarted without a journal ({e}): starting a new map");
+                None
+            }
+        }
+    } else {
+        None
+    };
+    let restart_started = Instant::now();
+    let session = previous
+        .as_ref()
+        .and_then(|j| j.session)
+        .unwrap_or_else(|| now_ns() ^ (u64::from(std::process::id()) << 40));
+    let journal = match JournalWriter::open(&journal_path, previous.is_none()) {
+        Ok(mut j) => {
+            if previous.is_none() {
+                j.session(session);
+            }
+            Some(j)
+        }
+        Err(e) => {
+            eprintln!("tracker: no journal ({e}): a restart would start a new map");
+            None
+        }
+    };
+    let mut records: Vec<FrameRecord> = Vec::new();
+    let mut relative: Vec<RelativePose> = Vec::new();
+    let mut sent = 0u64;
+    let mut resume_from: Option<KeyframeId> = None;
+    let mut journal_frames = 0usize;
+    let sent_before = match previous {
+        Some(j) => {
+            if j.ignored_bytes > 0 {
+                eprintln!(
+                    "tracker: ignored the journal's last {} bytes (torn by the crash)",
+                    j.ignored_bytes
+                );
+            }
+            sent = j.messages.iter().map(|m| m.seq).max().unwrap_or(0);
+            if sent > 0 {
+                resume_from = Some(j.next_keyframe_id());
+            }
+            // The records as the loop below made them.
+            for result in j.frames {
+                push_record(result, &mut records, &mut relative);
+            }
+            journal_frames = records.len();
+            j.messages
+        }
+        None => Vec::new(),
+    };
     let link = Link::spawn::<S>(
         o.instance.clone(),
         session,
         ctx.helper_cores.clone(),
         ctx.helper_fifo,
+        LinkStart {
+            journal,
+            sent: sent_before,
+        },
     )?;
     // Subscribe last: the camera starts once it sees this subscriber.
     let frames = transport.frame_receiver()?;
@@ -435,24 +561,95 @@ pub fn run<S: Service>(ctx: &RoleContext) -> Result<TrackerOutcome, RuntimeError
         MapAccess::Locked => Some(MapLock::open(&o.lock_path())?),
         MapAccess::DoubleBuffer => None,
     };
-    let mut records: Vec<FrameRecord> = Vec::new();
-    let mut relative: Vec<RelativePose> = Vec::new();
+    // Resuming: the newest snapshot of the map (local mapping's publisher hands it to a new
+    // subscriber) with the journalled features re-attached by the map link.
+    let mut resume_snapshot = None;
+    if resume_from.is_some() {
+        while restart_started.elapsed() < RESUME_WAIT && !ctx.stopping(&transport) {
+            if let Some((snapshot, _)) = link.take_latest() {
+                resume_snapshot = Some(snapshot);
+                break;
+            }
+            pulse.beat(records.len() as u64);
+            std::thread::sleep(Duration::from_millis(1));
+        }
+        if resume_snapshot.is_none() {
+            eprintln!(
+                "tracker: restarted, but no map snapshot within {RESUME_WAIT:?}: starting a new map"
+            );
+        }
+    }
+    let resume_wait_ms = restart_started.elapsed().as_secs_f64() * 1e3;
+    let mut resume_note = resume_snapshot
+        .as_ref()
+        .map(|_| "tracker restarted: relocalising in the map it had");
+    let mut resumed_at: Option<usize> = None;
+    let mut resumed_in_map = false;
+    let mut missed = 0usize;
     let mut latencies = FrameLatencies::default();
-    let mut sent = 0u64;
     let mut abort_sent_for = 0u64;
     // Delayed mapping: frame count from which the answer to the last messages counts.
     let mut due_at_frame: Option<usize> = None;
+    // A restarted tracker takes only the newest of the frames that queued while it started.
+    let mut skip_queued = ctx.restarted;
     let interrupted = 'run: loop {
         if ctx.stopping(&transport) {
             break true;
         }
         pulse.beat(records.len() as u64);
         frames.wait(FRAME_WAIT);
-        while let Some(sample) = frames.receive()? {
+        loop {
+            let Some(mut sample) = frames.receive()? else {
+                break;
+            };
+            if skip_queued {
+                while let Some(newer) = frames.receive()? {
+                    if newer.user_header().kind == FrameKind::EndOfStream as u32 {
+                        break 'run false;
+                    }
+                    sample = newer;
+                }
+                skip_queued = false;
+            }
             let received_ns = now_ns();
             let header = *sample.user_header();
             if header.kind == FrameKind::EndOfStream as u32 {
                 break 'run false;
+            }
+            let index = header.index as usize;
+            let next = records.last().map_or(0, |r| r.result.frame_index + 1);
+            if index < next {
+                // Published twice (a restarted camera resumes after the last *posed* frame).
+                continue;
+            }
+            // Frames that never came (published while this tracker was starting, or never
+            // published) are recorded as such rather than missing from the run.
+            for missing in next..index {
+                let why = if resumed_at.is_none() && ctx.restarted {
+                    "not tracked: the tracker was restarting"
+                } else {
+                    NEVER_ARRIVED
+                };
+                let timestamp = sequence.timestamps.get(missing).copied().unwrap_or(0.0);
+                let result = journal::missed_frame(missing, timestamp, why);
+                link.journal(&result);
+                push_record(result, &mut records, &mut relative);
+                missed += 1;
+            }
+            if let Some(snapshot) = resume_snapshot.take() {
+                let next_id = resume_from.unwrap_or(KeyframeId(0));
+                eprintln!(
+                    "tracker: resuming at frame {index} in map epoch {} ({} keyframes), {} frames from the journal, new keyframes from id {}",
+                    snapshot.epoch(),
+                    snapshot.n_keyframes(),
+                    journal_frames,
+                    next_id.0
+                );
+                tracker.resume_in(snapshot, next_id, index);
+                resumed_in_map = true;
+            }
+            if ctx.restarted && resumed_at.is_none() {
+                resumed_at = Some(index);
             }
             let view = GrayView::new(
                 sample.payload(),
@@ -472,8 +669,13 @@ pub fn run<S: Service>(ctx: &RoleContext) -> Result<TrackerOutcome, RuntimeError
                 link.dispose(old);
             }
             let idle = due && link.acked() >= sent;
-            let (result, messages) =
-                tracker.track(header.index as usize, header.timestamp, view, idle)?;
+            let (mut result, messages) = tracker.track(index, header.timestamp, view, idle)?;
+            if let Some(note) = resume_note.take() {
+                result.note = Some(match result.note.take() {
+                    Some(n) => format!("{note}; {n}"),
+                    None => note.to_string(),
+                });
+            }
             drop(guard);
             drop(sample);
             let mut pose = PoseMessage {
@@ -529,14 +731,8 @@ pub fn run<S: Service>(ctx: &RoleContext) -> Result<TrackerOutcome, RuntimeError
                 abort.notify()?;
                 abort_sent_for = sent;
             }
-            if let Some(initial) = result.initial_frame {
-                relative.push(initial);
-            }
-            if let Some(r) = result.relative {
-                relative.push(r);
-            }
-            slam::place_late_frames(&result, &mut records, &mut relative);
-            records.push(FrameRecord::new(result));
+            link.journal(&result);
+            push_record(result, &mut records, &mut relative);
             pulse.beat(records.len() as u64);
             if o.mapping == MappingSync::Sequential && had_messages {
                 let since = Instant::now();
@@ -556,6 +752,26 @@ pub fn run<S: Service>(ctx: &RoleContext) -> Result<TrackerOutcome, RuntimeError
         }
     };
 
+    if !interrupted {
+        // The sequence is over: frames after the last one that came never will.
+        let next = records.last().map_or(0, |r| r.result.frame_index + 1);
+        for missing in next..sequence.len() {
+            let timestamp = sequence.timestamps.get(missing).copied().unwrap_or(0.0);
+            let result = journal::missed_frame(missing, timestamp, NEVER_ARRIVED);
+            push_record(result, &mut records, &mut relative);
+            missed += 1;
+        }
+    }
+    // Frames the camera could not read say why.
+    let unreadable = camera::read_unreadable(&o.out);
+    for record in &mut records {
+        let r = &mut record.result;
+        if r.note.as_deref() == Some(NEVER_ARRIVED)
+            && let Some(why) = unreadable.get(&r.frame_index)
+        {
+            r.note = Some(format!("not tracked: the camera could not read it: {why}"));
+        }
+    }
     sent += 1;
     link.send(Sequenced {
         seq: sent,
@@ -597,6 +813,35 @@ pub fn run<S: Service>(ctx: &RoleContext) -> Result<TrackerOutcome, RuntimeError
     let run = assemble_run(records, &relative, map, retired, steps);
     let mode = format!("multiprocess-{}-{}", o.mapping.name(), o.map_access.name());
     let mut evaluation = slam::run::evaluate(&run, &sequence, &[], &mode);
+    // A run that tracked nothing says why (issue 24: every image corrupt ended without a
+    // report).
+    let failure = run.online.is_empty().then(|| {
+        let first = unreadable
+            .iter()
+            .next()
+            .map_or(String::new(), |(i, why)| format!(" (frame {i}: {why})"));
+        if !unreadable.is_empty() {
+            format!(
+                "no frame was tracked: the camera could not read {} of {} frames{first}",
+                unreadable.len(),
+                sequence.len()
+            )
+        } else if missed == sequence.len() {
+            format!(
+                "no frame was tracked: none of {} frames arrived",
+                sequence.len()
+            )
+        } else {
+            format!(
+                "no frame was tracked: {} of {} frames arrived, none was posed",
+                sequence.len() - missed,
+                sequence.len()
+            )
+        }
+    });
+    if let Some(why) = &failure {
+        eprintln!("tracker: {why}");
+    }
     let stage = |v: &[f64]| {
         let s = eval::LatencyStats::from_samples(v);
         json!({"mean": s.mean, "p50": s.p50, "p95": s.p95, "p99": s.p99, "max": s.max})
@@ -620,9 +865,21 @@ pub fn run<S: Service>(ctx: &RoleContext) -> Result<TrackerOutcome, RuntimeError
             "decode_errors": stats.decode_errors,
             "final_map_from_local_ba": final_from_local_ba,
             "interrupted": interrupted,
+            "frames_not_received": missed,
+            "frames_unreadable": unreadable.len(),
+            "failure": failure,
+            "restart": ctx.restarted.then(|| json!({
+                "frames_from_journal": journal_frames,
+                "resumed_in_map": resumed_in_map,
+                "resumed_at_frame": resumed_at,
+                "resume_wait_ms": resume_wait_ms,
+                "frames_missed": missed,
+            })),
         }),
     );
     slam::run::write_outputs(&o.out, &run, &evaluation)?;
+    // The run's outputs are written: nothing is left to resume.
+    let _ = std::fs::remove_file(&journal_path);
     let end = PoseMessage {
         end: 1,
         frame_index: sequence.len() as u64,
@@ -637,6 +894,23 @@ pub fn run<S: Service>(ctx: &RoleContext) -> Result<TrackerOutcome, RuntimeError
         final_from_local_ba,
         interrupted,
     })
+}
+
+/// Adds a frame's result to the run as the tracking loop does (its placements, and the earlier
+/// frames it placed late).
+fn push_record(
+    result: TrackResult,
+    records: &mut Vec<FrameRecord>,
+    relative: &mut Vec<RelativePose>,
+) {
+    if let Some(initial) = result.initial_frame {
+        relative.push(initial);
+    }
+    if let Some(r) = result.relative {
+        relative.push(r);
+    }
+    slam::place_late_frames(&result, records, relative);
+    records.push(FrameRecord::new(result));
 }
 
 /// The run as [`slam::Slam::finish`] assembles it.
