@@ -61,8 +61,11 @@ def main():
             spec = spec.format(data=os.path.abspath(args.data))
         for policy in args.policies.split(","):
             out = os.path.join(args.out, key, policy)
+            # Table I compares the sync policies alone (the baselines close no loops here):
+            # loop closing off, the event policy's submaps trimmed as the paper's are.
             command = [args.mobile, "run", spec, *extra, "--edge", "spawn", "--sync", policy,
-                       "--link", args.link, "--quiet", "--out", out, *args.extra]
+                       "--link", args.link, "--loop-closing", "off", "--quiet", "--out", out,
+                       *args.extra]
             done = subprocess.run(command, capture_output=True, text=True)
             if done.returncode != 0:
                 sys.exit(f"{' '.join(command)} failed:\n{done.stderr[-4000:]}")

@@ -644,6 +644,7 @@ impl ViewerApp {
     }
 }
 
+#[cfg(feature = "window")]
 impl eframe::App for ViewerApp {
     fn ui(&mut self, ui: &mut Ui, _frame: &mut eframe::Frame) {
         ViewerApp::ui(self, ui);

@@ -48,6 +48,18 @@ fn main() -> Result<()> {
         println!("wrote {}", out.display());
         return Ok(());
     }
+    open_window(app)
+}
+
+#[cfg(not(feature = "window"))]
+fn open_window(_app: ViewerApp) -> Result<()> {
+    bail!(
+        "this viewer was built without its window: cargo run --release --bin viewer --features window -- FILE.mcap (or --screenshot OUT.png)"
+    )
+}
+
+#[cfg(feature = "window")]
+fn open_window(app: ViewerApp) -> Result<()> {
     let options = eframe::NativeOptions {
         viewport: egui::ViewportBuilder::default()
             .with_inner_size([1280.0, 800.0])

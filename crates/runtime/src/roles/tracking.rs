@@ -693,6 +693,10 @@ pub fn run<S: Service>(ctx: &RoleContext) -> Result<TrackerOutcome, RuntimeError
                 track_ms: result.timings.total_ms,
                 lock_wait_ms,
                 map_resets,
+                // A tracker that resumed in the map relocalised there: its poses may jump
+                // against the ones before the crash (MAVLink's reset_counter). Counts one
+                // restart: a second one is not told apart from the first.
+                corrections: u16::from(resumed_in_map),
                 ..PoseMessage::default()
             };
             if let Some(p) = &result.world_from_camera {
