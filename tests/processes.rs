@@ -316,7 +316,7 @@ const TRACKER_MIN_TRACKED: f64 = 0.97;
 const OTHER_TRACKED_TOLERANCE: f64 = 0.005;
 const KILL_ATE_TOLERANCE_24: f64 = 0.10;
 // Two of the targets are printed, not asserted, because they are not met yet:
-// * CAMERA_GAP_NOT_MET: a camera crash gaps poses by 94–167 ms (the spare takes over in
+// * CAMERA_GAP_NOT_MET: a camera crash gaps poses by 90–167 ms (the spare takes over in
 //   ~80 ms, most of it the killed process's exit before the supervisor sees it), not ≤ 2
 //   frame periods;
 // * ATE_NOT_MET: within 10 % of the run without a kill: the undisturbed run's ATE is ~1 cm
