@@ -236,14 +236,12 @@ pub fn run(
     }
     bar.finish_and_clear();
     let events = slam.policy().events();
-    let device_loops = slam.loop_closing().map(|l| {
-        (
-            l.events,
-            l.candidates,
-            l.detect_ms.clone(),
-            l.applied.iter().map(|(f, _)| *f).collect::<Vec<usize>>(),
-            l.refused.clone(),
-        )
+    let device_loops = slam.loop_closing().map(|l| DeviceLoops {
+        events: l.events,
+        candidates: l.candidates,
+        detect_ms: l.detect_ms.clone(),
+        swaps: l.applied.iter().map(|(f, _)| *f).collect(),
+        refused: l.refused.clone(),
     });
     let sync_ms = slam.sync_ms.clone();
     let flush_start = Instant::now();
@@ -343,16 +341,33 @@ pub fn run(
     Ok(section)
 }
 
+/// What the device's half of loop closing did in a run.
+struct DeviceLoops {
+    events: usize,
+    candidates: usize,
+    detect_ms: Vec<f64>,
+    /// Frame before which each correction was applied.
+    swaps: Vec<usize>,
+    refused: Vec<String>,
+}
+
 /// `report.json`'s `loops`: the device's detection and swaps, the edge's verification and
 /// correction, and tracking latency around each swap (against the same frames of a
 /// `--loop-closing off` run: `scripts/loop_swap.py`).
 fn loops_section(
     sync: &SyncArgs,
-    device: Option<(usize, usize, Vec<f64>, Vec<usize>, Vec<String>)>,
+    device: Option<DeviceLoops>,
     edge_stats: Option<&serde_json::Value>,
     run: &slam::SlamRun,
 ) -> serde_json::Value {
-    let Some((events, candidates, detect_ms, swaps, refused)) = device else {
+    let Some(DeviceLoops {
+        events,
+        candidates,
+        detect_ms,
+        swaps,
+        refused,
+    }) = device
+    else {
         return json!({"enabled": false, "loop_closing": sync.loop_closing});
     };
     let edge = edge_stats
