@@ -55,7 +55,7 @@ fn note_unreadable(out: &Path, index: usize, why: &str) {
     }
 }
 
-/// The frames [`note_unreadable`] listed, by index (the first error of each).
+/// The frames `note_unreadable` listed, by index (the first error of each).
 pub fn read_unreadable(out: &Path) -> BTreeMap<usize, String> {
     let mut frames = BTreeMap::new();
     let Ok(text) = std::fs::read_to_string(unreadable_path(out)) else {
