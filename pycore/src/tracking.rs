@@ -98,11 +98,14 @@ struct State {
     /// None once `finish` has run.
     slam: Option<Slam>,
     next_index: usize,
+    /// Frames whose pose missed the deadline so far.
+    missed_deadlines: usize,
 }
 
 /// Monocular SLAM fed one grey frame at a time: tracking plus local mapping (`slam::Slam`).
 ///
-/// `Tracker(calibration, *, features=1000, fps=None, mode="sequential", background_init=False)`.
+/// `Tracker(calibration, *, features=1000, fps=None, mode="sequential", background_init=False,
+/// deadline_ms=10.0)`.
 /// `calibration` is a calibration file (ORB-SLAM / OpenCV YAML or TOML, as
 /// `geometry::load_calibration` reads) or a dict `{fx, fy, cx, cy, width, height[, k1, k2, p1,
 /// p2, k3]}` (e.g. `Sequence.camera`).
@@ -111,6 +114,9 @@ struct State {
 /// (local mapping on its own thread, as on the device). `background_init`: run two-view
 /// initialisation on a worker thread, as the `mobile` binary does by default (same decisions
 /// and trajectory; the second keyframe's pose then arrives in a later result's `late`).
+/// `deadline_ms`: a frame whose pose takes longer (image in → pose out) has
+/// `TrackResult.missed_deadline` set and counts in `Tracker.missed_deadlines`; so does a frame
+/// whose pose only came in a later result's `late`.
 ///
 /// `track(timestamp, gray)` tracks one frame; `finish()` stops local mapping and returns the
 /// refined trajectory.
@@ -139,7 +145,8 @@ fn finished() -> PyErr {
 #[pymethods]
 impl Tracker {
     #[new]
-    #[pyo3(signature = (calibration, *, features=None, fps=None, mode="sequential", background_init=false))]
+    #[pyo3(signature = (calibration, *, features=None, fps=None, mode="sequential", background_init=false, deadline_ms=tracker::DEFAULT_DEADLINE_MS))]
+    #[allow(clippy::too_many_arguments)]
     fn new(
         py: Python<'_>,
         calibration: &Bound<'_, PyAny>,
@@ -147,6 +154,7 @@ impl Tracker {
         fps: Option<f64>,
         mode: &str,
         background_init: bool,
+        deadline_ms: f64,
     ) -> PyResult<Self> {
         let (camera, file_fps) = if let Ok(d) = calibration.cast::<PyDict>() {
             (camera_from_dict(d)?, None)
@@ -173,6 +181,7 @@ impl Tracker {
                 })?;
         }
         tracker.background_init = background_init;
+        tracker.deadline_ms = deadline_ms;
         let features = tracker.orb.n_features;
         let settings = SlamSettings {
             tracker,
@@ -184,6 +193,7 @@ impl Tracker {
             state: Mutex::new(State {
                 slam: Some(slam),
                 next_index: 0,
+                missed_deadlines: 0,
             }),
             camera,
             frame_rate_hz,
@@ -216,6 +226,8 @@ impl Tracker {
                 let slam = state.slam.as_mut().ok_or_else(finished)?;
                 let result = slam.track(index, timestamp, view).map_err(errors::slam)?;
                 state.next_index += 1;
+                // A frame placed by this one had no pose from its own call: late too.
+                state.missed_deadlines += usize::from(result.missed_deadline) + result.late.len();
                 Ok(result)
             })?;
             Ok(TrackResult::from(&result))
@@ -236,6 +248,13 @@ impl Tracker {
             py,
             run.refined.iter().map(|&(_, stamp, pose)| (stamp, pose)),
         ))
+    }
+
+    /// Frames so far whose pose missed `deadline_ms` (including frames whose pose came only in
+    /// a later result's `late`).
+    #[getter]
+    fn missed_deadlines(&self) -> PyResult<usize> {
+        Ok(self.lock()?.missed_deadlines)
     }
 
     /// The camera as a dict (see `Sequence.camera`).
@@ -291,7 +310,8 @@ fn mode_name(mode: MappingMode) -> &'static str {
 /// "LOST"), `pose` (float64 (4, 4) `world_from_camera`, None when not tracked),
 /// `tracked_points`, `features`, `keyframe` (id of the keyframe made from this frame, or None),
 /// `timings` (ms per stage), `frame_index`, `timestamp`, `note`, `late` (earlier frames this
-/// one placed: `[(frame_index, timestamp, pose)]`, with a background initialisation).
+/// one placed: `[(frame_index, timestamp, pose)]`, with a background initialisation),
+/// `missed_deadline` (the pose took longer than the tracker's `deadline_ms`), `kind`.
 #[pyclass(module = "edgeslam2", name = "TrackResult", frozen)]
 pub struct TrackResult {
     /// Position of the frame in the tracker's input (0-based).
@@ -315,6 +335,13 @@ pub struct TrackResult {
     /// A human-readable note when something notable happened, else None.
     #[pyo3(get)]
     note: Option<String>,
+    /// The pose took longer than the tracker's `deadline_ms` (image in → pose out).
+    #[pyo3(get)]
+    missed_deadline: bool,
+    /// What the frame did beyond the usual tracking: "initialisation", "relocalisation",
+    /// "init_check", "keyframe" or "normal".
+    #[pyo3(get)]
+    kind: &'static str,
     world_from_camera: Option<Isometry3<f64>>,
     /// (frame index, timestamp, world_from_camera) of earlier frames placed by this one.
     late: Vec<(usize, f64, Isometry3<f64>)>,
@@ -331,6 +358,8 @@ impl From<&tracker::TrackResult> for TrackResult {
             features: r.features,
             keyframe: r.keyframe.map(|k| k.0),
             note: r.note.clone(),
+            missed_deadline: r.missed_deadline,
+            kind: r.timings.kind(r.keyframe.is_some()),
             world_from_camera: r.world_from_camera,
             late: r
                 .late
@@ -364,7 +393,9 @@ impl TrackResult {
     }
 
     /// Milliseconds per stage: extraction_ms, matching_ms, pose_estimation_ms,
-    /// pose_optimisation_ms, total_ms (image in → pose out).
+    /// pose_optimisation_ms, total_ms (image in → pose out), and the parts that tell a slow
+    /// frame's work: local_map_ms (of matching), initialisation_ms and relocalisation_ms (of
+    /// pose estimation), init_check_ms and keyframe_ms (in none of the four).
     #[getter]
     fn timings<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
         let t = &self.timings;
@@ -374,6 +405,11 @@ impl TrackResult {
         d.set_item("pose_estimation_ms", t.pose_estimation_ms)?;
         d.set_item("pose_optimisation_ms", t.pose_optimisation_ms)?;
         d.set_item("total_ms", t.total_ms)?;
+        d.set_item("local_map_ms", t.local_map_ms)?;
+        d.set_item("initialisation_ms", t.initialisation_ms)?;
+        d.set_item("relocalisation_ms", t.relocalisation_ms)?;
+        d.set_item("init_check_ms", t.init_check_ms)?;
+        d.set_item("keyframe_ms", t.keyframe_ms)?;
         Ok(d)
     }
 

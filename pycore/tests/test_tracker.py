@@ -7,7 +7,10 @@ import edgeslam2
 from support import runs_other_threads
 
 STATES = {"NOT_INITIALISED", "OK", "RECENTLY_LOST", "LOST"}
-TIMING_KEYS = {"extraction_ms", "matching_ms", "pose_estimation_ms", "pose_optimisation_ms", "total_ms"}
+TIMING_KEYS = {"extraction_ms", "matching_ms", "pose_estimation_ms", "pose_optimisation_ms", "total_ms",
+               "local_map_ms", "initialisation_ms", "relocalisation_ms", "init_check_ms",
+               "keyframe_ms"}
+KINDS = {"initialisation", "relocalisation", "init_check", "keyframe", "normal"}
 
 # First frames of the synthetic warehouse loop (150 frames = 5 s, ~6 m of path).
 LOOP_FRAMES = 150
@@ -78,6 +81,43 @@ def test_timings_are_per_stage_milliseconds(sequential_run):
         assert set(t) == TIMING_KEYS
         assert all(v >= 0 for v in t.values())
         assert t["total_ms"] >= t["extraction_ms"] > 0
+
+
+def test_frame_kinds_and_stage_parts(sequential_run):
+    """Each frame says what it did; the parts of a stage are within the stage."""
+    results, _ = sequential_run
+    assert all(r.kind in KINDS for r in results)
+    assert results[0].kind == "initialisation"
+    for r in results:
+        t = r.timings
+        assert (r.kind == "keyframe") == (r.keyframe is not None and t["initialisation_ms"] == 0
+                                          and t["relocalisation_ms"] == 0
+                                          and t["init_check_ms"] == 0)
+        assert t["local_map_ms"] <= t["matching_ms"]
+        assert t["initialisation_ms"] + t["relocalisation_ms"] <= t["pose_estimation_ms"] + 1e-9
+    assert any(r.kind == "keyframe" for r in results)
+    assert any(r.kind == "normal" for r in results)
+
+
+def test_poses_past_the_deadline_are_marked_and_counted(loop):
+    """`missed_deadline` is the frame's time over `deadline_ms`; `Tracker.missed_deadlines`
+    counts those and the frames posed only by a later frame (`late`)."""
+    frames = 30
+    for deadline_ms in (0.0, 3.0, 1e9):
+        tracker, results = run(loop, frames, background_init=True, deadline_ms=deadline_ms)
+        for r in results:
+            assert r.missed_deadline == (r.timings["total_ms"] > deadline_ms)
+        placed_late = sum(len(r.late) for r in results)
+        assert placed_late >= 1
+        assert tracker.missed_deadlines == sum(r.missed_deadline for r in results) + placed_late
+        if deadline_ms == 0.0:
+            assert all(r.missed_deadline for r in results)
+        if deadline_ms == 1e9:
+            assert tracker.missed_deadlines == placed_late
+    with pytest.raises(ValueError, match="deadline"):
+        edgeslam2.Tracker(loop.camera, deadline_ms=-1.0)
+    with pytest.raises(ValueError, match="deadline"):
+        edgeslam2.Tracker(loop.camera, deadline_ms=float("nan"))
 
 
 def test_sequential_mode_is_deterministic_and_views_equal_copies(loop):

@@ -76,7 +76,10 @@ pub struct PoseMessage {
     pub state: u8,
     /// 1 on the message that ends the run (no pose).
     pub end: u8,
-    pub _reserved: [u8; 5],
+    /// 1 when the pose missed the tracker's deadline (frame published → pose published longer
+    /// than `TrackerSettings::deadline_ms`): a late control update.
+    pub late: u8,
+    pub _reserved: [u8; 4],
     pub tracked_points: u32,
     /// Counter of new world frames under the pose (new map, map replaced by re-initialisation,
     /// merge into another map's frame); control re-anchors its MAVLink NED frame on a change.

@@ -298,6 +298,7 @@ fn put_result(w: &mut Writer, t: &TrackResult) {
         put_relative(w, p);
     }
     w.bool(t.keyframe_deferred);
+    w.bool(t.missed_deadline);
     let s = &t.timings;
     for v in [
         s.extraction_ms,
@@ -305,6 +306,11 @@ fn put_result(w: &mut Writer, t: &TrackResult) {
         s.pose_estimation_ms,
         s.pose_optimisation_ms,
         s.total_ms,
+        s.local_map_ms,
+        s.initialisation_ms,
+        s.relocalisation_ms,
+        s.init_check_ms,
+        s.keyframe_ms,
     ] {
         w.f64(v);
     }
@@ -351,12 +357,18 @@ fn get_result(r: &mut Reader<'_>) -> Result<TrackResult, WireError> {
         replaced.push(get_relative(r)?);
     }
     let keyframe_deferred = r.bool("keyframe deferred")?;
+    let missed_deadline = r.bool("missed deadline")?;
     let timings = StageTimings {
         extraction_ms: r.f64("extraction ms")?,
         matching_ms: r.f64("matching ms")?,
         pose_estimation_ms: r.f64("pose estimation ms")?,
         pose_optimisation_ms: r.f64("pose optimisation ms")?,
         total_ms: r.f64("total ms")?,
+        local_map_ms: r.f64("local map ms")?,
+        initialisation_ms: r.f64("initialisation ms")?,
+        relocalisation_ms: r.f64("relocalisation ms")?,
+        init_check_ms: r.f64("init check ms")?,
+        keyframe_ms: r.f64("keyframe ms")?,
     };
     let diagnostics = TrackDiagnostics {
         motion_model_matches: r.usize("diagnostics")?,
@@ -385,6 +397,7 @@ fn get_result(r: &mut Reader<'_>) -> Result<TrackResult, WireError> {
         late,
         replaced,
         keyframe_deferred,
+        missed_deadline,
         timings,
         diagnostics,
         map_epoch,
@@ -408,6 +421,7 @@ pub fn missed_frame(frame_index: usize, timestamp: f64, why: &str) -> TrackResul
         late: Vec::new(),
         replaced: Vec::new(),
         keyframe_deferred: false,
+        missed_deadline: false,
         timings: StageTimings::default(),
         diagnostics: TrackDiagnostics::default(),
         map_epoch: 0,

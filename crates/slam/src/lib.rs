@@ -107,6 +107,9 @@ pub fn place_late_frames(
             record.result.world_from_camera = Some(*world_from_camera);
             record.result.timings.total_ms = record.received.elapsed().as_secs_f64() * 1e3;
             record.late = true;
+            // Its own call output no pose: the pose came with a later frame, past any
+            // deadline within the frame period.
+            record.result.missed_deadline = true;
         }
     }
 }

@@ -242,6 +242,21 @@ pub fn evaluate(
             "pose_optimisation": latency_json(&per_stage(|r| r.timings.pose_optimisation_ms)),
         }),
     );
+    // Poses that missed the tracker's deadline (`TrackResult::missed_deadline`; in the process
+    // deployment frame published → pose published), and which frames they were.
+    let missed: Vec<usize> = results
+        .iter()
+        .filter(|r| r.missed_deadline)
+        .map(|r| r.frame_index)
+        .collect();
+    extra.insert(
+        "late_frames".into(),
+        json!({
+            "count": missed.len(),
+            "fraction": missed.len() as f64 / results.len().max(1) as f64,
+            "frames": missed,
+        }),
+    );
     extra.insert("local_mapping_ms".into(), latency_json(&mapping));
     extra.insert("maps_retired".into(), json!(run.retired_maps.len()));
     extra.insert(
@@ -410,14 +425,14 @@ fn write_mapping_log(path: &Path, run: &SlamRun) -> std::io::Result<()> {
 fn write_frame_log(path: &Path, run: &SlamRun) -> std::io::Result<()> {
     use std::fmt::Write as _;
     let mut text = String::from(
-        "frame,timestamp,state,features,tracked_points,keyframe,map_epoch,extraction_ms,matching_ms,pose_estimation_ms,pose_optimisation_ms,total_ms,mm_matches,mm_inliers,ref_matches,ref_inliers,local_kfs,local_points,in_view,local_matches,local_inliers,note\n",
+        "frame,timestamp,state,features,tracked_points,keyframe,map_epoch,extraction_ms,matching_ms,pose_estimation_ms,pose_optimisation_ms,total_ms,kind,local_map_ms,initialisation_ms,relocalisation_ms,init_check_ms,keyframe_ms,missed_deadline,placed_late,mm_matches,mm_inliers,ref_matches,ref_inliers,local_kfs,local_points,in_view,local_matches,local_inliers,note\n",
     );
     for f in &run.frames {
         let r = &f.result;
         let t = &r.timings;
         let _ = writeln!(
             text,
-            "{},{},{},{},{},{},{},{:.3},{:.3},{:.3},{:.3},{:.3},{},{},{},{},{},{},{},{},{},\"{}\"",
+            "{},{},{},{},{},{},{},{:.3},{:.3},{:.3},{:.3},{:.3},{},{:.3},{:.3},{:.3},{:.3},{:.3},{},{},{},{},{},{},{},{},{},{},{},\"{}\"",
             r.frame_index,
             r.timestamp,
             r.state.as_str(),
@@ -430,6 +445,14 @@ fn write_frame_log(path: &Path, run: &SlamRun) -> std::io::Result<()> {
             t.pose_estimation_ms,
             t.pose_optimisation_ms,
             t.total_ms,
+            t.kind(r.keyframe.is_some()),
+            t.local_map_ms,
+            t.initialisation_ms,
+            t.relocalisation_ms,
+            t.init_check_ms,
+            t.keyframe_ms,
+            u8::from(r.missed_deadline),
+            u8::from(f.late),
             r.diagnostics.motion_model_matches,
             r.diagnostics.motion_model_inliers,
             r.diagnostics.reference_matches,

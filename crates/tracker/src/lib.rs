@@ -25,6 +25,6 @@ pub use initializer::{
     relative_pose_uncertainty,
 };
 pub use tracker::{
-    InitCheck, RelativePose, StageTimings, TrackDiagnostics, TrackResult, Tracker, TrackerError,
-    TrackerSettings, TrackingState,
+    DEFAULT_DEADLINE_MS, InitCheck, RelativePose, StageTimings, TrackDiagnostics, TrackResult,
+    Tracker, TrackerError, TrackerSettings, TrackingState,
 };

@@ -174,7 +174,14 @@ pub struct TrackerSettings {
     /// Check the initial map against the next frames and re-initialise when they disagree (on
     /// by default; `None` switches it off).
     pub init_check: Option<InitCheck>,
+    /// A frame whose pose takes longer than this (image in → pose out) is marked
+    /// [`TrackResult::missed_deadline`]: for the device's control loop it is a late update.
+    pub deadline_ms: f64,
 }
+
+/// The default [`TrackerSettings::deadline_ms`]: the per-frame budget of issue 23 (tracking
+/// p99 ≤ 10 ms), a third of a 30 Hz frame period.
+pub const DEFAULT_DEADLINE_MS: f64 = 10.0;
 
 impl TrackerSettings {
     pub fn new(camera: PinholeCamera, frame_rate_hz: f64) -> Self {
@@ -191,6 +198,7 @@ impl TrackerSettings {
             background_init: false,
             bow_relocalisation: true,
             init_check: Some(InitCheck::default()),
+            deadline_ms: DEFAULT_DEADLINE_MS,
         }
     }
 }
@@ -204,6 +212,36 @@ pub struct StageTimings {
     pub pose_optimisation_ms: f64,
     /// Image in → pose out.
     pub total_ms: f64,
+    /// Parts of the stages above, for telling which work makes a slow frame (issue 23):
+    /// local-map update and projection search (part of `matching_ms`).
+    pub local_map_ms: f64,
+    /// Two-view initialisation on this thread: preparing and (inline) solving an attempt, or
+    /// joining and adopting a background one (part of `pose_estimation_ms`).
+    pub initialisation_ms: f64,
+    /// BoW relocalisation attempts (part of `pose_estimation_ms`).
+    pub relocalisation_ms: f64,
+    /// The initial-map check's two-view reconstruction, when it ran (in none of the above).
+    pub init_check_ms: f64,
+    /// The keyframe decision and, when taken, building the keyframe (in none of the above).
+    pub keyframe_ms: f64,
+}
+
+impl StageTimings {
+    /// What the frame did beyond the usual tracking: "initialisation", "relocalisation",
+    /// "init_check", "keyframe" (`made_keyframe`) or "normal", in that order of precedence.
+    pub fn kind(&self, made_keyframe: bool) -> &'static str {
+        if self.initialisation_ms > 0.0 {
+            "initialisation"
+        } else if self.relocalisation_ms > 0.0 {
+            "relocalisation"
+        } else if self.init_check_ms > 0.0 {
+            "init_check"
+        } else if made_keyframe {
+            "keyframe"
+        } else {
+            "normal"
+        }
+    }
 }
 
 /// Counts from the stages of one frame, for logs and tuning.
@@ -257,6 +295,12 @@ pub struct TrackResult {
     /// Tracking wanted a keyframe but local mapping was busy (the pipeline may ask local BA to
     /// stop early, as ORB-SLAM's `InterruptBA`).
     pub keyframe_deferred: bool,
+    /// The pose came later than [`TrackerSettings::deadline_ms`] after the image: the
+    /// tracker's own time here; a deployment that measures more of the path (the process
+    /// deployment: frame published → pose published) may set it from that, and a frame whose
+    /// pose was only placed by a later frame ([`TrackResult::late`]) is marked by whoever
+    /// records the placement.
+    pub missed_deadline: bool,
     pub timings: StageTimings,
     pub diagnostics: TrackDiagnostics,
     /// Epoch of the map snapshot the frame was tracked against.
@@ -351,6 +395,12 @@ impl Tracker {
             return Err(TrackerError::BadSetting {
                 field: "frame_rate_hz",
                 why: format!("{} is not a positive frame rate", settings.frame_rate_hz),
+            });
+        }
+        if !(settings.deadline_ms.is_finite() && settings.deadline_ms >= 0.0) {
+            return Err(TrackerError::BadSetting {
+                field: "deadline_ms",
+                why: format!("{} is not a deadline in milliseconds", settings.deadline_ms),
             });
         }
         let extractor = OrbExtractor::new(settings.orb.clone())?;
@@ -521,6 +571,7 @@ impl Tracker {
             late: Vec::new(),
             replaced: Vec::new(),
             keyframe_deferred: false,
+            missed_deadline: false,
             timings,
             diagnostics: TrackDiagnostics::default(),
             map_epoch: self.snapshot.epoch(),
@@ -575,6 +626,7 @@ impl Tracker {
         result.diagnostics = self.diagnostics;
         result.map_epoch = self.snapshot.epoch();
         result.timings.total_ms = ms_since(start);
+        result.missed_deadline = result.timings.total_ms > self.settings.deadline_ms;
         Ok((result, messages))
     }
 
@@ -626,7 +678,9 @@ impl Tracker {
                     // The second keyframe is the previous frame (placed late); this frame
                     // gets its own keyframe decision, as after an inline initialisation.
                     result.keyframe = None;
-                    result.timings.pose_estimation_ms += ms_since(start);
+                    let ms = ms_since(start);
+                    result.timings.pose_estimation_ms += ms;
+                    result.timings.initialisation_ms += ms;
                     // Tracked as after an inline initialisation: with the tracking extractor's
                     // features, not the initialisation extractor's it was extracted with.
                     let extraction = Instant::now();
@@ -662,10 +716,17 @@ impl Tracker {
                 if first_before {
                     result.note = Some(format!("initialisation: {reason}"));
                 }
-                result.timings.pose_estimation_ms += ms_since(start);
+                let ms = ms_since(start);
+                result.timings.pose_estimation_ms += ms;
+                result.timings.initialisation_ms += ms;
                 return Ok(false);
             }
-            Err(InitOutcome::Started) => return Ok(false),
+            Err(InitOutcome::Started) => {
+                let ms = ms_since(start);
+                result.timings.pose_estimation_ms += ms;
+                result.timings.initialisation_ms += ms;
+                return Ok(false);
+            }
         };
         let next_id = self.next_keyframe_id;
         if self.settings.background_init {
@@ -679,7 +740,9 @@ impl Tracker {
             match spawned {
                 Ok(handle) => {
                     self.init_job = Some(InitJob { second, handle });
-                    result.timings.pose_estimation_ms += ms_since(start);
+                    let ms = ms_since(start);
+                    result.timings.pose_estimation_ms += ms;
+                    result.timings.initialisation_ms += ms;
                     return Ok(false);
                 }
                 Err(_) => {
@@ -705,7 +768,9 @@ impl Tracker {
         start: Instant,
     ) -> bool {
         self.initializer.settle(frame, &outcome);
-        result.timings.pose_estimation_ms += ms_since(start);
+        let ms = ms_since(start);
+        result.timings.pose_estimation_ms += ms;
+        result.timings.initialisation_ms += ms;
         match outcome {
             Ok(initial) => {
                 self.adopt(initial, frame, result, messages);
@@ -1037,7 +1102,9 @@ impl Tracker {
         self.diagnostics.local_map_in_view = queries.len();
         self.diagnostics.local_map_matches =
             search_local_points(frame, &queries, &self.snapshot, radius, LOCAL_MAP_RATIO);
-        timings.matching_ms += ms_since(start);
+        let ms = ms_since(start);
+        timings.matching_ms += ms;
+        timings.local_map_ms += ms;
         self.optimise_frame_pose(frame, timings);
         let mut inliers = 0;
         for (i, point) in frame.points.iter().enumerate() {
@@ -1070,7 +1137,9 @@ impl Tracker {
             &self.settings.pose_optimization,
             self.keyframe_words.as_mut(),
         );
-        timings.pose_estimation_ms += ms_since(start);
+        let ms = ms_since(start);
+        timings.pose_estimation_ms += ms;
+        timings.relocalisation_ms += ms;
         match found {
             Some(reference) => {
                 self.last_relocalisation_frame = Some(frame.index);
@@ -1138,6 +1207,7 @@ impl Tracker {
         let inliers = frame.inlier_count();
         result.world_from_camera = Some(frame.camera_from_world.inverse());
         result.tracked_points = inliers;
+        let keyframe_start = Instant::now();
         if result.keyframe.is_none() && !self.localisation_only {
             let (wanted, deferred) = self.needs_keyframe(frame, inliers, mapping_idle);
             result.keyframe_deferred = deferred;
@@ -1170,6 +1240,7 @@ impl Tracker {
                 result.keyframe = Some(id);
             }
         }
+        result.timings.keyframe_ms += ms_since(keyframe_start);
         frame.drop_outliers();
         let (reference, reference_pose) = match &self.reference {
             Some(kf) => (
@@ -1224,6 +1295,7 @@ impl Tracker {
             self.probation = None;
             return false;
         };
+        let check_start = Instant::now();
         // The first keyframe's features and this frame's, matched through the map points the
         // frame tracked that the first keyframe observes.
         let pairs: Vec<(usize, usize)> = frame
@@ -1256,6 +1328,7 @@ impl Tracker {
             },
         );
         let wider = attempt.solve(self.next_keyframe_id);
+        result.timings.init_check_ms += ms_since(check_start);
         let Some(probation) = self.probation.as_mut() else {
             return false;
         };

@@ -591,6 +591,8 @@ pub fn run<S: Service>(ctx: &RoleContext) -> Result<TrackerOutcome, RuntimeError
     // Delayed mapping: frame count from which the answer to the last messages counts.
     let mut due_at_frame: Option<usize> = None;
     let mut map_resets = 0u16;
+    let deadline_ms = tracker.settings().deadline_ms;
+    let mut late_poses = 0usize;
     // A restarted tracker takes only the newest of the frames that queued while it started.
     let mut skip_queued = ctx.restarted;
     let interrupted = 'run: loop {
@@ -703,10 +705,15 @@ pub fn run<S: Service>(ctx: &RoleContext) -> Result<TrackerOutcome, RuntimeError
                 pose.set_pose(p);
             }
             pose.published_ns = now_ns();
+            // Late by the whole path the device sees (camera publication → pose publication),
+            // judged at publication time so control and the supervisor get it with the pose.
+            let end_to_end_ms = pose.published_ns.saturating_sub(header.published_ns) as f64 * 1e-6;
+            let late = result.missed_deadline || end_to_end_ms > deadline_ms;
+            pose.late = u8::from(late);
+            result.missed_deadline = late;
+            late_poses += usize::from(late);
             poses.send(pose)?;
-            latencies
-                .end_to_end
-                .push(pose.published_ns.saturating_sub(header.published_ns) as f64 * 1e-6);
+            latencies.end_to_end.push(end_to_end_ms);
             latencies
                 .in_tracker
                 .push(pose.published_ns.saturating_sub(received_ns) as f64 * 1e-6);
@@ -865,6 +872,8 @@ pub fn run<S: Service>(ctx: &RoleContext) -> Result<TrackerOutcome, RuntimeError
             "latency_end_to_end_ms": stage(&latencies.end_to_end),
             "latency_in_tracker_ms": stage(&latencies.in_tracker),
             "lock_wait_ms": stage(&latencies.lock_wait),
+            "deadline_ms": deadline_ms,
+            "late_poses": late_poses,
             "snapshot_age_ms": stage(&stats.snapshot_age_ms),
             "snapshot_decode_ms": stage(&stats.snapshot_decode_ms),
             "snapshots_received": stats.snapshots_received,
