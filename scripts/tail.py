@@ -38,7 +38,8 @@ CLIPS = {
 # Exclusive stages, derived from frames.csv's columns (the parts are inside the totals: see
 # tracker::StageTimings).
 STAGES = ["extraction", "matching", "local_map", "pose_opt", "initialisation",
-          "relocalisation", "pose_est_other", "init_check", "keyframe", "other"]
+          "relocalisation", "pose_est_other", "init_check", "keyframe", "other",
+          "waiting_for_next_frame"]
 
 
 def stages_of(row):
@@ -75,7 +76,13 @@ def attribution(path, tail_fraction=0.05):
     frames = []
     for r in rows:
         stages, total = stages_of(r)
-        frames.append({"frame": int(r["frame"]), "kind": r["kind"], "total": total,
+        kind = r["kind"]
+        if r.get("placed_late") == "1":
+            # Posed by the next frame (background initialisation): its total runs to that
+            # placement, so the time beyond its stages is the wait for the next frame.
+            kind = "placed_late"
+            stages["waiting_for_next_frame"] = stages.pop("other")
+        frames.append({"frame": int(r["frame"]), "kind": kind, "total": total,
                        "stages": stages, "missed_deadline": r.get("missed_deadline") == "1"})
     frames.sort(key=lambda x: -x["total"])
     n_tail = max(1, round(tail_fraction * len(frames)))
@@ -95,8 +102,8 @@ def attribution(path, tail_fraction=0.05):
         "missed_deadline": sum(x["missed_deadline"] for x in frames),
         "kinds": kinds,
         "dominant": dominant,
-        "tail_mean": {s: statistics.mean(x["stages"][s] for x in tail) for s in STAGES},
-        "median": {s: statistics.median(x["stages"][s] for x in frames) for s in STAGES},
+        "tail_mean": {s: statistics.mean(x["stages"].get(s, 0.0) for x in tail) for s in STAGES},
+        "median": {s: statistics.median(x["stages"].get(s, 0.0) for x in frames) for s in STAGES},
         "slowest": [(x["frame"], x["kind"], round(x["total"], 2),
                      max(x["stages"], key=x["stages"].get)) for x in tail[:5]],
     }
