@@ -457,6 +457,9 @@ mod tests {
         r.late = vec![(relative, pose)];
         r.replaced = vec![relative, relative];
         r.timings.total_ms = 12.5;
+        r.timings.init_check_ms = 2.25;
+        r.timings.keyframe_ms = 0.5;
+        r.missed_deadline = true;
         r.diagnostics.local_map_inliers = 300;
         r.map_epoch = 17;
         r.note = Some("relocalised".into());
@@ -500,6 +503,7 @@ mod tests {
         assert_eq!(a.late, b.late);
         assert_eq!(a.replaced, b.replaced);
         assert_eq!(a.timings, b.timings);
+        assert_eq!(a.missed_deadline, b.missed_deadline);
         assert_eq!(a.diagnostics, b.diagnostics);
         assert_eq!(a.note, b.note);
         assert_eq!(j.frames[2].world_from_camera, None);
