@@ -5,6 +5,7 @@ prints the file size per minute of recorded time. Exit status 1 on any invalid m
 missing channel.
 
     python3 scripts/check_recording.py out/run.mcap
+    python3 scripts/check_recording.py --sync out/run.mcap   (a run with --edge: /edgeslam2/sync too)
 
 Needs `pip install mcap jsonschema` (scripts/test.sh's environment has them).
 """
@@ -30,7 +31,7 @@ EXPECTED = [
 ]
 
 
-def main(path):
+def main(path, expected):
     counts = Counter()
     schemas = {}
     validators = {}
@@ -66,7 +67,7 @@ def main(path):
     if first_ns is not None and last_ns > first_ns:
         minutes = (last_ns - first_ns) / 1e9 / 60
         print(f"{size / 1e6:.1f} MB over {minutes * 60:.1f} s of frames: {size / 1e6 / minutes:.0f} MB per minute")
-    missing = [t for t in EXPECTED if counts[t] == 0]
+    missing = [t for t in expected if counts[t] == 0]
     if missing:
         print("missing channels:", ", ".join(missing))
     print(f"{sum(counts.values())} messages, {invalid} invalid")
@@ -74,6 +75,11 @@ def main(path):
 
 
 if __name__ == "__main__":
-    if len(sys.argv) != 2:
+    args = sys.argv[1:]
+    expected = list(EXPECTED)
+    if args[:1] == ["--sync"]:
+        expected.append("/edgeslam2/sync")
+        args = args[1:]
+    if len(args) != 1:
         sys.exit(__doc__)
-    sys.exit(main(sys.argv[1]))
+    sys.exit(main(args[0], expected))

@@ -24,20 +24,36 @@ fi
 venv_bin="$(cd "$venv/bin" && pwd)"
 export PATH="$venv_bin:$PATH"
 
+# One build for the tests and for the binaries run below. It must select test targets: a bare
+# `cargo run --bin mobile` resolves features without dev-dependencies (approx, bitflags and
+# map_codec's `testing` differ), which rebuilds nalgebra and every crate above it a second time.
+cargo build --workspace --release --bins --tests
 cargo test --workspace --release
 
 # A recording of a short run, read with the official `mcap` reader, every message validated
 # against its channel's JSON schema (issue 26).
-cargo run --release --quiet --bin mobile -- run synthetic:warehouse-loop --frames 0..60 --quiet \
+target/release/mobile run synthetic:warehouse-loop --frames 0..60 --quiet \
     --out target/recording-check >/dev/null
 "$venv_bin/python" scripts/check_recording.py target/recording-check/run.mcap
+# The same with an edge (spawned on loopback): the link's bytes and events are recorded too.
+target/release/mobile run synthetic:warehouse-loop --frames 0..60 --quiet --edge spawn \
+    --out target/recording-check-edge >/dev/null
+"$venv_bin/python" scripts/check_recording.py --sync target/recording-check-edge/run.mcap
 export EDGESLAM2_RECORDING="$PWD/target/recording-check/run.mcap"
 # The binary that recording ran, for the MAVLink test (pymavlink decodes a multi-process run).
 export EDGESLAM2_MOBILE="$PWD/target/release/mobile"
 
 rm -rf target/wheels
+maturin_log="target/maturin-build.log"
 "$venv_bin/maturin" build --release --manifest-path pycore/Cargo.toml --out target/wheels \
-    --interpreter "$venv_bin/python"
+    --interpreter "$venv_bin/python" 2>&1 | tee "$maturin_log"
+# maturin builds pycore alone; pycore/Cargo.toml names the workspace build's features so that it
+# reuses that build. More than pycore and pyo3's few crates compiled again means the list is out
+# of date (it costs CI minutes, not correctness).
+rebuilt="$(grep -c '^ *Compiling' "$maturin_log" || true)"
+if [ "$rebuilt" -gt 6 ]; then
+    echo "note: maturin compiled $rebuilt crates again; update the feature list in pycore/Cargo.toml"
+fi
 "$venv_bin/python" -m pip install --quiet --disable-pip-version-check --force-reinstall \
     --no-deps target/wheels/edgeslam2-*.whl
 # Run from outside the source tree so `import edgeslam2` finds the installed wheel.

@@ -232,7 +232,12 @@ fn run(args: RunArgs) -> Result<()> {
         if mode != slam::MappingMode::Sequential {
             bail!("--edge runs the in-process pipeline with sequential local mapping only");
         }
-        sync::run(&args.sync, &sequence, settings, &args.out, args.quiet)?;
+        let recorder = record::path(args.record.as_deref(), &args.out)
+            .map(|path| record::RunRecorder::create(&path, &sequence, args.record_images_every))
+            .transpose()?;
+        sync::run(
+            &args.sync, &sequence, settings, &args.out, args.quiet, recorder,
+        )?;
         return Ok(());
     }
     eprintln!(
@@ -285,14 +290,7 @@ fn run(args: RunArgs) -> Result<()> {
     };
     println!("{}", summary(&evaluation));
     if let Some(r) = recorded {
-        println!(
-            "recording           {} ({:.1} MB, {} messages{})",
-            r.path.display(),
-            r.bytes as f64 / 1e6,
-            r.messages,
-            r.mb_per_minute()
-                .map_or(String::new(), |m| format!(", {m:.0} MB per minute"))
-        );
+        println!("{}", record::summary_line(&r));
     }
     println!("outputs in {}", args.out.display());
     Ok(())

@@ -131,6 +131,11 @@ impl RunRecorder {
         }
     }
 
+    /// The link to the edge after a frame (runs with `--edge`).
+    pub fn sync(&mut self, sample: recording::SyncSample) {
+        self.with(|r| r.sync(sample));
+    }
+
     fn with(&mut self, f: impl FnOnce(&mut Recorder) -> Result<(), recording::RecordingError>) {
         if let Some(recorder) = self.recorder.as_mut()
             && let Err(e) = f(recorder)
@@ -139,4 +144,16 @@ impl RunRecorder {
             self.recorder = None;
         }
     }
+}
+
+/// The line `mobile run` prints about its recording.
+pub fn summary_line(r: &RecordingSummary) -> String {
+    format!(
+        "recording           {} ({:.1} MB, {} messages{})",
+        r.path.display(),
+        r.bytes as f64 / 1e6,
+        r.messages,
+        r.mb_per_minute()
+            .map_or(String::new(), |m| format!(", {m:.0} MB per minute"))
+    )
 }

@@ -128,6 +128,7 @@ pub fn run(
     settings: slam::SlamSettings,
     out: &Path,
     quiet: bool,
+    mut recorder: Option<crate::record::RunRecorder>,
 ) -> Result<serde_json::Value> {
     let profile = LinkProfile::parse(&sync.link)?;
     let mut policy = map_sync::policy_by_name(&sync.sync, sync.agent).with_context(|| {
@@ -210,6 +211,7 @@ pub fn run(
     let started = Instant::now();
     let first_stamp = sequence.timestamps.first().copied().unwrap_or(0.0);
     let mut errors = Vec::new();
+    let mut tally = SyncTally::of(&slam, &accounting);
     for index in 0..sequence.len() {
         if !sync.no_pace {
             let due = sequence.timestamps[index] - first_stamp;
@@ -227,6 +229,20 @@ pub fn run(
         };
         let view = GrayView::from_image(&frame.image).map_err(tracker::TrackerError::from)?;
         let result = slam.track(frame.index, frame.timestamp, view)?;
+        if let Some(recorder) = recorder.as_mut() {
+            recorder.frame(sequence, &frame, &result);
+            let now = SyncTally::of(&slam, &accounting);
+            recorder.sync(recording::SyncSample {
+                index: frame.index,
+                timestamp_s: frame.timestamp,
+                agent: sync.agent,
+                bytes_up: now.bytes_up - bytes_before.0,
+                bytes_down: now.bytes_down - bytes_before.1,
+                sync_events: now.sync_events_since(&tally),
+                loop_events: now.loop_events_since(&tally),
+            });
+            tally = now;
+        }
         bar.inc(1);
         bar.set_message(format!(
             "{} {:.1} ms",
@@ -235,7 +251,6 @@ pub fn run(
         ));
     }
     bar.finish_and_clear();
-    let events = slam.policy().events();
     let device_loops = slam.loop_closing().map(|l| DeviceLoops {
         events: l.events,
         candidates: l.candidates,
@@ -245,7 +260,19 @@ pub fn run(
     });
     let sync_ms = slam.sync_ms.clone();
     let flush_start = Instant::now();
-    let (run, mut link) = slam.finish()?;
+    let (run, mut link, events) = slam.finish_counting()?;
+    if let (Some(recorder), Some(last)) = (recorder.as_mut(), run.frames.last()) {
+        // The final uploads happen after the last frame: one more sample with them.
+        recorder.sync(recording::SyncSample {
+            index: last.result.frame_index,
+            timestamp_s: last.result.timestamp,
+            agent: sync.agent,
+            bytes_up: accounting.total_bytes(Direction::Up) - bytes_before.0,
+            bytes_down: accounting.total_bytes(Direction::Down) - bytes_before.1,
+            sync_events: vec!["final".to_string(); events.final_uploads as usize],
+            loop_events: Vec::new(),
+        });
+    }
     let flush_s = flush_start.elapsed().as_secs_f64();
     let _ = link.map_updates();
     let wall_s = started.elapsed().as_secs_f64();
@@ -317,6 +344,10 @@ pub fn run(
         .insert("sync".into(), section.clone());
     slam::run::write_outputs(out, &run, &evaluation)
         .with_context(|| format!("writing outputs to {}", out.display()))?;
+    let recorded = match recorder {
+        Some(recorder) => recorder.finish(&run, &errors)?,
+        None => None,
+    };
     // write_outputs wrote report.json before the sync section could be in it on every path;
     // write it again with the section (same report otherwise).
     evaluation
@@ -337,8 +368,69 @@ pub fn run(
     }
     println!("{}", crate::summary(&evaluation));
     println!("{}", summary(&section));
+    if let Some(r) = recorded {
+        println!("{}", crate::record::summary_line(&r));
+    }
     println!("outputs in {}", out.display());
     Ok(section)
+}
+
+/// The counters a recording's sync samples are the differences of.
+struct SyncTally {
+    bytes_up: u64,
+    bytes_down: u64,
+    events: map_sync::EventCounts,
+    loop_events: usize,
+    loop_candidates: usize,
+    corrections: usize,
+    refused: usize,
+}
+
+impl SyncTally {
+    fn of<L: SyncLink>(slam: &SyncedSlam<L>, accounting: &Accounting) -> Self {
+        let loops = slam.loop_closing();
+        Self {
+            bytes_up: accounting.total_bytes(Direction::Up),
+            bytes_down: accounting.total_bytes(Direction::Down),
+            events: slam.policy().events(),
+            loop_events: loops.map_or(0, |l| l.events),
+            loop_candidates: loops.map_or(0, |l| l.candidates),
+            corrections: loops.map_or(0, |l| l.applied.len()),
+            refused: loops.map_or(0, |l| l.refused.len()),
+        }
+    }
+
+    fn sync_events_since(&self, before: &Self) -> Vec<String> {
+        let (now, then) = (&self.events, &before.events);
+        [
+            ("loop", now.loop_candidates, then.loop_candidates),
+            ("stable", now.stable, then.stable),
+            ("new_map", now.new_map, then.new_map),
+            ("periodic", now.periodic, then.periodic),
+        ]
+        .into_iter()
+        .flat_map(|(name, n, m)| {
+            std::iter::repeat_n(name.to_string(), n.saturating_sub(m) as usize)
+        })
+        .collect()
+    }
+
+    fn loop_events_since(&self, before: &Self) -> Vec<String> {
+        let mut out = Vec::new();
+        for _ in before.loop_events..self.loop_events {
+            out.push(format!(
+                "candidate ({} candidates so far)",
+                self.loop_candidates
+            ));
+        }
+        for _ in before.corrections..self.corrections {
+            out.push("correction applied".to_string());
+        }
+        for _ in before.refused..self.refused {
+            out.push("correction refused".to_string());
+        }
+        out
+    }
 }
 
 /// What the device's half of loop closing did in a run.

@@ -23,7 +23,9 @@ use std::path::{Path, PathBuf};
 
 use nalgebra::Isometry3;
 
-use crate::model::{AgentId, AgentRun, Event, FrameImage, Keyframe, RunData, StampedPose};
+use crate::model::{
+    AgentId, AgentRun, BandwidthSample, Event, FrameImage, Keyframe, RunData, StampedPose,
+};
 
 /// A source of run data for the viewer.
 pub trait ViewerSource {
@@ -121,6 +123,39 @@ impl ViewerSource for StaticSource {
     }
 }
 
+/// Bandwidth (the byte counters' rate between consecutive samples) and the events of a
+/// recording's `/edgeslam2/sync` samples.
+fn sync_series(
+    samples: &[recording::SyncSample],
+    agent: AgentId,
+) -> (Vec<BandwidthSample>, Vec<Event>, Vec<Event>) {
+    let mut bandwidth = Vec::new();
+    let mut sync_events = Vec::new();
+    let mut loop_events = Vec::new();
+    for pair in samples.windows(2) {
+        let (a, b) = (&pair[0], &pair[1]);
+        let dt = b.timestamp_s - a.timestamp_s;
+        if dt > 0.0 && dt.is_finite() {
+            bandwidth.push(BandwidthSample {
+                timestamp_s: b.timestamp_s,
+                agent,
+                up_bytes_per_s: b.bytes_up.saturating_sub(a.bytes_up) as f64 / dt,
+                down_bytes_per_s: b.bytes_down.saturating_sub(a.bytes_down) as f64 / dt,
+            });
+        }
+    }
+    for sample in samples {
+        let event = |text: &String| Event {
+            timestamp_s: sample.timestamp_s,
+            agent: Some(agent),
+            text: text.clone(),
+        };
+        sync_events.extend(sample.sync_events.iter().map(event));
+        loop_events.extend(sample.loop_events.iter().map(event));
+    }
+    (bandwidth, sync_events, loop_events)
+}
+
 /// The viewer's picture of a recording (one agent: `mobile run` records one).
 pub fn run_data(recording: &recording::Recording) -> RunData {
     let agent_id = AgentId(0);
@@ -195,8 +230,14 @@ pub fn run_data(recording: &recording::Recording) -> RunData {
             text: text.clone(),
         })
         .collect();
-    // A `mobile run` recording has no sync, loop or bandwidth channels yet: left as None
-    // ("not recorded"), never shown as an empty series.
+    // Only runs with an edge record `/edgeslam2/sync`; without it the sync, loop and
+    // bandwidth rows stay None ("not recorded"), never an empty series.
+    if !recording.sync.is_empty() {
+        let (bandwidth, sync_events, loop_events) = sync_series(&recording.sync, agent_id);
+        data.bandwidth = Some(bandwidth);
+        data.sync_events = Some(sync_events);
+        data.loop_events = Some(loop_events);
+    }
     if let Some(damage) = &recording.damage {
         data.warnings.push(format!(
             "the file is damaged ({damage}): showing the {} frames read before the damage",

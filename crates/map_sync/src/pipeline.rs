@@ -14,7 +14,7 @@ use map::{Map, MapSnapshot};
 use slam::{FrameRecord, SlamRun, place_late_frames};
 use tracker::{RelativePose, TrackResult, Tracker, TrackerSettings};
 
-use crate::{LoopCorrection, LoopHint, SyncError, SyncPolicy, Upload};
+use crate::{EventCounts, LoopCorrection, LoopHint, SyncError, SyncPolicy, Upload};
 
 /// The mobile's half of loop closing: the detector fed every keyframe local mapping makes, and
 /// what became of the corrections the edge sent back.
@@ -380,7 +380,13 @@ impl<L: SyncLink> SyncedSlam<L> {
 
     /// Ends the run: the policy's last uploads, the link flushed. Returns the run (for
     /// `periodic` its map is the edge's last local map) and the link.
-    pub fn finish(mut self) -> Result<(SlamRun, L), PipelineError> {
+    pub fn finish(self) -> Result<(SlamRun, L), PipelineError> {
+        self.finish_counting().map(|(run, link, _)| (run, link))
+    }
+
+    /// [`finish`](Self::finish), with the policy's event counts taken after its final
+    /// uploads (counted before, `final` would always read 0).
+    pub fn finish_counting(mut self) -> Result<(SlamRun, L, EventCounts), PipelineError> {
         let empty = Map::default();
         let map = match (&self.mapper, &self.edge_map) {
             (Some(m), _) => m.map(),
@@ -406,6 +412,7 @@ impl<L: SyncLink> SyncedSlam<L> {
             self.mapping_ms,
             self.mapping_steps,
         );
-        Ok((run, self.link))
+        let events = self.policy.events();
+        Ok((run, self.link, events))
     }
 }

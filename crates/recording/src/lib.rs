@@ -15,6 +15,7 @@
 //! | `/map/keyframes` | `foxglove.PosesInFrame` | keyframe poses, as they grow and at the end |
 //! | `/map/points` | `foxglove.PointCloud` | map points (x, y, z as f32) |
 //! | `/log` | `foxglove.Log` | notes of the run |
+//! | `/edgeslam2/sync` | `edgeslam2.SyncSample` | runs with an edge: bytes over the link so far, sync and loop events, per frame |
 //!
 //! A frame's `/edgeslam2/frame_input` and `/camera/image` messages carry the frame index as
 //! their MCAP sequence number; log times are the frame timestamps in nanoseconds (clamped at 0).
@@ -30,7 +31,7 @@ mod reader;
 mod writer;
 
 pub use error::RecordingError;
-pub use messages::{FrameStats, LogLevel, SequenceInfo};
+pub use messages::{FrameStats, LogLevel, SequenceInfo, SyncSample};
 pub use reader::{MCAP, RecordedFrame, Recording, open_sequence, read};
 pub use writer::{RecordOptions, Recorder, RecordingSummary};
 
@@ -52,6 +53,7 @@ pub mod topics {
     pub const KEYFRAMES: &str = "/map/keyframes";
     pub const POINTS: &str = "/map/points";
     pub const LOG: &str = "/log";
+    pub const SYNC: &str = "/edgeslam2/sync";
 }
 
 /// `(schema name, JSON schema)` of every schema a recording uses.
@@ -71,6 +73,10 @@ pub const SCHEMAS: &[(&str, &str)] = &[
     (
         "edgeslam2.FrameStats",
         include_str!("../schemas/edgeslam2.FrameStats.json"),
+    ),
+    (
+        "edgeslam2.SyncSample",
+        include_str!("../schemas/edgeslam2.SyncSample.json"),
     ),
     (
         "foxglove.CameraCalibration",
@@ -113,4 +119,5 @@ pub const CHANNELS: &[(&str, &str)] = &[
     (topics::KEYFRAMES, "foxglove.PosesInFrame"),
     (topics::POINTS, "foxglove.PointCloud"),
     (topics::LOG, "foxglove.Log"),
+    (topics::SYNC, "edgeslam2.SyncSample"),
 ];

@@ -35,6 +35,23 @@ pub struct FrameStats {
     pub world_from_camera: Option<Isometry3<f64>>,
 }
 
+/// The link to the edge after one frame (`/edgeslam2/sync`): what crossed it so far and what
+/// happened since the previous sample.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct SyncSample {
+    pub index: usize,
+    pub timestamp_s: f64,
+    pub agent: u32,
+    /// Bytes up (mobile → edge) and down since the run started, wire overhead included.
+    pub bytes_up: u64,
+    pub bytes_down: u64,
+    /// Sync events since the previous sample (`stable`, `new_map`, `loop`, `periodic`, …).
+    pub sync_events: Vec<String>,
+    /// Loop-closing events since the previous sample (`candidate KF12`, `correction applied`,
+    /// …).
+    pub loop_events: Vec<String>,
+}
+
 /// `foxglove.Log` levels.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum LogLevel {

@@ -10,7 +10,7 @@ use nalgebra::{Isometry3, Point3};
 use serde_json::Value;
 
 use crate::messages::{
-    FrameStats, SequenceInfo, ground_truth_from, pose_from, poses_from, seconds_from,
+    FrameStats, SequenceInfo, SyncSample, ground_truth_from, pose_from, poses_from, seconds_from,
 };
 use crate::{RECORDING_FORMAT_VERSION, RecordingError, topics};
 
@@ -41,6 +41,8 @@ pub struct Recording {
     pub points: Vec<Point3<f64>>,
     /// `/log` lines: timestamp (s), level, message.
     pub logs: Vec<(f64, u8, String)>,
+    /// `/edgeslam2/sync` samples, in order (empty for a run without an edge).
+    pub sync: Vec<SyncSample>,
     /// Messages per topic.
     pub per_topic: BTreeMap<String, u64>,
     /// Where reading stopped early, and why (a truncated or corrupted file); `None` when the
@@ -76,6 +78,7 @@ pub fn read(path: impl AsRef<Path>) -> Result<Recording, RecordingError> {
     let mut keyframes = Vec::new();
     let mut points = Vec::new();
     let mut logs = Vec::new();
+    let mut sync = Vec::new();
     let mut damage = None;
     for (position, message) in stream.enumerate() {
         let message = match message {
@@ -107,6 +110,7 @@ pub fn read(path: impl AsRef<Path>) -> Result<Recording, RecordingError> {
                 | topics::KEYFRAMES
                 | topics::POINTS
                 | topics::LOG
+                | topics::SYNC
         ) {
             continue;
         }
@@ -188,6 +192,11 @@ pub fn read(path: impl AsRef<Path>) -> Result<Recording, RecordingError> {
                 let t = value.get("timestamp").and_then(seconds_from).unwrap_or(0.0);
                 logs.push((t, u8::try_from(level).unwrap_or(0), text.to_string()));
             }
+            topics::SYNC => {
+                let parsed: SyncSample =
+                    serde_json::from_value(value).map_err(|e| bad(format!("sync sample: {e}")))?;
+                sync.push(parsed);
+            }
             _ => {}
         }
     }
@@ -221,6 +230,7 @@ pub fn read(path: impl AsRef<Path>) -> Result<Recording, RecordingError> {
         keyframes,
         points,
         logs,
+        sync,
         per_topic,
         damage,
     })

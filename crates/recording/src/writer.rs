@@ -13,7 +13,7 @@ use mcap::records::MessageHeader;
 use nalgebra::{Isometry3, Point3};
 use serde_json::Value;
 
-use crate::messages::{self, FrameStats, LogLevel, SequenceInfo};
+use crate::messages::{self, FrameStats, LogLevel, SequenceInfo, SyncSample};
 use crate::{CHANNELS, RECORDING_FORMAT_VERSION, RecordingError, SCHEMAS, topics};
 
 /// What a recording keeps.
@@ -61,6 +61,7 @@ enum Record {
         ground_truth: Option<Isometry3<f64>>,
     },
     Stats(Box<FrameStats>),
+    Sync(Box<SyncSample>),
     Keyframes {
         timestamp_s: f64,
         poses: Vec<Isometry3<f64>>,
@@ -154,6 +155,11 @@ impl Recorder {
     /// What tracking made of a frame.
     pub fn stats(&mut self, stats: FrameStats) -> Result<(), RecordingError> {
         self.send(Record::Stats(Box::new(stats)))
+    }
+
+    /// The link to the edge after a frame.
+    pub fn sync(&mut self, sample: SyncSample) -> Result<(), RecordingError> {
+        self.send(Record::Sync(Box::new(sample)))
     }
 
     /// The keyframes' poses (`world_from_camera`) at `timestamp_s`.
@@ -315,6 +321,15 @@ fn write_loop(
                         &messages::frame_transform(stats.timestamp_s, &pose),
                     )?;
                 }
+            }
+            Record::Sync(sample) => {
+                let seq = u32::try_from(sample.index).unwrap_or(u32::MAX);
+                let t = messages::nanos(sample.timestamp_s);
+                let value = serde_json::to_value(&*sample).map_err(|e| RecordingError::Writer {
+                    path: file.path.clone(),
+                    why: format!("sync sample: {e}"),
+                })?;
+                file.write(topics::SYNC, seq, t, &value)?;
             }
             Record::Keyframes { timestamp_s, poses } => {
                 let t = messages::nanos(timestamp_s);

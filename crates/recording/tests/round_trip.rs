@@ -5,8 +5,8 @@ use geometry::{Distortion, PinholeCamera};
 use image::GrayImage;
 use nalgebra::{Isometry3, Point3, Translation3, UnitQuaternion};
 use recording::{
-    FrameStats, LogLevel, RecordOptions, Recorder, RecordingError, SequenceInfo, open_sequence,
-    read,
+    FrameStats, LogLevel, RecordOptions, Recorder, RecordingError, SequenceInfo, SyncSample,
+    open_sequence, read,
 };
 
 const WIDTH: u32 = 320;
@@ -73,6 +73,25 @@ fn record(path: &std::path::Path, frames: usize, options: RecordOptions) {
                 world_from_camera: Some(ground_truth(i)),
             })
             .unwrap();
+        recorder
+            .sync(SyncSample {
+                index: i,
+                timestamp_s: timestamp(i),
+                agent: 3,
+                bytes_up: 1000 * i as u64,
+                bytes_down: 10 * i as u64,
+                sync_events: if i == 4 {
+                    vec!["stable".into()]
+                } else {
+                    Vec::new()
+                },
+                loop_events: if i == 9 {
+                    vec!["candidate KF2".into()]
+                } else {
+                    Vec::new()
+                },
+            })
+            .unwrap();
         if i % 5 == 0 {
             recorder
                 .keyframes(
@@ -119,6 +138,14 @@ fn replay_gives_back_the_exact_frames_timestamps_camera_and_ground_truth() {
     assert_eq!(recording.points, vec![Point3::new(1.0, 2.0, 3.0); 10]);
     assert_eq!(recording.logs.len(), 1);
     assert_eq!(recording.logs[0].2, "done");
+    assert_eq!(recording.sync.len(), 24);
+    assert_eq!(recording.sync[9].bytes_up, 9000);
+    assert_eq!(recording.sync[9].agent, 3);
+    assert_eq!(recording.sync[4].sync_events, vec!["stable".to_string()]);
+    assert_eq!(
+        recording.sync[9].loop_events,
+        vec!["candidate KF2".to_string()]
+    );
     let sequence = open_sequence(&path).unwrap();
     assert_eq!(sequence.name, "test:noise");
     assert_eq!(sequence.camera, info().camera);
