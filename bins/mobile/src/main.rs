@@ -143,7 +143,15 @@ fn parse_range(text: &str) -> Result<std::ops::Range<usize>, String> {
 fn main() -> Result<()> {
     let cli = Cli::parse();
     match cli.command {
-        None => run(cli.run),
+        None => {
+            // The main job (no subcommand, no sequence): the built-in sequence with the whole
+            // system, an edge on loopback and `event` sync (`mobile run` is the device alone).
+            let mut args = cli.run;
+            if args.spec.is_none() && args.sync.edge.is_none() && !args.processes.processes {
+                args.sync.edge = Some("spawn".into());
+            }
+            run(args)
+        }
         Some(Command::Run(args)) => run(*args),
         Some(Command::Render { spec, out }) => render(&spec, &out),
         Some(Command::Ate {

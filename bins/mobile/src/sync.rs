@@ -43,23 +43,18 @@ pub struct SyncArgs {
     pub no_pace: bool,
 }
 
-/// An edge started by `--edge spawn`; stopped (SIGTERM) on drop.
-struct SpawnedEdge {
-    child: Child,
-    endpoint: String,
-    state_dir: PathBuf,
+/// The edge of `--edge spawn`: the `edge` binary as a child process when it is built next to
+/// `mobile`, else the same server on a thread of this process (so that `cargo run --bin mobile`
+/// alone gives the whole system).
+enum LocalEdge {
+    Child(SpawnedEdge),
+    Thread(ThreadEdge),
 }
 
-impl SpawnedEdge {
+impl LocalEdge {
     fn start() -> Result<Self> {
         let exe = std::env::current_exe().context("locating the mobile binary")?;
         let edge = exe.with_file_name("edge");
-        if !edge.exists() {
-            bail!(
-                "--edge spawn needs the edge binary next to mobile ({}): cargo build --release --bin edge",
-                edge.display()
-            );
-        }
         let port = std::net::TcpListener::bind("127.0.0.1:0")
             .and_then(|l| l.local_addr())
             .context("finding a free port")?
@@ -67,7 +62,114 @@ impl SpawnedEdge {
         let endpoint = format!("tcp/127.0.0.1:{port}");
         let state_dir =
             std::env::temp_dir().join(format!("edgeslam2-edge-{}-{port}", std::process::id()));
-        let child = Command::new(&edge)
+        if edge.exists() {
+            SpawnedEdge::start(&edge, endpoint, state_dir).map(Self::Child)
+        } else {
+            eprintln!(
+                "edge: no edge binary next to mobile ({}; cargo build --release --bin edge): serving on a thread of this process",
+                edge.display()
+            );
+            ThreadEdge::start(endpoint, state_dir).map(Self::Thread)
+        }
+    }
+
+    fn endpoint(&self) -> &str {
+        match self {
+            Self::Child(c) => &c.endpoint,
+            Self::Thread(t) => &t.endpoint,
+        }
+    }
+
+    /// Stops the edge; its statistics.
+    fn stop(self) -> Option<serde_json::Value> {
+        match self {
+            Self::Child(c) => c.stop(),
+            Self::Thread(t) => t.stop(),
+        }
+    }
+}
+
+/// [`edge_server::EdgeServer`] on its own thread, stopped through a flag.
+struct ThreadEdge {
+    endpoint: String,
+    state_dir: PathBuf,
+    stop: Arc<std::sync::atomic::AtomicBool>,
+    thread: std::thread::JoinHandle<Result<serde_json::Value>>,
+}
+
+impl ThreadEdge {
+    fn start(endpoint: String, state_dir: PathBuf) -> Result<Self> {
+        let config = edge_server::EdgeConfig {
+            listen: endpoint.clone(),
+            state_dir: Some(state_dir.clone()),
+            ..edge_server::EdgeConfig::default()
+        };
+        let stop = Arc::new(std::sync::atomic::AtomicBool::new(false));
+        let (started_tx, started_rx) = std::sync::mpsc::channel();
+        let flag = Arc::clone(&stop);
+        let thread = std::thread::Builder::new()
+            .name("edge".into())
+            .spawn(move || -> Result<serde_json::Value> {
+                let mut server = match edge_server::EdgeServer::start(config) {
+                    Ok(server) => {
+                        let _ = started_tx.send(Ok(()));
+                        server
+                    }
+                    Err(e) => {
+                        let why = e.to_string();
+                        let _ = started_tx.send(Err(why.clone()));
+                        bail!(why);
+                    }
+                };
+                server.run(&flag)?;
+                server.write_state()?;
+                let stats = server.stats_json();
+                server.close()?;
+                Ok(stats)
+            })
+            .context("starting the edge thread")?;
+        match started_rx.recv() {
+            Ok(Ok(())) => {}
+            Ok(Err(why)) => bail!("starting the edge on {endpoint}: {why}"),
+            Err(_) => bail!("the edge thread ended before it listened on {endpoint}"),
+        }
+        eprintln!("edge: serving on {endpoint} (thread)");
+        Ok(Self {
+            endpoint,
+            state_dir,
+            stop,
+            thread,
+        })
+    }
+
+    fn stop(self) -> Option<serde_json::Value> {
+        self.stop.store(true, std::sync::atomic::Ordering::Relaxed);
+        let stats = match self.thread.join() {
+            Ok(Ok(stats)) => Some(stats),
+            Ok(Err(e)) => {
+                eprintln!("edge: {e:#}");
+                None
+            }
+            Err(_) => {
+                eprintln!("edge: the edge thread panicked");
+                None
+            }
+        };
+        let _ = std::fs::remove_dir_all(&self.state_dir);
+        stats
+    }
+}
+
+/// An edge binary started as a child; stopped (SIGTERM) on drop.
+struct SpawnedEdge {
+    child: Child,
+    endpoint: String,
+    state_dir: PathBuf,
+}
+
+impl SpawnedEdge {
+    fn start(edge: &Path, endpoint: String, state_dir: PathBuf) -> Result<Self> {
+        let child = Command::new(edge)
             .args(["--listen", &endpoint, "--stats-every", "0", "--state-dir"])
             .arg(&state_dir)
             .stdout(Stdio::piped())
@@ -155,13 +257,13 @@ pub fn run(
     }
     let edge_arg = sync.edge.as_deref().unwrap_or("spawn");
     let spawned = if edge_arg == "spawn" {
-        Some(SpawnedEdge::start()?)
+        Some(LocalEdge::start()?)
     } else {
         None
     };
     let endpoint = spawned
         .as_ref()
-        .map_or_else(|| edge_arg.to_string(), |s| s.endpoint.clone());
+        .map_or_else(|| edge_arg.to_string(), |s| s.endpoint().to_string());
     let upstream = net::endpoint_socket_addr(&endpoint)?;
     let emulator = LinkEmulator::start("127.0.0.1:0".parse()?, upstream, profile.clone())
         .context("starting the link emulator")?;
@@ -281,7 +383,7 @@ pub fn run(
     let link_down = emulator.down_bytes();
     link.close()?;
     emulator.stop();
-    let edge_stats = spawned.and_then(SpawnedEdge::stop);
+    let edge_stats = spawned.and_then(LocalEdge::stop);
 
     let mut evaluation = slam::run::evaluate(&run, sequence, &errors, "sequential");
     let loops = loops_section(sync, device_loops, edge_stats.as_ref(), &run);
