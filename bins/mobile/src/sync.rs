@@ -37,6 +37,10 @@ pub struct SyncArgs {
     /// baseline on the same build).
     #[arg(long, default_value = "on", value_parser = ["on", "off"])]
     pub loop_closing: String,
+    /// Screen loop candidates on the device (BoW matches and Sim(3) RANSAC on its own map)
+    /// before raising Event 1; `off` raises every consistent candidate (and uploads for it).
+    #[arg(long, default_value = "on", value_parser = ["on", "off"])]
+    pub loop_screening: String,
     /// Process frames as fast as possible instead of at the sequence's frame rate (the link
     /// and the edge then see a compressed timeline).
     #[arg(long)]
@@ -295,15 +299,17 @@ pub fn run(
     if sync.loop_closing == "on" {
         let vocabulary =
             features::bow::default_vocabulary().context("the loop detector's vocabulary")?;
-        slam = slam.with_loop_closing(map_sync::pipeline::LoopClosing::new(
-            loop_detect::LoopDetector::new(
-                vocabulary,
-                loop_detect::LoopDetectorSettings {
-                    max_features: Some(n_features),
-                    ..loop_detect::LoopDetectorSettings::default()
-                },
-            ),
+        let mut loops = map_sync::pipeline::LoopClosing::new(loop_detect::LoopDetector::new(
+            vocabulary,
+            loop_detect::LoopDetectorSettings {
+                max_features: Some(n_features),
+                ..loop_detect::LoopDetectorSettings::default()
+            },
         ));
+        if sync.loop_screening == "off" {
+            loops = loops.without_screening();
+        }
+        slam = slam.with_loop_closing(loops);
     }
     let bar = if quiet {
         indicatif::ProgressBar::hidden()
@@ -357,6 +363,8 @@ pub fn run(
         events: l.events,
         candidates: l.candidates,
         detect_ms: l.detect_ms.clone(),
+        screened_out: l.screened_out,
+        screen_ms: l.screen_ms.clone(),
         swaps: l.applied.iter().map(|(f, _)| *f).collect(),
         refused: l.refused.clone(),
     });
@@ -484,6 +492,7 @@ struct SyncTally {
     events: map_sync::EventCounts,
     loop_events: usize,
     loop_candidates: usize,
+    screened_out: usize,
     corrections: usize,
     refused: usize,
 }
@@ -497,6 +506,7 @@ impl SyncTally {
             events: slam.policy().events(),
             loop_events: loops.map_or(0, |l| l.events),
             loop_candidates: loops.map_or(0, |l| l.candidates),
+            screened_out: loops.map_or(0, |l| l.screened_out),
             corrections: loops.map_or(0, |l| l.applied.len()),
             refused: loops.map_or(0, |l| l.refused.len()),
         }
@@ -525,6 +535,9 @@ impl SyncTally {
                 self.loop_candidates
             ));
         }
+        for _ in before.screened_out..self.screened_out {
+            out.push("candidate screened out on the device".to_string());
+        }
         for _ in before.corrections..self.corrections {
             out.push("correction applied".to_string());
         }
@@ -540,6 +553,9 @@ struct DeviceLoops {
     events: usize,
     candidates: usize,
     detect_ms: Vec<f64>,
+    /// Consistent candidates turned down on the device (BoW + Sim(3) RANSAC), no upload.
+    screened_out: usize,
+    screen_ms: Vec<f64>,
     /// Frame before which each correction was applied.
     swaps: Vec<usize>,
     refused: Vec<String>,
@@ -558,6 +574,8 @@ fn loops_section(
         events,
         candidates,
         detect_ms,
+        screened_out,
+        screen_ms,
         swaps,
         refused,
     }) = device
@@ -595,7 +613,9 @@ fn loops_section(
         "corrected_on_edge": edge["corrected"],
         "merges": 0,
         "refused_on_device": refused,
+        "screened_out_on_device": screened_out,
         "detect_ms": percentiles(&detect_ms),
+        "screen_ms": percentiles(&screen_ms),
         "verify_ms": edge["verify_ms"],
         "correct_ms": edge["correct_ms"],
         "swaps": around,

@@ -144,6 +144,31 @@ pub fn verify_loop(
     Err(rejections)
 }
 
+/// The cheaper first half of [`verify_loop`] on the device's own map: BoW matching and the
+/// Sim(3) RANSAC (stages 1 and 2; most of its time is the window keyframes' BoW vectors:
+/// p50 6.5-8 ms, max 35 ms per hint in `mobile run --edge spawn` on warehouse-loop, -figure8,
+/// -drive, 2026-12-25).
+/// Returns the candidates that pass, in order, with their counts, and every rejection. A loop
+/// hint whose candidates all fail here would be rejected by the full verification too, so the
+/// device need not upload the map for it.
+pub fn screen_loop(
+    map: &Map,
+    query: KeyframeId,
+    candidates: &[KeyframeId],
+    vocabulary: &Vocabulary,
+    settings: &VerificationSettings,
+) -> (Vec<(KeyframeId, StageCounts)>, Vec<(KeyframeId, Rejection)>) {
+    let mut passed = Vec::new();
+    let mut rejections = Vec::new();
+    for &candidate in candidates {
+        match coarse(map, query, map, candidate, true, vocabulary, settings) {
+            Ok(c) => passed.push((candidate, c.counts)),
+            Err(rejection) => rejections.push((candidate, rejection)),
+        }
+    }
+    (passed, rejections)
+}
+
 fn pose_is_finite(kf: &Keyframe) -> bool {
     let pose = &kf.camera_from_world;
     pose.translation.vector.iter().all(|v| v.is_finite())
@@ -160,6 +185,42 @@ fn verify(
     vocabulary: &Vocabulary,
     settings: &VerificationSettings,
 ) -> Result<VerifiedLoop, Rejection> {
+    let coarse = coarse(
+        query_map,
+        query,
+        candidate_map,
+        candidate,
+        same_map,
+        vocabulary,
+        settings,
+    )?;
+    fine(coarse, settings)
+}
+
+/// What stages 1 and 2 (BoW matching, Sim(3) RANSAC) leave for the rest.
+struct Coarse<'a> {
+    query: KeyframeId,
+    query_map: &'a Map,
+    query_kf: &'a Keyframe,
+    candidate_map: &'a Map,
+    reference_id: KeyframeId,
+    reference: &'a Keyframe,
+    excluded: BTreeSet<KeyframeId>,
+    own_points: BTreeSet<MapPointId>,
+    query_from_reference: Sim3,
+    counts: StageCounts,
+}
+
+#[allow(clippy::too_many_arguments)]
+fn coarse<'a>(
+    query_map: &'a Map,
+    query: KeyframeId,
+    candidate_map: &'a Map,
+    candidate: KeyframeId,
+    same_map: bool,
+    vocabulary: &Vocabulary,
+    settings: &VerificationSettings,
+) -> Result<Coarse<'a>, Rejection> {
     let query_kf = query_map
         .keyframe(query)
         .ok_or(Rejection::UnknownKeyframe(query))?;
@@ -283,8 +344,39 @@ fn verify(
     let solved = solve_sim3_ransac(query_camera, reference_camera, &sim3_matches, &ransac)
         .map_err(Rejection::Sim3)?;
     counts.ransac_inliers = solved.n_inliers;
-    let mut query_from_reference = solved.camera_a_from_camera_b;
+    let query_from_reference = solved.camera_a_from_camera_b;
     check_similarity(&query_from_reference)?;
+    Ok(Coarse {
+        query,
+        query_map,
+        query_kf,
+        candidate_map,
+        reference_id,
+        reference,
+        excluded,
+        own_points,
+        query_from_reference,
+        counts,
+    })
+}
+
+/// Stages 3 to 5: guided projection, Sim(3) refinement, projection again.
+fn fine(coarse: Coarse<'_>, settings: &VerificationSettings) -> Result<VerifiedLoop, Rejection> {
+    let Coarse {
+        query,
+        query_map,
+        query_kf,
+        candidate_map,
+        reference_id,
+        reference,
+        excluded,
+        own_points,
+        mut query_from_reference,
+        mut counts,
+    } = coarse;
+    let n_query = query_kf.features.len();
+    let query_camera = &query_kf.features.camera;
+    let reference_camera = &reference.features.camera;
 
     // 3. Guided projection of the window's points through the Sim(3).
     let projection_window: Vec<KeyframeId> = std::iter::once(reference_id)

@@ -30,6 +30,13 @@ pub struct LoopClosing {
     pub applied: Vec<(usize, map::CorrectionApplied)>,
     /// Corrections that could not be applied (another map, a map error), with the reason.
     pub refused: Vec<String>,
+    /// Screen each candidate on the device's map before raising Event 1
+    /// ([`loop_closing::screen_loop`]: BoW matches and Sim(3) RANSAC), so that a hint whose
+    /// candidates all fail there costs no upload. `None`: every consistent candidate is raised.
+    pub screening: Option<loop_closing::VerificationSettings>,
+    /// Consistent candidates the screening turned down (no event raised), and its time, ms.
+    pub screened_out: usize,
+    pub screen_ms: Vec<f64>,
 }
 
 impl LoopClosing {
@@ -41,7 +48,16 @@ impl LoopClosing {
             candidates: 0,
             applied: Vec::new(),
             refused: Vec::new(),
+            screening: Some(loop_closing::VerificationSettings::default()),
+            screened_out: 0,
+            screen_ms: Vec::new(),
         }
+    }
+
+    /// Every consistent candidate raised, unscreened (the behaviour before screening).
+    pub fn without_screening(mut self) -> Self {
+        self.screening = None;
+        self
     }
 }
 
@@ -286,11 +302,29 @@ impl<L: SyncLink> SyncedSlam<L> {
         let Some(event) = event else {
             return Ok(());
         };
+        let mut candidates: Vec<map::KeyframeId> =
+            event.candidates.iter().map(|c| c.keyframe).collect();
+        if let Some(settings) = &loops.screening {
+            let start = std::time::Instant::now();
+            let (passed, _rejected) = loop_closing::screen_loop(
+                map,
+                event.query,
+                &candidates,
+                loops.detector.vocabulary(),
+                settings,
+            );
+            loops.screen_ms.push(start.elapsed().as_secs_f64() * 1e3);
+            if passed.is_empty() {
+                loops.screened_out += 1;
+                return Ok(());
+            }
+            candidates = passed.into_iter().map(|(k, _)| k).collect();
+        }
         loops.events += 1;
-        loops.candidates += event.candidates.len();
+        loops.candidates += candidates.len();
         let hint = LoopHint {
             query: event.query,
-            candidates: event.candidates.iter().map(|c| c.keyframe).collect(),
+            candidates,
             camera: self.camera,
         };
         let uploads = self.policy.on_loop_candidate(map, &hint, now)?;
