@@ -67,11 +67,25 @@ impl Keyframe {
         inverse_depth: &[f32],
         config: &KeyframeConfig,
     ) -> Result<Self, DirectError> {
-        if inverse_depth.len() != image.data.len() {
+        let pyramid = Pyramid::new(image, camera, &config.pyramid)?;
+        Self::from_pyramid(pyramid, image.width, image.height, inverse_depth, config)
+    }
+
+    /// As [`Keyframe::new`] for a frame whose pyramid is built already (a tracked frame
+    /// promoted to keyframe); `inverse_depth` is `width`×`height`, the size of the image the
+    /// pyramid was built from.
+    pub fn from_pyramid(
+        pyramid: Pyramid,
+        width: u32,
+        height: u32,
+        inverse_depth: &[f32],
+        config: &KeyframeConfig,
+    ) -> Result<Self, DirectError> {
+        if inverse_depth.len() != width as usize * height as usize {
             return Err(DirectError::BufferSize {
                 got: inverse_depth.len(),
-                width: image.width,
-                height: image.height,
+                width,
+                height,
             });
         }
         if let Some(i) = inverse_depth
@@ -79,13 +93,12 @@ impl Keyframe {
             .position(|&v| !v.is_finite() || v < 0.0)
         {
             return Err(DirectError::NonFiniteDepth {
-                x: (i % image.width as usize) as u32,
-                y: (i / image.width as usize) as u32,
+                x: (i % width as usize) as u32,
+                y: (i / width as usize) as u32,
                 value: inverse_depth[i],
             });
         }
-        let pyramid = Pyramid::new(image, camera, &config.pyramid)?;
-        let mut level_depth = GrayF32::new(image.width, image.height, inverse_depth.to_vec())?;
+        let mut level_depth = GrayF32::new(width, height, inverse_depth.to_vec())?;
         let mut points = Vec::with_capacity(pyramid.levels.len());
         let mut threshold = config.gradient_threshold;
         let mut max_points = config.max_points.max(1);

@@ -13,6 +13,7 @@
 pub mod error;
 pub mod keyframe;
 pub mod normal;
+pub mod odometry;
 pub mod pyramid;
 pub mod tracker;
 
@@ -22,6 +23,7 @@ pub use keyframe::{
     inverse_depth_from_points,
 };
 pub use normal::{NormalEquations, ResidualRow};
+pub use odometry::{FrameOutcome, Odometry, OdometryConfig};
 pub use pyramid::{GrayF32, LevelCamera, Pyramid, PyramidConfig, PyramidLevel};
 pub use tracker::{
     LevelStats, Linearisation, TrackResult, TrackerConfig, linearise, residual_row, track,
