@@ -98,10 +98,11 @@ fn main() -> Result<()> {
                     ..
                 } => {
                     est.push(frame.timestamp, world_from_camera);
-                    if wants_keyframe && let Some(rho) = depth_at(index, &image)? {
-                        if odometry.promote(&rho, None).is_ok() {
-                            keyframes += 1;
-                        }
+                    if wants_keyframe
+                        && let Some(rho) = depth_at(index, &image)?
+                        && odometry.promote(&rho, None).is_ok()
+                    {
+                        keyframes += 1;
                     }
                 }
                 FrameOutcome::NeedsKeyframe { .. } => {
