@@ -5,6 +5,7 @@
 //! * `mobile render SPEC --out DIR` — write a synthetic sequence in the TUM RGB-D layout.
 //! * `mobile ate GT EST` — ATE/RPE of a TUM trajectory against a TUM ground truth.
 
+mod direct_tracking;
 mod multiprocess;
 mod record;
 mod sync;
@@ -118,6 +119,10 @@ struct RunArgs {
     /// No progress bar.
     #[arg(long)]
     quiet: bool,
+    /// `feature` (ORB tracking with local mapping, the default) or `direct` (photometric
+    /// frame-to-keyframe odometry, `crates/direct`; see README "Direct tracker").
+    #[arg(long, default_value = "feature", value_parser = ["feature", "direct"])]
+    tracking: String,
     #[command(flatten)]
     processes: multiprocess::ProcessArgs,
     #[command(flatten)]
@@ -157,6 +162,9 @@ fn main() -> Result<()> {
 }
 
 fn run(args: RunArgs) -> Result<()> {
+    if args.tracking == "direct" && args.processes.processes {
+        bail!("--tracking direct runs in-process only: drop --processes");
+    }
     if args.processes.processes {
         if args.sync.edge.is_some() {
             bail!("--edge with --processes: the sync role is not a process yet (in-process only)");
@@ -176,6 +184,13 @@ fn run(args: RunArgs) -> Result<()> {
         sequence = sequence
             .truncated(range)
             .context("selecting the frame range")?;
+    }
+    if args.tracking == "direct" {
+        if args.sync.edge.is_some() {
+            bail!("--tracking direct has no map to sync: drop --edge");
+        }
+        let first = args.frames.as_ref().map_or(0, |r| r.start);
+        return direct_tracking::run(spec, first, &sequence, &args.out);
     }
     let mode: slam::MappingMode = args.mode.parse().map_err(anyhow::Error::msg)?;
     let frame_rate = sequence.frame_rate_hz.unwrap_or(30.0);
