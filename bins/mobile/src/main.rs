@@ -148,7 +148,15 @@ fn parse_range(text: &str) -> Result<std::ops::Range<usize>, String> {
 fn main() -> Result<()> {
     let cli = Cli::parse();
     match cli.command {
-        None => run(cli.run),
+        None => {
+            // The main job (no subcommand, no sequence): the built-in sequence with the whole
+            // system, an edge on loopback and `event` sync (`mobile run` is the device alone).
+            let mut args = cli.run;
+            if args.spec.is_none() && args.sync.edge.is_none() && !args.processes.processes {
+                args.sync.edge = Some("spawn".into());
+            }
+            run(args)
+        }
         Some(Command::Run(args)) => run(*args),
         Some(Command::Render { spec, out }) => render(&spec, &out),
         Some(Command::Ate {
@@ -247,7 +255,12 @@ fn run(args: RunArgs) -> Result<()> {
         if mode != slam::MappingMode::Sequential {
             bail!("--edge runs the in-process pipeline with sequential local mapping only");
         }
-        sync::run(&args.sync, &sequence, settings, &args.out, args.quiet)?;
+        let recorder = record::path(args.record.as_deref(), &args.out)
+            .map(|path| record::RunRecorder::create(&path, &sequence, args.record_images_every))
+            .transpose()?;
+        sync::run(
+            &args.sync, &sequence, settings, &args.out, args.quiet, recorder,
+        )?;
         return Ok(());
     }
     eprintln!(
@@ -300,14 +313,7 @@ fn run(args: RunArgs) -> Result<()> {
     };
     println!("{}", summary(&evaluation));
     if let Some(r) = recorded {
-        println!(
-            "recording           {} ({:.1} MB, {} messages{})",
-            r.path.display(),
-            r.bytes as f64 / 1e6,
-            r.messages,
-            r.mb_per_minute()
-                .map_or(String::new(), |m| format!(", {m:.0} MB per minute"))
-        );
+        println!("{}", record::summary_line(&r));
     }
     println!("outputs in {}", args.out.display());
     Ok(())

@@ -43,23 +43,18 @@ pub struct SyncArgs {
     pub no_pace: bool,
 }
 
-/// An edge started by `--edge spawn`; stopped (SIGTERM) on drop.
-struct SpawnedEdge {
-    child: Child,
-    endpoint: String,
-    state_dir: PathBuf,
+/// The edge of `--edge spawn`: the `edge` binary as a child process when it is built next to
+/// `mobile`, else the same server on a thread of this process (so that `cargo run --bin mobile`
+/// alone gives the whole system).
+enum LocalEdge {
+    Child(SpawnedEdge),
+    Thread(ThreadEdge),
 }
 
-impl SpawnedEdge {
+impl LocalEdge {
     fn start() -> Result<Self> {
         let exe = std::env::current_exe().context("locating the mobile binary")?;
         let edge = exe.with_file_name("edge");
-        if !edge.exists() {
-            bail!(
-                "--edge spawn needs the edge binary next to mobile ({}): cargo build --release --bin edge",
-                edge.display()
-            );
-        }
         let port = std::net::TcpListener::bind("127.0.0.1:0")
             .and_then(|l| l.local_addr())
             .context("finding a free port")?
@@ -67,7 +62,114 @@ impl SpawnedEdge {
         let endpoint = format!("tcp/127.0.0.1:{port}");
         let state_dir =
             std::env::temp_dir().join(format!("edgeslam2-edge-{}-{port}", std::process::id()));
-        let child = Command::new(&edge)
+        if edge.exists() {
+            SpawnedEdge::start(&edge, endpoint, state_dir).map(Self::Child)
+        } else {
+            eprintln!(
+                "edge: no edge binary next to mobile ({}; cargo build --release --bin edge): serving on a thread of this process",
+                edge.display()
+            );
+            ThreadEdge::start(endpoint, state_dir).map(Self::Thread)
+        }
+    }
+
+    fn endpoint(&self) -> &str {
+        match self {
+            Self::Child(c) => &c.endpoint,
+            Self::Thread(t) => &t.endpoint,
+        }
+    }
+
+    /// Stops the edge; its statistics.
+    fn stop(self) -> Option<serde_json::Value> {
+        match self {
+            Self::Child(c) => c.stop(),
+            Self::Thread(t) => t.stop(),
+        }
+    }
+}
+
+/// [`edge_server::EdgeServer`] on its own thread, stopped through a flag.
+struct ThreadEdge {
+    endpoint: String,
+    state_dir: PathBuf,
+    stop: Arc<std::sync::atomic::AtomicBool>,
+    thread: std::thread::JoinHandle<Result<serde_json::Value>>,
+}
+
+impl ThreadEdge {
+    fn start(endpoint: String, state_dir: PathBuf) -> Result<Self> {
+        let config = edge_server::EdgeConfig {
+            listen: endpoint.clone(),
+            state_dir: Some(state_dir.clone()),
+            ..edge_server::EdgeConfig::default()
+        };
+        let stop = Arc::new(std::sync::atomic::AtomicBool::new(false));
+        let (started_tx, started_rx) = std::sync::mpsc::channel();
+        let flag = Arc::clone(&stop);
+        let thread = std::thread::Builder::new()
+            .name("edge".into())
+            .spawn(move || -> Result<serde_json::Value> {
+                let mut server = match edge_server::EdgeServer::start(config) {
+                    Ok(server) => {
+                        let _ = started_tx.send(Ok(()));
+                        server
+                    }
+                    Err(e) => {
+                        let why = e.to_string();
+                        let _ = started_tx.send(Err(why.clone()));
+                        bail!(why);
+                    }
+                };
+                server.run(&flag)?;
+                server.write_state()?;
+                let stats = server.stats_json();
+                server.close()?;
+                Ok(stats)
+            })
+            .context("starting the edge thread")?;
+        match started_rx.recv() {
+            Ok(Ok(())) => {}
+            Ok(Err(why)) => bail!("starting the edge on {endpoint}: {why}"),
+            Err(_) => bail!("the edge thread ended before it listened on {endpoint}"),
+        }
+        eprintln!("edge: serving on {endpoint} (thread)");
+        Ok(Self {
+            endpoint,
+            state_dir,
+            stop,
+            thread,
+        })
+    }
+
+    fn stop(self) -> Option<serde_json::Value> {
+        self.stop.store(true, std::sync::atomic::Ordering::Relaxed);
+        let stats = match self.thread.join() {
+            Ok(Ok(stats)) => Some(stats),
+            Ok(Err(e)) => {
+                eprintln!("edge: {e:#}");
+                None
+            }
+            Err(_) => {
+                eprintln!("edge: the edge thread panicked");
+                None
+            }
+        };
+        let _ = std::fs::remove_dir_all(&self.state_dir);
+        stats
+    }
+}
+
+/// An edge binary started as a child; stopped (SIGTERM) on drop.
+struct SpawnedEdge {
+    child: Child,
+    endpoint: String,
+    state_dir: PathBuf,
+}
+
+impl SpawnedEdge {
+    fn start(edge: &Path, endpoint: String, state_dir: PathBuf) -> Result<Self> {
+        let child = Command::new(edge)
             .args(["--listen", &endpoint, "--stats-every", "0", "--state-dir"])
             .arg(&state_dir)
             .stdout(Stdio::piped())
@@ -128,6 +230,7 @@ pub fn run(
     settings: slam::SlamSettings,
     out: &Path,
     quiet: bool,
+    mut recorder: Option<crate::record::RunRecorder>,
 ) -> Result<serde_json::Value> {
     let profile = LinkProfile::parse(&sync.link)?;
     let mut policy = map_sync::policy_by_name(&sync.sync, sync.agent).with_context(|| {
@@ -154,13 +257,13 @@ pub fn run(
     }
     let edge_arg = sync.edge.as_deref().unwrap_or("spawn");
     let spawned = if edge_arg == "spawn" {
-        Some(SpawnedEdge::start()?)
+        Some(LocalEdge::start()?)
     } else {
         None
     };
     let endpoint = spawned
         .as_ref()
-        .map_or_else(|| edge_arg.to_string(), |s| s.endpoint.clone());
+        .map_or_else(|| edge_arg.to_string(), |s| s.endpoint().to_string());
     let upstream = net::endpoint_socket_addr(&endpoint)?;
     let emulator = LinkEmulator::start("127.0.0.1:0".parse()?, upstream, profile.clone())
         .context("starting the link emulator")?;
@@ -210,6 +313,7 @@ pub fn run(
     let started = Instant::now();
     let first_stamp = sequence.timestamps.first().copied().unwrap_or(0.0);
     let mut errors = Vec::new();
+    let mut tally = SyncTally::of(&slam, &accounting);
     for index in 0..sequence.len() {
         if !sync.no_pace {
             let due = sequence.timestamps[index] - first_stamp;
@@ -227,6 +331,20 @@ pub fn run(
         };
         let view = GrayView::from_image(&frame.image).map_err(tracker::TrackerError::from)?;
         let result = slam.track(frame.index, frame.timestamp, view)?;
+        if let Some(recorder) = recorder.as_mut() {
+            recorder.frame(sequence, &frame, &result);
+            let now = SyncTally::of(&slam, &accounting);
+            recorder.sync(recording::SyncSample {
+                index: frame.index,
+                timestamp_s: frame.timestamp,
+                agent: sync.agent,
+                bytes_up: now.bytes_up - bytes_before.0,
+                bytes_down: now.bytes_down - bytes_before.1,
+                sync_events: now.sync_events_since(&tally),
+                loop_events: now.loop_events_since(&tally),
+            });
+            tally = now;
+        }
         bar.inc(1);
         bar.set_message(format!(
             "{} {:.1} ms",
@@ -235,7 +353,6 @@ pub fn run(
         ));
     }
     bar.finish_and_clear();
-    let events = slam.policy().events();
     let device_loops = slam.loop_closing().map(|l| DeviceLoops {
         events: l.events,
         candidates: l.candidates,
@@ -245,7 +362,19 @@ pub fn run(
     });
     let sync_ms = slam.sync_ms.clone();
     let flush_start = Instant::now();
-    let (run, mut link) = slam.finish()?;
+    let (run, mut link, events) = slam.finish_counting()?;
+    if let (Some(recorder), Some(last)) = (recorder.as_mut(), run.frames.last()) {
+        // The final uploads happen after the last frame: one more sample with them.
+        recorder.sync(recording::SyncSample {
+            index: last.result.frame_index,
+            timestamp_s: last.result.timestamp,
+            agent: sync.agent,
+            bytes_up: accounting.total_bytes(Direction::Up) - bytes_before.0,
+            bytes_down: accounting.total_bytes(Direction::Down) - bytes_before.1,
+            sync_events: vec!["final".to_string(); events.final_uploads as usize],
+            loop_events: Vec::new(),
+        });
+    }
     let flush_s = flush_start.elapsed().as_secs_f64();
     let _ = link.map_updates();
     let wall_s = started.elapsed().as_secs_f64();
@@ -254,7 +383,7 @@ pub fn run(
     let link_down = emulator.down_bytes();
     link.close()?;
     emulator.stop();
-    let edge_stats = spawned.and_then(SpawnedEdge::stop);
+    let edge_stats = spawned.and_then(LocalEdge::stop);
 
     let mut evaluation = slam::run::evaluate(&run, sequence, &errors, "sequential");
     let loops = loops_section(sync, device_loops, edge_stats.as_ref(), &run);
@@ -317,6 +446,10 @@ pub fn run(
         .insert("sync".into(), section.clone());
     slam::run::write_outputs(out, &run, &evaluation)
         .with_context(|| format!("writing outputs to {}", out.display()))?;
+    let recorded = match recorder {
+        Some(recorder) => recorder.finish(&run, &errors)?,
+        None => None,
+    };
     // write_outputs wrote report.json before the sync section could be in it on every path;
     // write it again with the section (same report otherwise).
     evaluation
@@ -337,8 +470,69 @@ pub fn run(
     }
     println!("{}", crate::summary(&evaluation));
     println!("{}", summary(&section));
+    if let Some(r) = recorded {
+        println!("{}", crate::record::summary_line(&r));
+    }
     println!("outputs in {}", out.display());
     Ok(section)
+}
+
+/// The counters a recording's sync samples are the differences of.
+struct SyncTally {
+    bytes_up: u64,
+    bytes_down: u64,
+    events: map_sync::EventCounts,
+    loop_events: usize,
+    loop_candidates: usize,
+    corrections: usize,
+    refused: usize,
+}
+
+impl SyncTally {
+    fn of<L: SyncLink>(slam: &SyncedSlam<L>, accounting: &Accounting) -> Self {
+        let loops = slam.loop_closing();
+        Self {
+            bytes_up: accounting.total_bytes(Direction::Up),
+            bytes_down: accounting.total_bytes(Direction::Down),
+            events: slam.policy().events(),
+            loop_events: loops.map_or(0, |l| l.events),
+            loop_candidates: loops.map_or(0, |l| l.candidates),
+            corrections: loops.map_or(0, |l| l.applied.len()),
+            refused: loops.map_or(0, |l| l.refused.len()),
+        }
+    }
+
+    fn sync_events_since(&self, before: &Self) -> Vec<String> {
+        let (now, then) = (&self.events, &before.events);
+        [
+            ("loop", now.loop_candidates, then.loop_candidates),
+            ("stable", now.stable, then.stable),
+            ("new_map", now.new_map, then.new_map),
+            ("periodic", now.periodic, then.periodic),
+        ]
+        .into_iter()
+        .flat_map(|(name, n, m)| {
+            std::iter::repeat_n(name.to_string(), n.saturating_sub(m) as usize)
+        })
+        .collect()
+    }
+
+    fn loop_events_since(&self, before: &Self) -> Vec<String> {
+        let mut out = Vec::new();
+        for _ in before.loop_events..self.loop_events {
+            out.push(format!(
+                "candidate ({} candidates so far)",
+                self.loop_candidates
+            ));
+        }
+        for _ in before.corrections..self.corrections {
+            out.push("correction applied".to_string());
+        }
+        for _ in before.refused..self.refused {
+            out.push("correction refused".to_string());
+        }
+        out
+    }
 }
 
 /// What the device's half of loop closing did in a run.
