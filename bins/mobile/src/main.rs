@@ -152,7 +152,11 @@ fn main() -> Result<()> {
             // The main job (no subcommand, no sequence): the built-in sequence with the whole
             // system, an edge on loopback and `event` sync (`mobile run` is the device alone).
             let mut args = cli.run;
-            if args.spec.is_none() && args.sync.edge.is_none() && !args.processes.processes {
+            if args.spec.is_none()
+                && args.sync.edge.is_none()
+                && !args.processes.processes
+                && args.tracking != "direct"
+            {
                 args.sync.edge = Some("spawn".into());
             }
             run(args)
