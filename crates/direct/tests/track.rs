@@ -154,3 +154,40 @@ fn a_wrong_keyframe_depth_gives_a_wrong_motion() {
         assert!(trans > 0.3 * truth.translation.vector.norm(), "{trans}");
     }
 }
+
+#[test]
+fn odometry_chains_keyframes_along_the_rendered_path() {
+    let s = sequence("warehouse-loop?width=320&height=240");
+    let camera = s.camera();
+    let mut odometry = direct::Odometry::new(camera, direct::OdometryConfig::default());
+    let mut promotions = 0;
+    let mut last_error = f64::INFINITY;
+    for index in 0..25 {
+        let image = GrayF32::from_gray(&s.render(index));
+        let depth = s.render_depth(index);
+        let rho = inverse_depth_from_depth(depth.as_raw(), camera.width, camera.height).unwrap();
+        match odometry.track(&image).unwrap() {
+            direct::FrameOutcome::NeedsKeyframe { error } => {
+                assert_eq!(index, 0, "lost at frame {index}: {error:?}");
+                odometry
+                    .promote(&rho, Some(s.world_from_camera(0)))
+                    .unwrap();
+            }
+            direct::FrameOutcome::Tracked {
+                world_from_camera,
+                wants_keyframe,
+                ..
+            } => {
+                let (_, trans) = pose_distance(&world_from_camera, &s.world_from_camera(index));
+                last_error = trans;
+                if wants_keyframe {
+                    odometry.promote(&rho, None).unwrap();
+                    promotions += 1;
+                }
+            }
+        }
+    }
+    // 24 frames (~0.8 s of walking pace) chained over 3 keyframes: the drift stays below 1 cm.
+    assert!(promotions >= 2, "{promotions} keyframes promoted");
+    assert!(last_error < 0.01, "{last_error} m off at frame 24");
+}
