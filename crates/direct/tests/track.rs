@@ -149,10 +149,10 @@ fn a_wrong_keyframe_depth_gives_a_wrong_motion() {
         &Isometry3::identity(),
         &TrackerConfig::default(),
     );
-    if let Ok(result) = result {
-        let (_, trans) = pose_distance(&result.camera_from_keyframe, &truth);
-        assert!(trans > 0.3 * truth.translation.vector.norm(), "{trans}");
-    }
+    // It converges, to the motion of a scene twice as far: about twice the translation.
+    let result = result.expect("tracking with scaled depth");
+    let (_, trans) = pose_distance(&result.camera_from_keyframe, &truth);
+    assert!(trans > 0.5 * truth.translation.vector.norm(), "{trans}");
 }
 
 #[test]
