@@ -6,6 +6,7 @@
 //! * `mobile ate GT EST` — ATE/RPE of a TUM trajectory against a TUM ground truth.
 
 mod multiprocess;
+mod offload;
 mod record;
 mod sync;
 
@@ -118,6 +119,11 @@ struct RunArgs {
     /// No progress bar.
     #[arg(long)]
     quiet: bool,
+    /// Send every frame through a codec before tracking (the frame-offload baseline):
+    /// `dct:Q` (the adaptive-ORB paper's DCT codec, quantisation step Q >= 1) or `jpeg:QUALITY`
+    /// (1..=100). report.json gets the bytes per frame under `offload`.
+    #[arg(long, value_name = "dct:Q|jpeg:QUALITY")]
+    offload_frames: Option<frame_codec::Codec>,
     #[command(flatten)]
     processes: multiprocess::ProcessArgs,
     #[command(flatten)]
@@ -158,6 +164,9 @@ fn main() -> Result<()> {
 
 fn run(args: RunArgs) -> Result<()> {
     if args.processes.processes {
+        if args.offload_frames.is_some() {
+            bail!("--offload-frames with --processes: the offload baseline runs in-process only");
+        }
         if args.sync.edge.is_some() {
             bail!("--edge with --processes: the sync role is not a process yet (in-process only)");
         }
@@ -176,6 +185,15 @@ fn run(args: RunArgs) -> Result<()> {
         sequence = sequence
             .truncated(range)
             .context("selecting the frame range")?;
+    }
+    let mut offload = None;
+    if let Some(codec) = args.offload_frames {
+        if args.sync.edge.is_some() {
+            bail!("--offload-frames with --edge: the offload baseline runs without the edge");
+        }
+        let (wrapped, costs) = offload::wrap(sequence, codec)?;
+        sequence = wrapped;
+        offload = Some(costs);
     }
     let mode: slam::MappingMode = args.mode.parse().map_err(anyhow::Error::msg)?;
     let frame_rate = sequence.frame_rate_hz.unwrap_or(30.0);
@@ -276,7 +294,13 @@ fn run(args: RunArgs) -> Result<()> {
     for e in &errors {
         eprintln!("frame {}: {}", e.index, e.error);
     }
-    let evaluation = slam::run::evaluate(&run, &sequence, &errors, &args.mode);
+    let mut evaluation = slam::run::evaluate(&run, &sequence, &errors, &args.mode);
+    if let Some(offload) = &offload {
+        evaluation
+            .report
+            .extra
+            .insert("offload".into(), offload.report());
+    }
     slam::run::write_outputs(&args.out, &run, &evaluation)
         .with_context(|| format!("writing outputs to {}", args.out.display()))?;
     let recorded = match recorder {
@@ -284,6 +308,9 @@ fn run(args: RunArgs) -> Result<()> {
         None => None,
     };
     println!("{}", summary(&evaluation));
+    if let Some(offload) = &offload {
+        println!("{}", offload.summary());
+    }
     if let Some(r) = recorded {
         println!(
             "recording           {} ({:.1} MB, {} messages{})",

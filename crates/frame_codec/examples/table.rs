@@ -149,8 +149,15 @@ fn main() -> Result<()> {
         for &q in &dct_q {
             let dct = measure(Codec::Dct { q }, &frames, "")?;
             let quality = matched_quality(dct.bytes, &frames)?;
+            let jpeg_bytes = mean_jpeg_bytes(quality, &frames)?;
+            // JPEG cannot always reach the DCT codec's size (quality 1 or 100 is as far as it goes).
+            let note = match quality {
+                1 if jpeg_bytes > dct.bytes * 1.05 => "smallest JPEG, larger",
+                100 if jpeg_bytes < dct.bytes * 0.95 => "largest JPEG, smaller",
+                _ => "matched",
+            };
             rows.push(dct);
-            rows.push(measure(Codec::Jpeg { quality }, &frames, "matched")?);
+            rows.push(measure(Codec::Jpeg { quality }, &frames, note)?);
         }
         for &quality in &jpeg_quality {
             rows.push(measure(Codec::Jpeg { quality }, &frames, "fixed")?);
