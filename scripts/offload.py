@@ -64,23 +64,30 @@ def fmt(v, digits=3):
 COLOURS = {"dct": "#1f77b4", "jpeg": "#d62728"}
 
 
-def panel(x0, y0, w, h, series, xlabel, ylabel, logx, baseline):
+def panel(x0, y0, w, h, series, xlabel, ylabel, logx, baseline, logy=False):
     """series: {name: [(x, y)]}; returns SVG elements for one panel at (x0, y0)."""
-    points = [p for pts in series.values() for p in pts if p[1] is not None]
+    series = {k: [p for p in pts if p[1] is not None and (not logy or p[1] > 0)] for k, pts in series.items()}
+    points = [p for pts in series.values() for p in pts]
     if not points:
         return []
+    ty = (lambda y: math.log10(y)) if logy else (lambda y: y)
     xs = [math.log10(p[0]) if logx else p[0] for p in points]
-    ys = [p[1] for p in points] + ([baseline] if baseline is not None else [])
+    ys = [ty(p[1]) for p in points] + ([ty(baseline)] if baseline else [])
     xmin, xmax = min(xs), max(xs)
-    ymin, ymax = min(0.0, min(ys)), max(ys) * 1.1 or 1.0
+    if logy:
+        ymin, ymax = min(ys) - 0.1, max(ys) + 0.1
+    else:
+        ymin, ymax = min(0.0, min(ys)), max(ys) * 1.1 or 1.0
     if xmax == xmin:
         xmax = xmin + 1
     sx = lambda x: x0 + 50 + (((math.log10(x) if logx else x) - xmin) / (xmax - xmin)) * (w - 70)
-    sy = lambda y: y0 + h - 40 - (y - ymin) / (ymax - ymin) * (h - 60)
+    sy = lambda y: y0 + h - 40 - (ty(y) - ymin) / (ymax - ymin) * (h - 60)
     out = [f'<rect x="{x0 + 50}" y="{y0 + 20}" width="{w - 70}" height="{h - 60}" fill="none" stroke="#888"/>']
     for i in range(5):
         yv = ymin + (ymax - ymin) * i / 4
-        out.append(f'<text x="{x0 + 45}" y="{sy(yv) + 4:.1f}" font-size="10" text-anchor="end">{yv:.3g}</text>')
+        ypix = y0 + h - 40 - (yv - ymin) / (ymax - ymin) * (h - 60)
+        ylab = 10 ** yv if logy else yv
+        out.append(f'<text x="{x0 + 45}" y="{ypix + 4:.1f}" font-size="10" text-anchor="end">{ylab:.3g}</text>')
         xv = xmin + (xmax - xmin) * i / 4
         label = 10 ** xv if logx else xv
         xpix = x0 + 50 + (xv - xmin) / (xmax - xmin) * (w - 70)
@@ -92,7 +99,7 @@ def panel(x0, y0, w, h, series, xlabel, ylabel, logx, baseline):
         out.append(f'<line x1="{x0 + 50}" x2="{x0 + w - 20}" y1="{sy(baseline):.1f}" y2="{sy(baseline):.1f}" '
                    f'stroke="#2ca02c" stroke-dasharray="4 3"/>')
     for name, pts in series.items():
-        pts = sorted(p for p in pts if p[1] is not None)
+        pts = sorted(pts)
         colour = COLOURS.get(name.split()[0], "#000")
         if len(pts) > 1:
             path = " ".join(f"{sx(x):.1f},{sy(y):.1f}" for x, y in pts)
@@ -115,15 +122,16 @@ def plot(path, results):
         y0 = 30 + row * h
         parts.append(f'<text x="10" y="{y0 + 12}" font-size="13" font-weight="bold">{clip} '
                      f'(blue: DCT codec, red: JPEG; dashed green: no offload)</text>')
-        for col, (metric, label) in enumerate([("tracked_fraction", "tracked fraction"), ("ate_rmse_m", "ATE m")]):
+        for col, (metric, label, logy) in enumerate([("tracked_fraction", "tracked fraction", False),
+                                                     ("ate_rmse_m", "ATE m (log)", True)]):
             bl = base[metric] if base else None
             parts += panel(col * w, y0, w, h,
                            {k: [(setting(r), r[metric]) for r in v] for k, v in by_codec.items()},
-                           "DCT Q / JPEG quality", label, False, bl)
+                           "DCT Q / JPEG quality", label, False, bl, logy)
             parts += panel((col + 2) * w, y0, w, h,
                            {k: [(r["bytes_per_frame"], r[metric]) for r in v if r["bytes_per_frame"]]
                             for k, v in by_codec.items()},
-                           "bytes per frame (log)", label, True, bl)
+                           "bytes per frame (log)", label, True, bl, logy)
     height = 40 + len(clips) * h
     svg = [f'<svg xmlns="http://www.w3.org/2000/svg" width="{4 * w}" height="{height}" '
            f'font-family="sans-serif"><rect width="100%" height="100%" fill="white"/>', *parts, "</svg>"]
@@ -132,6 +140,11 @@ def plot(path, results):
 
 
 def main():
+    if len(sys.argv) == 3 and sys.argv[1] == "--replot":
+        # Redraw OUT/offload.svg from OUT/offload.json without running anything.
+        with open(os.path.join(sys.argv[2], "offload.json")) as f:
+            plot(os.path.join(sys.argv[2], "offload.svg"), json.load(f))
+        return
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--data", default=os.environ.get(
         "EDGESLAM2_DATA", os.path.join(ROOT, "..", "shared", "datasets")))
