@@ -99,7 +99,16 @@ pub fn restore(
     let (k1, k2, k3) = (i64::from(keys.k1), i64::from(keys.k2), i64::from(keys.k3));
     let no_triple = |index: usize, value: i64| DecodeError::NoTriple { index, value };
     out.reserve(encoded.len() * 3);
+    // Frequency-major order makes long runs of one value (all-zero triples above all): a run
+    // is searched once.
+    let mut previous: Option<(i64, [i16; 3])> = None;
     for (index, &value) in encoded.iter().enumerate() {
+        if let Some((last, triple)) = previous
+            && last == value
+        {
+            out.extend_from_slice(&triple);
+            continue;
+        }
         let c =
             search(limited, k3, (k1 + k2) * min, value).ok_or_else(|| no_triple(index, value))?;
         let rest = value - k3 * c;
@@ -117,7 +126,9 @@ pub fn restore(
             return Err(no_triple(index, value));
         }
         // b and c came out of `limited`, so they fit.
-        out.extend_from_slice(&[a, b as i16, c as i16]);
+        let triple = [a, b as i16, c as i16];
+        out.extend_from_slice(&triple);
+        previous = Some((value, triple));
     }
     Ok(())
 }
