@@ -157,3 +157,34 @@ impl Offload {
         )
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn synthetic(frames: usize) -> Sequence {
+        let spec = format!("synthetic:warehouse-loop?frames={frames}");
+        dataset::open_spec_with(&spec, &dataset::SpecOptions::default(), &[synth::SYNTHETIC])
+            .expect("synthetic sequence")
+    }
+
+    #[test]
+    fn frames_come_back_decoded_and_their_bytes_are_counted() {
+        let original = synthetic(3);
+        let first = original.frame(1).expect("frame").image;
+        let (wrapped, offload) = wrap(original, Codec::Dct { q: 50 }).expect("wraps");
+        assert_eq!(wrapped.len(), 3);
+        let decoded = wrapped.frame(1).expect("frame").image;
+        assert_eq!(decoded.dimensions(), first.dimensions());
+        // Q = 50 loses detail: the frame tracking sees is not the original.
+        assert_ne!(decoded, first);
+        let expected = frame_codec::encode_dct(&first, 50)
+            .expect("encodes")
+            .bytes
+            .len();
+        let report = offload.report();
+        assert_eq!(report["frames"], 1);
+        assert_eq!(report["bytes_per_frame_list"][0], expected);
+        assert_eq!(report["codec"], "dct:50");
+    }
+}
