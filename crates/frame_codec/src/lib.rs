@@ -10,7 +10,7 @@
 //!    first zig-zag AC, …), are reduced three to one with three random keys ([`reduce`]); the
 //!    distinct coefficient values (the "limited data") go into the header so the decoder can
 //!    find the three values again by binary search;
-//! 4. the reduced values are written as zig-zag varints and compressed with zstd ([`format`]).
+//! 4. the reduced values are written as zig-zag varints and compressed with zstd ([`mod@format`]).
 //!
 //! Step 4 is ours: the paper gives byte counts but not how its values become bytes, and the
 //! 3 → 1 reduction alone does not save bits (a value of three coefficients spans about the cube
