@@ -7,6 +7,7 @@
 
 mod direct_tracking;
 mod multiprocess;
+mod offload;
 mod record;
 mod sync;
 
@@ -123,6 +124,11 @@ struct RunArgs {
     /// frame-to-keyframe odometry, `crates/direct`; see README "Direct tracker").
     #[arg(long, default_value = "feature", value_parser = ["feature", "direct"])]
     tracking: String,
+    /// Send every frame through a codec before tracking (the frame-offload baseline):
+    /// `dct:Q` (the adaptive-ORB paper's DCT codec, quantisation step Q >= 1) or `jpeg:QUALITY`
+    /// (1..=100). report.json gets the bytes per frame under `offload`.
+    #[arg(long, value_name = "dct:Q|jpeg:QUALITY")]
+    offload_frames: Option<frame_codec::Codec>,
     #[command(flatten)]
     processes: multiprocess::ProcessArgs,
     #[command(flatten)]
@@ -156,6 +162,7 @@ fn main() -> Result<()> {
                 && args.sync.edge.is_none()
                 && !args.processes.processes
                 && args.tracking != "direct"
+                && args.offload_frames.is_none()
             {
                 args.sync.edge = Some("spawn".into());
             }
@@ -178,6 +185,9 @@ fn run(args: RunArgs) -> Result<()> {
         bail!("--tracking direct runs in-process only: drop --processes");
     }
     if args.processes.processes {
+        if args.offload_frames.is_some() {
+            bail!("--offload-frames with --processes: the offload baseline runs in-process only");
+        }
         if args.sync.edge.is_some() {
             bail!("--edge with --processes: the sync role is not a process yet (in-process only)");
         }
@@ -203,6 +213,15 @@ fn run(args: RunArgs) -> Result<()> {
         }
         let first = args.frames.as_ref().map_or(0, |r| r.start);
         return direct_tracking::run(spec, first, &sequence, &args.out);
+    }
+    let mut offload = None;
+    if let Some(codec) = args.offload_frames {
+        if args.sync.edge.is_some() {
+            bail!("--offload-frames with --edge: the offload baseline runs without the edge");
+        }
+        let (wrapped, costs) = offload::wrap(sequence, codec)?;
+        sequence = wrapped;
+        offload = Some(costs);
     }
     let mode: slam::MappingMode = args.mode.parse().map_err(anyhow::Error::msg)?;
     let frame_rate = sequence.frame_rate_hz.unwrap_or(30.0);
@@ -308,7 +327,13 @@ fn run(args: RunArgs) -> Result<()> {
     for e in &errors {
         eprintln!("frame {}: {}", e.index, e.error);
     }
-    let evaluation = slam::run::evaluate(&run, &sequence, &errors, &args.mode);
+    let mut evaluation = slam::run::evaluate(&run, &sequence, &errors, &args.mode);
+    if let Some(offload) = &offload {
+        evaluation
+            .report
+            .extra
+            .insert("offload".into(), offload.report());
+    }
     slam::run::write_outputs(&args.out, &run, &evaluation)
         .with_context(|| format!("writing outputs to {}", args.out.display()))?;
     let recorded = match recorder {
@@ -316,6 +341,9 @@ fn run(args: RunArgs) -> Result<()> {
         None => None,
     };
     println!("{}", summary(&evaluation));
+    if let Some(offload) = &offload {
+        println!("{}", offload.summary());
+    }
     if let Some(r) = recorded {
         println!("{}", record::summary_line(&r));
     }
