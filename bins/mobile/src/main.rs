@@ -5,7 +5,9 @@
 //! * `mobile render SPEC --out DIR` — write a synthetic sequence in the TUM RGB-D layout.
 //! * `mobile ate GT EST` — ATE/RPE of a TUM trajectory against a TUM ground truth.
 
+mod direct_tracking;
 mod multiprocess;
+mod offload;
 mod record;
 mod sync;
 
@@ -118,6 +120,15 @@ struct RunArgs {
     /// No progress bar.
     #[arg(long)]
     quiet: bool,
+    /// `feature` (ORB tracking with local mapping, the default) or `direct` (photometric
+    /// frame-to-keyframe odometry, `crates/direct`; see README "Direct tracker").
+    #[arg(long, default_value = "feature", value_parser = ["feature", "direct"])]
+    tracking: String,
+    /// Send every frame through a codec before tracking (the frame-offload baseline):
+    /// `dct:Q` (the adaptive-ORB paper's DCT codec, quantisation step Q >= 1) or `jpeg:QUALITY`
+    /// (1..=100). report.json gets the bytes per frame under `offload`.
+    #[arg(long, value_name = "dct:Q|jpeg:QUALITY")]
+    offload_frames: Option<frame_codec::Codec>,
     #[command(flatten)]
     processes: multiprocess::ProcessArgs,
     #[command(flatten)]
@@ -143,7 +154,20 @@ fn parse_range(text: &str) -> Result<std::ops::Range<usize>, String> {
 fn main() -> Result<()> {
     let cli = Cli::parse();
     match cli.command {
-        None => run(cli.run),
+        None => {
+            // The main job (no subcommand, no sequence): the built-in sequence with the whole
+            // system, an edge on loopback and `event` sync (`mobile run` is the device alone).
+            let mut args = cli.run;
+            if args.spec.is_none()
+                && args.sync.edge.is_none()
+                && !args.processes.processes
+                && args.tracking != "direct"
+                && args.offload_frames.is_none()
+            {
+                args.sync.edge = Some("spawn".into());
+            }
+            run(args)
+        }
         Some(Command::Run(args)) => run(*args),
         Some(Command::Render { spec, out }) => render(&spec, &out),
         Some(Command::Ate {
@@ -157,7 +181,13 @@ fn main() -> Result<()> {
 }
 
 fn run(args: RunArgs) -> Result<()> {
+    if args.tracking == "direct" && args.processes.processes {
+        bail!("--tracking direct runs in-process only: drop --processes");
+    }
     if args.processes.processes {
+        if args.offload_frames.is_some() {
+            bail!("--offload-frames with --processes: the offload baseline runs in-process only");
+        }
         if args.sync.edge.is_some() {
             bail!("--edge with --processes: the sync role is not a process yet (in-process only)");
         }
@@ -176,6 +206,22 @@ fn run(args: RunArgs) -> Result<()> {
         sequence = sequence
             .truncated(range)
             .context("selecting the frame range")?;
+    }
+    if args.tracking == "direct" {
+        if args.sync.edge.is_some() {
+            bail!("--tracking direct has no map to sync: drop --edge");
+        }
+        let first = args.frames.as_ref().map_or(0, |r| r.start);
+        return direct_tracking::run(spec, first, &sequence, &args.out);
+    }
+    let mut offload = None;
+    if let Some(codec) = args.offload_frames {
+        if args.sync.edge.is_some() {
+            bail!("--offload-frames with --edge: the offload baseline runs without the edge");
+        }
+        let (wrapped, costs) = offload::wrap(sequence, codec)?;
+        sequence = wrapped;
+        offload = Some(costs);
     }
     let mode: slam::MappingMode = args.mode.parse().map_err(anyhow::Error::msg)?;
     let frame_rate = sequence.frame_rate_hz.unwrap_or(30.0);
@@ -281,7 +327,13 @@ fn run(args: RunArgs) -> Result<()> {
     for e in &errors {
         eprintln!("frame {}: {}", e.index, e.error);
     }
-    let evaluation = slam::run::evaluate(&run, &sequence, &errors, &args.mode);
+    let mut evaluation = slam::run::evaluate(&run, &sequence, &errors, &args.mode);
+    if let Some(offload) = &offload {
+        evaluation
+            .report
+            .extra
+            .insert("offload".into(), offload.report());
+    }
     slam::run::write_outputs(&args.out, &run, &evaluation)
         .with_context(|| format!("writing outputs to {}", args.out.display()))?;
     let recorded = match recorder {
@@ -289,6 +341,9 @@ fn run(args: RunArgs) -> Result<()> {
         None => None,
     };
     println!("{}", summary(&evaluation));
+    if let Some(offload) = &offload {
+        println!("{}", offload.summary());
+    }
     if let Some(r) = recorded {
         println!("{}", record::summary_line(&r));
     }

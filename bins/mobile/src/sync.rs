@@ -37,29 +37,28 @@ pub struct SyncArgs {
     /// baseline on the same build).
     #[arg(long, default_value = "on", value_parser = ["on", "off"])]
     pub loop_closing: String,
+    /// Screen loop candidates on the device (BoW matches and Sim(3) RANSAC on its own map)
+    /// before raising Event 1; `off` raises every consistent candidate (and uploads for it).
+    #[arg(long, default_value = "on", value_parser = ["on", "off"])]
+    pub loop_screening: String,
     /// Process frames as fast as possible instead of at the sequence's frame rate (the link
     /// and the edge then see a compressed timeline).
     #[arg(long)]
     pub no_pace: bool,
 }
 
-/// An edge started by `--edge spawn`; stopped (SIGTERM) on drop.
-struct SpawnedEdge {
-    child: Child,
-    endpoint: String,
-    state_dir: PathBuf,
+/// The edge of `--edge spawn`: the `edge` binary as a child process when it is built next to
+/// `mobile`, else the same server on a thread of this process (so that `cargo run --bin mobile`
+/// alone gives the whole system).
+enum LocalEdge {
+    Child(SpawnedEdge),
+    Thread(ThreadEdge),
 }
 
-impl SpawnedEdge {
+impl LocalEdge {
     fn start() -> Result<Self> {
         let exe = std::env::current_exe().context("locating the mobile binary")?;
         let edge = exe.with_file_name("edge");
-        if !edge.exists() {
-            bail!(
-                "--edge spawn needs the edge binary next to mobile ({}): cargo build --release --bin edge",
-                edge.display()
-            );
-        }
         let port = std::net::TcpListener::bind("127.0.0.1:0")
             .and_then(|l| l.local_addr())
             .context("finding a free port")?
@@ -67,7 +66,114 @@ impl SpawnedEdge {
         let endpoint = format!("tcp/127.0.0.1:{port}");
         let state_dir =
             std::env::temp_dir().join(format!("edgeslam2-edge-{}-{port}", std::process::id()));
-        let child = Command::new(&edge)
+        if edge.exists() {
+            SpawnedEdge::start(&edge, endpoint, state_dir).map(Self::Child)
+        } else {
+            eprintln!(
+                "edge: no edge binary next to mobile ({}; cargo build --release --bin edge): serving on a thread of this process",
+                edge.display()
+            );
+            ThreadEdge::start(endpoint, state_dir).map(Self::Thread)
+        }
+    }
+
+    fn endpoint(&self) -> &str {
+        match self {
+            Self::Child(c) => &c.endpoint,
+            Self::Thread(t) => &t.endpoint,
+        }
+    }
+
+    /// Stops the edge; its statistics.
+    fn stop(self) -> Option<serde_json::Value> {
+        match self {
+            Self::Child(c) => c.stop(),
+            Self::Thread(t) => t.stop(),
+        }
+    }
+}
+
+/// [`edge_server::EdgeServer`] on its own thread, stopped through a flag.
+struct ThreadEdge {
+    endpoint: String,
+    state_dir: PathBuf,
+    stop: Arc<std::sync::atomic::AtomicBool>,
+    thread: std::thread::JoinHandle<Result<serde_json::Value>>,
+}
+
+impl ThreadEdge {
+    fn start(endpoint: String, state_dir: PathBuf) -> Result<Self> {
+        let config = edge_server::EdgeConfig {
+            listen: endpoint.clone(),
+            state_dir: Some(state_dir.clone()),
+            ..edge_server::EdgeConfig::default()
+        };
+        let stop = Arc::new(std::sync::atomic::AtomicBool::new(false));
+        let (started_tx, started_rx) = std::sync::mpsc::channel();
+        let flag = Arc::clone(&stop);
+        let thread = std::thread::Builder::new()
+            .name("edge".into())
+            .spawn(move || -> Result<serde_json::Value> {
+                let mut server = match edge_server::EdgeServer::start(config) {
+                    Ok(server) => {
+                        let _ = started_tx.send(Ok(()));
+                        server
+                    }
+                    Err(e) => {
+                        let why = e.to_string();
+                        let _ = started_tx.send(Err(why.clone()));
+                        bail!(why);
+                    }
+                };
+                server.run(&flag)?;
+                server.write_state()?;
+                let stats = server.stats_json();
+                server.close()?;
+                Ok(stats)
+            })
+            .context("starting the edge thread")?;
+        match started_rx.recv() {
+            Ok(Ok(())) => {}
+            Ok(Err(why)) => bail!("starting the edge on {endpoint}: {why}"),
+            Err(_) => bail!("the edge thread ended before it listened on {endpoint}"),
+        }
+        eprintln!("edge: serving on {endpoint} (thread)");
+        Ok(Self {
+            endpoint,
+            state_dir,
+            stop,
+            thread,
+        })
+    }
+
+    fn stop(self) -> Option<serde_json::Value> {
+        self.stop.store(true, std::sync::atomic::Ordering::Relaxed);
+        let stats = match self.thread.join() {
+            Ok(Ok(stats)) => Some(stats),
+            Ok(Err(e)) => {
+                eprintln!("edge: {e:#}");
+                None
+            }
+            Err(_) => {
+                eprintln!("edge: the edge thread panicked");
+                None
+            }
+        };
+        let _ = std::fs::remove_dir_all(&self.state_dir);
+        stats
+    }
+}
+
+/// An edge binary started as a child; stopped (SIGTERM) on drop.
+struct SpawnedEdge {
+    child: Child,
+    endpoint: String,
+    state_dir: PathBuf,
+}
+
+impl SpawnedEdge {
+    fn start(edge: &Path, endpoint: String, state_dir: PathBuf) -> Result<Self> {
+        let child = Command::new(edge)
             .args(["--listen", &endpoint, "--stats-every", "0", "--state-dir"])
             .arg(&state_dir)
             .stdout(Stdio::piped())
@@ -155,13 +261,13 @@ pub fn run(
     }
     let edge_arg = sync.edge.as_deref().unwrap_or("spawn");
     let spawned = if edge_arg == "spawn" {
-        Some(SpawnedEdge::start()?)
+        Some(LocalEdge::start()?)
     } else {
         None
     };
     let endpoint = spawned
         .as_ref()
-        .map_or_else(|| edge_arg.to_string(), |s| s.endpoint.clone());
+        .map_or_else(|| edge_arg.to_string(), |s| s.endpoint().to_string());
     let upstream = net::endpoint_socket_addr(&endpoint)?;
     let emulator = LinkEmulator::start("127.0.0.1:0".parse()?, upstream, profile.clone())
         .context("starting the link emulator")?;
@@ -193,15 +299,17 @@ pub fn run(
     if sync.loop_closing == "on" {
         let vocabulary =
             features::bow::default_vocabulary().context("the loop detector's vocabulary")?;
-        slam = slam.with_loop_closing(map_sync::pipeline::LoopClosing::new(
-            loop_detect::LoopDetector::new(
-                vocabulary,
-                loop_detect::LoopDetectorSettings {
-                    max_features: Some(n_features),
-                    ..loop_detect::LoopDetectorSettings::default()
-                },
-            ),
+        let mut loops = map_sync::pipeline::LoopClosing::new(loop_detect::LoopDetector::new(
+            vocabulary,
+            loop_detect::LoopDetectorSettings {
+                max_features: Some(n_features),
+                ..loop_detect::LoopDetectorSettings::default()
+            },
         ));
+        if sync.loop_screening == "off" {
+            loops = loops.without_screening();
+        }
+        slam = slam.with_loop_closing(loops);
     }
     let bar = if quiet {
         indicatif::ProgressBar::hidden()
@@ -255,6 +363,8 @@ pub fn run(
         events: l.events,
         candidates: l.candidates,
         detect_ms: l.detect_ms.clone(),
+        screened_out: l.screened_out,
+        screen_ms: l.screen_ms.clone(),
         swaps: l.applied.iter().map(|(f, _)| *f).collect(),
         refused: l.refused.clone(),
     });
@@ -281,7 +391,7 @@ pub fn run(
     let link_down = emulator.down_bytes();
     link.close()?;
     emulator.stop();
-    let edge_stats = spawned.and_then(SpawnedEdge::stop);
+    let edge_stats = spawned.and_then(LocalEdge::stop);
 
     let mut evaluation = slam::run::evaluate(&run, sequence, &errors, "sequential");
     let loops = loops_section(sync, device_loops, edge_stats.as_ref(), &run);
@@ -382,6 +492,7 @@ struct SyncTally {
     events: map_sync::EventCounts,
     loop_events: usize,
     loop_candidates: usize,
+    screened_out: usize,
     corrections: usize,
     refused: usize,
 }
@@ -395,6 +506,7 @@ impl SyncTally {
             events: slam.policy().events(),
             loop_events: loops.map_or(0, |l| l.events),
             loop_candidates: loops.map_or(0, |l| l.candidates),
+            screened_out: loops.map_or(0, |l| l.screened_out),
             corrections: loops.map_or(0, |l| l.applied.len()),
             refused: loops.map_or(0, |l| l.refused.len()),
         }
@@ -423,6 +535,9 @@ impl SyncTally {
                 self.loop_candidates
             ));
         }
+        for _ in before.screened_out..self.screened_out {
+            out.push("candidate screened out on the device".to_string());
+        }
         for _ in before.corrections..self.corrections {
             out.push("correction applied".to_string());
         }
@@ -438,6 +553,9 @@ struct DeviceLoops {
     events: usize,
     candidates: usize,
     detect_ms: Vec<f64>,
+    /// Consistent candidates turned down on the device (BoW + Sim(3) RANSAC), no upload.
+    screened_out: usize,
+    screen_ms: Vec<f64>,
     /// Frame before which each correction was applied.
     swaps: Vec<usize>,
     refused: Vec<String>,
@@ -456,6 +574,8 @@ fn loops_section(
         events,
         candidates,
         detect_ms,
+        screened_out,
+        screen_ms,
         swaps,
         refused,
     }) = device
@@ -493,7 +613,9 @@ fn loops_section(
         "corrected_on_edge": edge["corrected"],
         "merges": 0,
         "refused_on_device": refused,
+        "screened_out_on_device": screened_out,
         "detect_ms": percentiles(&detect_ms),
+        "screen_ms": percentiles(&screen_ms),
         "verify_ms": edge["verify_ms"],
         "correct_ms": edge["correct_ms"],
         "swaps": around,
