@@ -119,7 +119,7 @@ def main():
     print(f"`mobile run SPEC --edge spawn --sync event --link {args.link} [--loop-closing off]`"
           " (one run each)")
     print("| sequence | ATE refined off → on m | ratio | ATE online off → on m | tracked off / on "
-          "| candidates | verified / rejected / corrected | verify / correct p50 ms "
+          "| hints raised (screened out on the device) | verified / rejected / corrected | verify / correct p50 ms "
           "| p99 around swaps on / off ms | up MB off / on |")
     print("|---|---|---|---|---|---|---|---|---|---|")
     for spec, r in results.items():
@@ -134,7 +134,7 @@ def main():
         print(f"| {spec} | {fmt(r['ate_refined_off'])} → {fmt(r['ate_refined_on'])} "
               f"| {fmt(ratio, 2)} | {fmt(r['ate_online_off'])} → {fmt(r['ate_online_on'])} "
               f"| {fmt(r['tracked_off'], 3)} / {fmt(r['tracked_on'], 3)} "
-              f"| {loops.get('candidates', 'n/a')} "
+              f"| {loops.get('events', 'n/a')} ({loops.get('screened_out_on_device', 'n/a')}) "
               f"| {loops.get('verified')} / {loops.get('rejected')} / {loops.get('corrected')} "
               f"| {fmt(vms, 1)} / {fmt(cms, 1)} | {swaps} "
               f"| {mb(r['bytes_up_off'])} / {mb(r['bytes_up_on'])} |")
