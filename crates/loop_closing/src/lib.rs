@@ -33,8 +33,8 @@ pub use matching::{
 pub use merge::{MergeReport, MergedMap, WELDING_ITERATIONS, WELDING_WINDOW, merge_maps};
 pub use refine::{REFINE_CHI2, RefineMatch, Refinement, refine_sim3};
 pub use verify::{
-    MAX_SCALE_RATIO, StageCounts, VerificationSettings, VerifiedLoop, screen_loop, verify_loop,
-    verify_loop_candidate, verify_merge_candidate,
+    MAX_SCALE_RATIO, Screening, StageCounts, VerificationSettings, VerifiedLoop, screen_loop,
+    verify_loop, verify_loop_candidate, verify_merge_candidate,
 };
 
 use map::KeyframeId;

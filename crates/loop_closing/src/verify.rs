@@ -157,16 +157,23 @@ pub fn screen_loop(
     candidates: &[KeyframeId],
     vocabulary: &Vocabulary,
     settings: &VerificationSettings,
-) -> (Vec<(KeyframeId, StageCounts)>, Vec<(KeyframeId, Rejection)>) {
-    let mut passed = Vec::new();
-    let mut rejections = Vec::new();
+) -> Screening {
+    let mut screening = Screening::default();
     for &candidate in candidates {
         match coarse(map, query, map, candidate, true, vocabulary, settings) {
-            Ok(c) => passed.push((candidate, c.counts)),
-            Err(rejection) => rejections.push((candidate, rejection)),
+            Ok(c) => screening.passed.push((candidate, c.counts)),
+            Err(rejection) => screening.rejected.push((candidate, rejection)),
         }
     }
-    (passed, rejections)
+    screening
+}
+
+/// What [`screen_loop`] made of a hint's candidates.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct Screening {
+    /// Candidates that passed stages 1 and 2, in the hint's order, with their counts.
+    pub passed: Vec<(KeyframeId, StageCounts)>,
+    pub rejected: Vec<(KeyframeId, Rejection)>,
 }
 
 fn pose_is_finite(kf: &Keyframe) -> bool {

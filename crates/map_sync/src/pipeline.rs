@@ -306,7 +306,7 @@ impl<L: SyncLink> SyncedSlam<L> {
             event.candidates.iter().map(|c| c.keyframe).collect();
         if let Some(settings) = &loops.screening {
             let start = std::time::Instant::now();
-            let (passed, _rejected) = loop_closing::screen_loop(
+            let screening = loop_closing::screen_loop(
                 map,
                 event.query,
                 &candidates,
@@ -314,11 +314,11 @@ impl<L: SyncLink> SyncedSlam<L> {
                 settings,
             );
             loops.screen_ms.push(start.elapsed().as_secs_f64() * 1e3);
-            if passed.is_empty() {
+            if screening.passed.is_empty() {
                 loops.screened_out += 1;
                 return Ok(());
             }
-            candidates = passed.into_iter().map(|(k, _)| k).collect();
+            candidates = screening.passed.into_iter().map(|(k, _)| k).collect();
         }
         loops.events += 1;
         loops.candidates += candidates.len();
