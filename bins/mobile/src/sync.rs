@@ -41,6 +41,10 @@ pub struct SyncArgs {
     /// before raising Event 1; `off` raises every consistent candidate (and uploads for it).
     #[arg(long, default_value = "on", value_parser = ["on", "off"])]
     pub loop_screening: String,
+    /// `event` uploads: `trimmed` (map point trimming, §III-C; with loop closing the
+    /// verification windows of each raised hint go untrimmed) or `untrimmed` (every point).
+    #[arg(long, default_value = "trimmed", value_parser = ["trimmed", "untrimmed"])]
+    pub upload: String,
     /// Process frames as fast as possible instead of at the sequence's frame rate (the link
     /// and the edge then see a compressed timeline).
     #[arg(long)]
@@ -244,13 +248,12 @@ pub fn run(
             map_sync::POLICY_NAMES.join(", ")
         )
     })?;
-    // With loop closing the edge verifies loops on what was uploaded, and trimmed submaps
-    // leave it too few points for ORB-SLAM3's counts: on warehouse-loop?laps=2, 99 of 100
-    // hints rejected (41–76 matches by projection of the 50/80 needed) and ATE 0.080 →
-    // 0.043 m trimmed; untrimmed the first revisit verifies, 0.080 → 0.013 m
-    // (crates/edge_server/tests/loop_closing.rs).
-    let trimmed = !(sync.sync == "event" && sync.loop_closing == "on");
-    if !trimmed {
+    // Trimmed uploads alone starved the edge's loop verification (see
+    // `EventConfig::verification_window`): with loop closing on, Event 1 adds the hint's
+    // verification windows untrimmed. `--upload untrimmed` sends every point (the earlier
+    // behaviour, for comparison).
+    let trimmed = sync.upload == "trimmed";
+    if !trimmed && sync.sync == "event" {
         policy = Box::new(map_sync::EventPolicy::new(
             sync.agent,
             map_sync::event::EventConfig {

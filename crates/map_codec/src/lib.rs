@@ -82,4 +82,6 @@ pub use model::{
     Submap, hamming,
 };
 pub use raw::{raw_len, to_raw_bytes};
-pub use trim::{TrimConfig, TrimMethod, TrimReport, encode_trimmed, trim};
+pub use trim::{
+    TrimConfig, TrimMethod, TrimReport, encode_trimmed, encode_trimmed_with_submap, trim,
+};

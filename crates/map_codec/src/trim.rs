@@ -94,6 +94,16 @@ pub fn trim(
     Ok((trimmed, report))
 }
 
+/// Trims and encodes; also returns the trimmed submap, so that a caller can tell which points
+/// were left out.
+pub fn encode_trimmed_with_submap(
+    submap: &Submap,
+    trim: &TrimConfig,
+    codec: &CodecConfig,
+) -> Result<(Vec<u8>, TrimReport, Submap), EncodeError> {
+    trim_and_encode(submap, trim, codec)
+}
+
 /// Trims and encodes (the container's `trimmed` flag is set).
 pub fn encode_trimmed(
     submap: &Submap,

@@ -26,6 +26,13 @@ pub struct EventConfig {
     pub trim: Option<TrimConfig>,
     pub stable_keyframes: usize,
     pub cool_down_steps: u64,
+    /// With trimming, Event 1 also sends untrimmed the keyframes the edge's verification will
+    /// look at (the query's and each candidate's covisibility windows, this many covisible
+    /// keyframes each, and the windows of those), so that loop verification sees what the
+    /// device's screening saw. `None` sends only the trimmed map. Why: trimmed uploads alone
+    /// starved verification (warehouse-loop?laps=2: 99 of 100 hints rejected, 41–76 projection
+    /// matches of the 50 and 80 needed), and sending everything untrimmed cost 4.5× the bytes.
+    pub verification_window: Option<usize>,
 }
 
 impl Default for EventConfig {
@@ -35,6 +42,7 @@ impl Default for EventConfig {
             trim: Some(TrimConfig::default()),
             stable_keyframes: STABLE_SUBMAP_KEYFRAMES,
             cool_down_steps: COOL_DOWN_STEPS,
+            verification_window: Some(loop_closing::VerificationSettings::default().window),
         }
     }
 }
@@ -50,6 +58,9 @@ pub struct EventPolicy {
     lru: VecDeque<(KeyframeId, u64)>,
     stable: BTreeSet<KeyframeId>,
     synced: Synced,
+    /// Points the device holds that trimming left out of their last upload (the edge lacks
+    /// them, or holds an older version).
+    trimmed_out: BTreeSet<MapPointId>,
     events: EventCounts,
 }
 
@@ -63,8 +74,14 @@ impl EventPolicy {
             lru: VecDeque::new(),
             stable: BTreeSet::new(),
             synced: Synced::default(),
+            trimmed_out: BTreeSet::new(),
             events: EventCounts::default(),
         }
+    }
+
+    /// Points trimming left out of their last upload (for tests and logs).
+    pub fn trimmed_out_len(&self) -> usize {
+        self.trimmed_out.len()
     }
 
     /// Keyframes in the stable submap now (for tests and logs).
@@ -125,9 +142,24 @@ impl EventPolicy {
         }
         let codec = match &self.config.trim {
             Some(trim) if !submap.keyframes.is_empty() => {
-                map_codec::encode_trimmed(&submap, trim, &self.config.codec)?.0
+                let (bytes, _, kept) =
+                    map_codec::encode_trimmed_with_submap(&submap, trim, &self.config.codec)?;
+                let kept: BTreeSet<u64> = kept.points.iter().map(|p| p.id).collect();
+                for p in &submap.points {
+                    if kept.contains(&p.id) {
+                        self.trimmed_out.remove(&MapPointId(p.id));
+                    } else {
+                        self.trimmed_out.insert(MapPointId(p.id));
+                    }
+                }
+                bytes
             }
-            _ => map_codec::encode(&submap, &self.config.codec)?,
+            _ => {
+                for p in &submap.points {
+                    self.trimmed_out.remove(&MapPointId(p.id));
+                }
+                map_codec::encode(&submap, &self.config.codec)?
+            }
         };
         let changed_at = chosen
             .iter()
@@ -161,6 +193,54 @@ impl EventPolicy {
             }
             .encode(),
             changed_at,
+            keyframes: submap.keyframes.len(),
+            points: submap.points.len(),
+        }))
+    }
+
+    /// The keyframes of `hint`'s verification windows that observe a point the edge lacks,
+    /// sent untrimmed with every point they observe (see [`EventConfig::verification_window`]).
+    fn verification_supplement(
+        &mut self,
+        map: &Map,
+        hint: &crate::LoopHint,
+        window: usize,
+        now: f64,
+    ) -> Result<Option<Upload>, SyncError> {
+        self.trimmed_out.retain(|p| map.point(*p).is_some());
+        if self.trimmed_out.is_empty() {
+            return Ok(None);
+        }
+        let chosen: Vec<KeyframeId> = verification_window(map, hint, window)
+            .into_iter()
+            .filter(|k| {
+                map.keyframe(*k).is_some_and(|kf| {
+                    kf.points()
+                        .iter()
+                        .flatten()
+                        .any(|p| self.trimmed_out.contains(p))
+                })
+            })
+            .collect();
+        if chosen.is_empty() {
+            return Ok(None);
+        }
+        let submap = Submap::from_map_keyframes(map, &chosen, self.agent, self.map_id, map.epoch());
+        let codec = map_codec::encode(&submap, &self.config.codec)?;
+        for p in &submap.points {
+            self.trimmed_out.remove(&MapPointId(p.id));
+        }
+        Ok(Some(Upload {
+            kind: UploadKind::Submap,
+            payload: SubmapUpload {
+                event: UploadEvent::Loop,
+                map_id: self.map_id,
+                removed_keyframes: Vec::new(),
+                removed_points: Vec::new(),
+                codec,
+            }
+            .encode(),
+            changed_at: now,
             keyframes: submap.keyframes.len(),
             points: submap.points.len(),
         }))
@@ -251,6 +331,9 @@ impl SyncPolicy for EventPolicy {
     ) -> Result<Vec<Upload>, SyncError> {
         self.events.loop_candidates += 1;
         let mut out = self.everything(map, UploadEvent::Loop, now)?;
+        if let (Some(_), Some(window)) = (&self.config.trim, self.config.verification_window) {
+            out.extend(self.verification_supplement(map, hint, window, now)?);
+        }
         out.push(Upload {
             kind: UploadKind::Control,
             payload: crate::Control::LoopCandidate {
@@ -275,6 +358,7 @@ impl SyncPolicy for EventPolicy {
         self.lru.clear();
         self.stable.clear();
         self.synced = Synced::default();
+        self.trimmed_out.clear();
         Ok(out)
     }
 
@@ -288,4 +372,29 @@ impl SyncPolicy for EventPolicy {
     fn events(&self) -> EventCounts {
         self.events
     }
+}
+
+/// The keyframes loop verification reads for `hint` (`loop_closing::verify`): the query and
+/// its covisible keyframes (their points are the 3-D side of the Sim(3)), each candidate and
+/// its `window` covisible keyframes (BoW matching), and the windows around those (any of them
+/// may become the reference whose window is projected).
+pub fn verification_window(
+    map: &Map,
+    hint: &crate::LoopHint,
+    window: usize,
+) -> BTreeSet<KeyframeId> {
+    let mut out: BTreeSet<KeyframeId> = std::iter::once(hint.query)
+        .chain(map.covisible_keyframes(hint.query, window))
+        .collect();
+    for &candidate in &hint.candidates {
+        let matched: Vec<KeyframeId> = std::iter::once(candidate)
+            .chain(map.covisible_keyframes(candidate, window))
+            .collect();
+        for &k in &matched {
+            out.insert(k);
+            out.extend(map.covisible_keyframes(k, window));
+        }
+    }
+    out.retain(|k| map.keyframe(*k).is_some());
+    out
 }

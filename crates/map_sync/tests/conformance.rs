@@ -207,3 +207,71 @@ fn event_policy_fires_its_events_and_trims() {
     let full = run(&sequence, untrimmed_policy("event"), Some(120));
     assert!(o.edge.bytes() < full.edge.bytes());
 }
+
+#[test]
+fn loop_candidate_sends_the_verification_windows_untrimmed() {
+    let sequence = sequence();
+    let tracker =
+        tracker::TrackerSettings::new(sequence.camera, sequence.frame_rate_hz.unwrap_or(30.0));
+    let mut slam = SyncedSlam::new(
+        tracker,
+        local_ba::LocalMappingSettings::default(),
+        policy_by_name("event", 1).unwrap(),
+        MemoryEdge::new(1),
+    )
+    .unwrap();
+    let mut keyframes_made = Vec::new();
+    for index in 0..150 {
+        let frame = sequence.frame(index).unwrap();
+        let view = GrayView::from_image(&frame.image).unwrap();
+        let result = slam.track(frame.index, frame.timestamp, view).unwrap();
+        keyframes_made.extend(result.keyframe);
+    }
+    let hint = map_sync::LoopHint {
+        query: *keyframes_made.last().expect("keyframes"),
+        candidates: vec![keyframes_made[0]],
+        camera: sequence.camera,
+    };
+    let before = slam.link().uploads.len();
+    slam.loop_candidate(&hint).unwrap();
+    let edge = slam.link();
+    assert!(edge.errors.is_empty(), "{:?}", edge.errors);
+    assert!(
+        edge.redundant.is_empty(),
+        "{:?}",
+        &edge.redundant[..edge.redundant.len().min(5)]
+    );
+    // The trimmed upload of everything, the untrimmed windows, the hint itself.
+    assert_eq!(edge.uploads.len() - before, 3, "uploads for one hint");
+    let device = slam.device_map().expect("a map");
+    let windows = map_sync::event::verification_window(device, &hint, 10);
+    assert!(windows.contains(&hint.query) && windows.contains(&hint.candidates[0]));
+    let held = &edge.replica.maps[&0];
+    let mut trimmed_elsewhere = false;
+    for kf in device.keyframes() {
+        let observed: Vec<u64> = kf
+            .points()
+            .iter()
+            .flatten()
+            .filter(|p| device.point(**p).is_some())
+            .map(|p| p.0)
+            .collect();
+        let on_edge = &held.keyframes[&kf.id.0];
+        let complete = observed
+            .iter()
+            .all(|p| on_edge.observations.contains_key(p) && held.points.contains_key(p));
+        if windows.contains(&kf.id) {
+            assert!(
+                complete,
+                "{}: window keyframe still trimmed on the edge",
+                kf.id
+            );
+        } else {
+            trimmed_elsewhere |= !complete;
+        }
+    }
+    assert!(
+        trimmed_elsewhere,
+        "no keyframe outside the windows was trimmed"
+    );
+}
