@@ -26,6 +26,27 @@ struct Args {
     /// Print per-agent statistics every this many seconds (0: only at shutdown).
     #[arg(long, default_value_t = 10.0)]
     stats_every: f64,
+    #[command(subcommand)]
+    command: Option<Command>,
+}
+
+#[derive(clap::Subcommand, Debug)]
+enum Command {
+    /// Compare two stored maps (`agent-<id>-map-<m>.es2m` of two state directories): prints
+    /// the differences as JSON; exit status 1 if their keyframe or point ids or observations
+    /// differ.
+    Diff { a: PathBuf, b: PathBuf },
+}
+
+fn diff(a: &std::path::Path, b: &std::path::Path) -> anyhow::Result<bool> {
+    let read = |path: &std::path::Path| -> anyhow::Result<map_codec::Submap> {
+        let bytes =
+            std::fs::read(path).with_context(|| format!("reading map {}", path.display()))?;
+        map_codec::decode(&bytes).with_context(|| format!("decoding map {}", path.display()))
+    };
+    let comparison = edge_server::compare::compare_maps(&read(a)?, &read(b)?);
+    println!("{}", serde_json::to_string_pretty(&comparison)?);
+    Ok(comparison.same_ids())
 }
 
 static STOP: AtomicBool = AtomicBool::new(false);
@@ -49,6 +70,12 @@ fn install_signal_handlers() -> anyhow::Result<()> {
 
 fn main() -> anyhow::Result<()> {
     let args = Args::parse();
+    if let Some(Command::Diff { a, b }) = &args.command {
+        if diff(a, b)? {
+            return Ok(());
+        }
+        std::process::exit(1);
+    }
     let mut config = match &args.config {
         Some(path) => EdgeConfig::from_file(path)?,
         None => EdgeConfig::default(),

@@ -15,6 +15,7 @@
 //! * Loop closing plugs in through [`AgentSession::replica`] (the agent's maps) and
 //!   [`EdgeServer::send_map_update`] (a corrected map down to its agent as a `map_update`).
 
+pub mod compare;
 pub mod loops;
 mod session;
 
