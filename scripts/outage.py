@@ -167,7 +167,9 @@ def main():
         s = summary(r)
         tracked = "n/a" if s["tracked"] is None else f"{100 * s['tracked']:.1f} %"
         ate = "n/a" if s["ate_m"] is None else f"{s['ate_m']:.4f}"
-        print(f"| {name} | {tracked} | {ate} | {s['p50_ms']} / {s['p99_ms']} / {s['max_ms']} | "
+        lat = " / ".join("n/a" if v is None else f"{v:.1f}"
+                         for v in (s["p50_ms"], s["p99_ms"], s["max_ms"]))
+        print(f"| {name} | {tracked} | {ate} | {lat} | "
               f"{s['bytes_up']} | {s['messages_resent']} | {s['dropped_from_queue']} | "
               f"{s['peak_queue_bytes']} B |")
     print()

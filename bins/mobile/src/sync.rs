@@ -45,6 +45,11 @@ pub struct SyncArgs {
     /// verification windows of each raised hint go untrimmed) or `untrimmed` (every point).
     #[arg(long, default_value = "trimmed", value_parser = ["trimmed", "untrimmed"])]
     pub upload: String,
+    /// With trimmed `event` uploads, what a raised loop hint adds untrimmed: `windows` (the
+    /// keyframes the edge's verification reads), `map` (every point trimming left out) or
+    /// `trimmed` (nothing).
+    #[arg(long, default_value = "windows", value_parser = ["windows", "map", "trimmed"])]
+    pub loop_upload: String,
     /// Process frames as fast as possible instead of at the sequence's frame rate (the link
     /// and the edge then see a compressed timeline).
     #[arg(long)]
@@ -249,16 +254,22 @@ pub fn run(
         )
     })?;
     // Trimmed uploads alone starved the edge's loop verification (see
-    // `EventConfig::verification_window`): with loop closing on, Event 1 adds the hint's
-    // verification windows untrimmed. `--upload untrimmed` sends every point (the earlier
-    // behaviour, for comparison).
+    // `EventConfig::loop_upload`): with trimming, Event 1 adds what `--loop-upload` names,
+    // untrimmed. `--upload untrimmed` sends every point of every upload.
     let trimmed = sync.upload == "trimmed";
-    if !trimmed && sync.sync == "event" {
+    if sync.sync == "event" {
+        let loop_upload = match sync.loop_upload.as_str() {
+            "trimmed" => map_sync::event::LoopUpload::Trimmed,
+            "map" => map_sync::event::LoopUpload::Map,
+            _ => map_sync::event::LoopUpload::verification_windows(),
+        };
+        let defaults = map_sync::event::EventConfig::default();
         policy = Box::new(map_sync::EventPolicy::new(
             sync.agent,
             map_sync::event::EventConfig {
-                trim: None,
-                ..map_sync::event::EventConfig::default()
+                trim: if trimmed { defaults.trim.clone() } else { None },
+                loop_upload,
+                ..defaults
             },
         ));
     }

@@ -28,7 +28,8 @@ mod verify;
 pub use bundle::{BundleReport, OUTLIER_CHI2, bundle_adjust};
 pub use correct::{CorrectedMap, CorrectionReport, CorrectionSettings, correct_loop};
 pub use matching::{
-    DIRECT_INDEX_DEPTH, feature_vector, project_point, search_by_bow, search_by_projection,
+    DIRECT_INDEX_DEPTH, FeatureVectors, feature_vector, project_point, search_by_bow,
+    search_by_projection,
 };
 pub use merge::{MergeReport, MergedMap, WELDING_ITERATIONS, WELDING_WINDOW, merge_maps};
 pub use refine::{REFINE_CHI2, RefineMatch, Refinement, refine_sim3};

@@ -24,6 +24,48 @@ pub fn feature_vector(vocabulary: &Vocabulary, descriptors: &[Descriptor]) -> Fe
     vocabulary.transform(descriptors, levels_up).1
 }
 
+/// Keyframes' direct indexes, computed once each: a keyframe's descriptors never change, and
+/// recomputing them for every window keyframe was most of the device's screening time (p50
+/// 6.5-8 ms per hint). Entries are checked against the keyframe (feature count and first
+/// descriptor) so that an id reused by a new map is recomputed.
+#[derive(Clone, Debug, Default)]
+pub struct FeatureVectors {
+    by_keyframe: std::collections::HashMap<map::KeyframeId, (usize, Descriptor, FeatureVector)>,
+}
+
+impl FeatureVectors {
+    /// `keyframe`'s direct index, from the cache if it is there.
+    pub fn of(&mut self, vocabulary: &Vocabulary, keyframe: &Keyframe) -> &FeatureVector {
+        let descriptors = &keyframe.features.features.descriptors;
+        let first = descriptors.first().copied().unwrap_or([0; 32]);
+        let entry = self
+            .by_keyframe
+            .entry(keyframe.id)
+            .or_insert_with(|| (usize::MAX, first, FeatureVector::default()));
+        if entry.0 != descriptors.len() || entry.1 != first {
+            *entry = (
+                descriptors.len(),
+                first,
+                feature_vector(vocabulary, descriptors),
+            );
+        }
+        &entry.2
+    }
+
+    /// Drops the entries of keyframes `map` no longer has.
+    pub fn retain_in(&mut self, map: &Map) {
+        self.by_keyframe.retain(|k, _| map.keyframe(*k).is_some());
+    }
+
+    pub fn len(&self) -> usize {
+        self.by_keyframe.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.by_keyframe.is_empty()
+    }
+}
+
 /// σ² (px²) of a feature's pyramid level; 1 for an index out of range.
 pub fn feature_sigma2(features: &KeyframeFeatures, index: usize) -> f64 {
     features.features.keypoints.get(index).map_or(1.0, |k| {

@@ -12,7 +12,7 @@ use multiview::{Sim3Match, Sim3Settings, solve_sim3_ransac};
 
 use crate::Rejection;
 use crate::matching::{
-    TH_LOW, feature_sigma2, feature_vector, points_of, search_by_bow, search_by_projection,
+    FeatureVectors, TH_LOW, feature_sigma2, points_of, search_by_bow, search_by_projection,
 };
 use crate::refine::{RefineMatch, refine_sim3};
 
@@ -151,16 +151,20 @@ pub fn verify_loop(
 /// Returns the candidates that pass, in order, with their counts, and every rejection. A loop
 /// hint whose candidates all fail here would be rejected by the full verification too, so the
 /// device need not upload the map for it.
+/// `vectors` keeps the keyframes' direct indexes from one hint to the next.
 pub fn screen_loop(
     map: &Map,
     query: KeyframeId,
     candidates: &[KeyframeId],
     vocabulary: &Vocabulary,
     settings: &VerificationSettings,
+    vectors: &mut FeatureVectors,
 ) -> Screening {
     let mut screening = Screening::default();
     for &candidate in candidates {
-        match coarse(map, query, map, candidate, true, vocabulary, settings) {
+        match coarse(
+            map, query, map, candidate, true, vocabulary, settings, vectors,
+        ) {
             Ok(c) => screening.passed.push((candidate, c.counts)),
             Err(rejection) => screening.rejected.push((candidate, rejection)),
         }
@@ -200,6 +204,7 @@ fn verify(
         same_map,
         vocabulary,
         settings,
+        &mut FeatureVectors::default(),
     )?;
     fine(coarse, settings)
 }
@@ -227,6 +232,7 @@ fn coarse<'a>(
     same_map: bool,
     vocabulary: &Vocabulary,
     settings: &VerificationSettings,
+    vectors: &mut FeatureVectors,
 ) -> Result<Coarse<'a>, Rejection> {
     let query_kf = query_map
         .keyframe(query)
@@ -266,7 +272,7 @@ fn coarse<'a>(
         .chain(candidate_map.covisible_keyframes(candidate, settings.window))
         .filter(|k| !excluded.contains(k))
         .collect();
-    let query_vector = feature_vector(vocabulary, &query_kf.features.features.descriptors);
+    let query_vector = vectors.of(vocabulary, query_kf).clone();
     let n_query = query_kf.features.len();
     // Per query feature: (loop point, window keyframe, its feature index).
     let mut bow: Vec<Option<(MapPointId, KeyframeId, usize)>> = vec![None; n_query];
@@ -276,9 +282,9 @@ fn coarse<'a>(
         let Some(kf) = candidate_map.keyframe(k) else {
             continue;
         };
-        let vector = feature_vector(vocabulary, &kf.features.features.descriptors);
+        let vector = vectors.of(vocabulary, kf);
         let mut n = 0;
-        for (qi, ti) in search_by_bow(query_kf, &query_vector, kf, &vector, settings.bow_ratio) {
+        for (qi, ti) in search_by_bow(query_kf, &query_vector, kf, vector, settings.bow_ratio) {
             let Some(point) = kf.point(ti) else { continue };
             if bow[qi].is_some() || own_points.contains(&point) || !used.insert(point) {
                 continue;

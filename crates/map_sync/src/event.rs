@@ -26,13 +26,30 @@ pub struct EventConfig {
     pub trim: Option<TrimConfig>,
     pub stable_keyframes: usize,
     pub cool_down_steps: u64,
-    /// With trimming, Event 1 also sends untrimmed the keyframes the edge's verification will
-    /// look at (the query's and each candidate's covisibility windows, this many covisible
-    /// keyframes each, and the windows of those), so that loop verification sees what the
-    /// device's screening saw. `None` sends only the trimmed map. Why: trimmed uploads alone
-    /// starved verification (warehouse-loop?laps=2: 99 of 100 hints rejected, 41–76 projection
-    /// matches of the 50 and 80 needed), and sending everything untrimmed cost 4.5× the bytes.
-    pub verification_window: Option<usize>,
+    /// With trimming, what Event 1 sends of the points trimming left out. Why: trimmed uploads
+    /// alone starved the edge's verification (warehouse-loop?laps=2: 99 of 100 hints
+    /// rejected, 41–76 projection matches of the 50 and 80 needed), and sending every upload
+    /// untrimmed cost 4.5× the bytes on a sequence with no loop.
+    pub loop_upload: LoopUpload,
+}
+
+/// What Event 1 adds, untrimmed, to the trimmed upload of everything not yet synced.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum LoopUpload {
+    /// Nothing: the edge verifies and corrects on the trimmed map.
+    Trimmed,
+    /// The keyframes the edge's verification reads ([`verification_window`] with this many
+    /// covisible keyframes each) with every point they observe.
+    Windows(usize),
+    /// Every keyframe with a point trimming left out: the edge then holds the whole map.
+    Map,
+}
+
+impl LoopUpload {
+    /// [`LoopUpload::Windows`] as wide as verification's own window.
+    pub fn verification_windows() -> Self {
+        Self::Windows(loop_closing::VerificationSettings::default().window)
+    }
 }
 
 impl Default for EventConfig {
@@ -42,7 +59,7 @@ impl Default for EventConfig {
             trim: Some(TrimConfig::default()),
             stable_keyframes: STABLE_SUBMAP_KEYFRAMES,
             cool_down_steps: COOL_DOWN_STEPS,
-            verification_window: Some(loop_closing::VerificationSettings::default().window),
+            loop_upload: LoopUpload::verification_windows(),
         }
     }
 }
@@ -198,20 +215,24 @@ impl EventPolicy {
         }))
     }
 
-    /// The keyframes of `hint`'s verification windows that observe a point the edge lacks,
-    /// sent untrimmed with every point they observe (see [`EventConfig::verification_window`]).
+    /// The keyframes of [`EventConfig::loop_upload`] that observe a point the edge lacks, sent
+    /// untrimmed with every point they observe.
     fn verification_supplement(
         &mut self,
         map: &Map,
         hint: &crate::LoopHint,
-        window: usize,
         now: f64,
     ) -> Result<Option<Upload>, SyncError> {
         self.trimmed_out.retain(|p| map.point(*p).is_some());
         if self.trimmed_out.is_empty() {
             return Ok(None);
         }
-        let chosen: Vec<KeyframeId> = verification_window(map, hint, window)
+        let keyframes: BTreeSet<KeyframeId> = match self.config.loop_upload {
+            LoopUpload::Trimmed => return Ok(None),
+            LoopUpload::Windows(window) => verification_window(map, hint, window),
+            LoopUpload::Map => map.keyframe_ids().collect(),
+        };
+        let chosen: Vec<KeyframeId> = keyframes
             .into_iter()
             .filter(|k| {
                 map.keyframe(*k).is_some_and(|kf| {
@@ -331,8 +352,8 @@ impl SyncPolicy for EventPolicy {
     ) -> Result<Vec<Upload>, SyncError> {
         self.events.loop_candidates += 1;
         let mut out = self.everything(map, UploadEvent::Loop, now)?;
-        if let (Some(_), Some(window)) = (&self.config.trim, self.config.verification_window) {
-            out.extend(self.verification_supplement(map, hint, window, now)?);
+        if self.config.trim.is_some() {
+            out.extend(self.verification_supplement(map, hint, now)?);
         }
         out.push(Upload {
             kind: UploadKind::Control,

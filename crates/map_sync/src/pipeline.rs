@@ -37,6 +37,8 @@ pub struct LoopClosing {
     /// Consistent candidates the screening turned down (no event raised), and its time, ms.
     pub screened_out: usize,
     pub screen_ms: Vec<f64>,
+    /// The screening's keyframe direct indexes, kept across hints.
+    feature_vectors: loop_closing::FeatureVectors,
 }
 
 impl LoopClosing {
@@ -51,6 +53,7 @@ impl LoopClosing {
             screening: Some(loop_closing::VerificationSettings::default()),
             screened_out: 0,
             screen_ms: Vec::new(),
+            feature_vectors: loop_closing::FeatureVectors::default(),
         }
     }
 
@@ -306,12 +309,14 @@ impl<L: SyncLink> SyncedSlam<L> {
             event.candidates.iter().map(|c| c.keyframe).collect();
         if let Some(settings) = &loops.screening {
             let start = std::time::Instant::now();
+            loops.feature_vectors.retain_in(map);
             let screening = loop_closing::screen_loop(
                 map,
                 event.query,
                 &candidates,
                 loops.detector.vocabulary(),
                 settings,
+                &mut loops.feature_vectors,
             );
             loops.screen_ms.push(start.elapsed().as_secs_f64() * 1e3);
             if screening.passed.is_empty() {
