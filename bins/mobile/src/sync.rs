@@ -267,7 +267,7 @@ pub fn run(
         policy = Box::new(map_sync::EventPolicy::new(
             sync.agent,
             map_sync::event::EventConfig {
-                trim: if trimmed { defaults.trim.clone() } else { None },
+                trim: if trimmed { defaults.trim } else { None },
                 loop_upload,
                 ..defaults
             },
