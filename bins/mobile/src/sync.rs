@@ -45,10 +45,10 @@ pub struct SyncArgs {
     /// verification windows of each raised hint go untrimmed) or `untrimmed` (every point).
     #[arg(long, default_value = "trimmed", value_parser = ["trimmed", "untrimmed"])]
     pub upload: String,
-    /// With trimmed `event` uploads, what a raised loop hint adds untrimmed: `windows` (the
-    /// keyframes the edge's verification reads), `map` (every point trimming left out) or
-    /// `trimmed` (nothing).
-    #[arg(long, default_value = "windows", value_parser = ["windows", "map", "trimmed"])]
+    /// With trimmed `event` uploads, what a raised loop hint adds untrimmed: `map` (every
+    /// point trimming left out, and the rest of the map untrimmed), `windows` (the keyframes
+    /// the edge's verification reads) or `trimmed` (nothing).
+    #[arg(long, default_value = "map", value_parser = ["map", "windows", "trimmed"])]
     pub loop_upload: String,
     /// Process frames as fast as possible instead of at the sequence's frame rate (the link
     /// and the edge then see a compressed timeline).
@@ -260,8 +260,8 @@ pub fn run(
     if sync.sync == "event" {
         let loop_upload = match sync.loop_upload.as_str() {
             "trimmed" => map_sync::event::LoopUpload::Trimmed,
-            "map" => map_sync::event::LoopUpload::Map,
-            _ => map_sync::event::LoopUpload::verification_windows(),
+            "windows" => map_sync::event::LoopUpload::verification_windows(),
+            _ => map_sync::event::LoopUpload::Map,
         };
         let defaults = map_sync::event::EventConfig::default();
         policy = Box::new(map_sync::EventPolicy::new(

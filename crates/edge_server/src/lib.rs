@@ -130,7 +130,9 @@ impl EdgeServer {
                 source,
             })?;
             sessions = session::restore(dir, config.max_message_bytes)?;
-            for (id, s) in &sessions {
+            for (id, s) in &mut sessions {
+                // Replayed in order; live hints from now on go to a worker.
+                s.set_background_loops(true);
                 eprintln!(
                     "edge: agent {id}: restored {} messages (through #{}), {} keyframes, {} points",
                     s.stats.messages,
@@ -181,8 +183,11 @@ impl EdgeServer {
     }
 
     /// Handles at most one message (waiting up to `timeout` for it).
+    /// Also sends the corrections of loop verifications that finished meanwhile.
     pub fn serve_once(&mut self, timeout: Duration) -> Result<(), EdgeError> {
-        let Some(received) = self.link.recv_timeout(timeout)? else {
+        let received = self.link.recv_timeout(timeout)?;
+        self.send_finished_loops()?;
+        let Some(received) = received else {
             return Ok(());
         };
         match received {
@@ -202,9 +207,25 @@ impl EdgeServer {
 
     fn session(&mut self, agent: u32) -> &mut AgentSession {
         let log_dir = self.config.state_dir.clone();
-        self.sessions
-            .entry(agent)
-            .or_insert_with(|| AgentSession::new(agent, log_dir.as_deref()))
+        self.sessions.entry(agent).or_insert_with(|| {
+            let mut session = AgentSession::new(agent, log_dir.as_deref());
+            session.set_background_loops(true);
+            session
+        })
+    }
+
+    /// Map updates of loop corrections that finished on their workers.
+    fn send_finished_loops(&mut self) -> Result<(), EdgeError> {
+        let mut replies = Vec::new();
+        for session in self.sessions.values_mut() {
+            if session.loops_in_progress() > 0 {
+                replies.extend(session.poll_loops(false));
+            }
+        }
+        for reply in replies {
+            self.link.send(&reply)?;
+        }
+        Ok(())
     }
 
     fn handle(&mut self, envelope: Envelope) -> Result<(), EdgeError> {

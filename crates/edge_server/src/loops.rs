@@ -98,19 +98,93 @@ fn correction_of(before: &Map, after: &Map) -> MapCorrection {
     c
 }
 
+/// A loop hint taken, with what its verification and correction need: the edge's map as it
+/// stood when the hint arrived, rebuilt, and the loop edges known then.
+pub struct LoopWork {
+    map_id: u32,
+    query: u64,
+    candidates: Vec<KeyframeId>,
+    map: Map,
+    vocabulary: Arc<Vocabulary>,
+    edges: Vec<(KeyframeId, KeyframeId)>,
+    verification: VerificationSettings,
+    correction: CorrectionSettings,
+}
+
+/// What [`LoopWork::run`] found.
+pub struct LoopOutcome {
+    map_id: u32,
+    query: u64,
+    verify_ms: f64,
+    correct_ms: Option<f64>,
+    result: Result<(Map, loop_closing::CorrectedMap, KeyframeId), String>,
+    rejected: bool,
+}
+
+impl LoopOutcome {
+    pub fn map_id(&self) -> u32 {
+        self.map_id
+    }
+}
+
+impl LoopWork {
+    /// Verification and correction: no shared state, so it can run beside the message loop.
+    pub fn run(self) -> LoopOutcome {
+        let start = Instant::now();
+        let verified = verify_loop(
+            &self.map,
+            KeyframeId(self.query),
+            &self.candidates,
+            &self.vocabulary,
+            &self.verification,
+        );
+        let verify_ms = start.elapsed().as_secs_f64() * 1e3;
+        let mut outcome = LoopOutcome {
+            map_id: self.map_id,
+            query: self.query,
+            verify_ms,
+            correct_ms: None,
+            result: Err(String::new()),
+            rejected: false,
+        };
+        let verified = match verified {
+            Ok(v) => v,
+            Err(rejections) => {
+                let why: Vec<String> = rejections
+                    .iter()
+                    .map(|(c, r)| format!("KF{} ↔ {c}: {r}", self.query))
+                    .collect();
+                outcome.rejected = true;
+                outcome.result = Err(why.join("; "));
+                return outcome;
+            }
+        };
+        let start = Instant::now();
+        let corrected = correct_loop(&self.map, &verified, &self.edges, &self.correction);
+        outcome.correct_ms = Some(start.elapsed().as_secs_f64() * 1e3);
+        outcome.result = match corrected {
+            Ok(c) => Ok((self.map, c, verified.candidate)),
+            Err(e) => Err(format!(
+                "KF{} ↔ {}: correction failed: {e}",
+                self.query, verified.candidate
+            )),
+        };
+        outcome
+    }
+}
+
 impl LoopCloser {
-    /// Verifies the candidates of `query` in map `map_id` of `replica` and corrects the first
-    /// that passes. `Ok(None)`: rejected (counted, reasons kept). The replica is corrected in
-    /// place when a correction is returned.
-    pub fn close(
+    /// Takes a hint on map `map_id` of `replica`: `None` when there is nothing to verify (the
+    /// failure is counted).
+    pub fn prepare(
         &mut self,
-        replica: &mut ReplicaMap,
+        replica: &ReplicaMap,
         agent: u32,
         map_id: u32,
         query: u64,
         candidates: &[u64],
         camera: &PinholeCamera,
-    ) -> Option<LoopCorrection> {
+    ) -> Option<LoopWork> {
         self.stats.hints += 1;
         self.stats.candidates += candidates.len() as u64;
         let vocabulary = match vocabulary() {
@@ -121,7 +195,6 @@ impl LoopCloser {
                 return None;
             }
         };
-        let start = Instant::now();
         let map = match rebuild(replica, agent, map_id, camera) {
             Ok(m) => m,
             Err(e) => {
@@ -130,60 +203,81 @@ impl LoopCloser {
                 return None;
             }
         };
-        let candidates: Vec<KeyframeId> = candidates.iter().map(|&c| KeyframeId(c)).collect();
-        let verified = verify_loop(
-            &map,
-            KeyframeId(query),
-            &candidates,
-            &vocabulary,
-            &self.verification,
-        );
-        self.stats
-            .verify_ms
-            .push(start.elapsed().as_secs_f64() * 1e3);
-        let verified = match verified {
-            Ok(v) => v,
-            Err(rejections) => {
-                self.stats.rejected += 1;
-                let why: Vec<String> = rejections
-                    .iter()
-                    .map(|(c, r)| format!("KF{query} ↔ {c}: {r}"))
-                    .collect();
-                self.stats.reject(why.join("; "));
+        Some(LoopWork {
+            map_id,
+            query,
+            candidates: candidates.iter().map(|&c| KeyframeId(c)).collect(),
+            map,
+            vocabulary,
+            edges: self.loop_edges.get(&map_id).cloned().unwrap_or_default(),
+            verification: self.verification.clone(),
+            correction: self.correction.clone(),
+        })
+    }
+
+    /// Counts what `outcome` found and, for a corrected loop, corrects `replica` (the map as
+    /// it stands now: keyframes and points that arrived since the hint keep their values
+    /// until the device sends them corrected) and returns the correction for the device.
+    pub fn finish(
+        &mut self,
+        replica: Option<&mut ReplicaMap>,
+        outcome: LoopOutcome,
+    ) -> Option<LoopCorrection> {
+        self.stats.verify_ms.push(outcome.verify_ms);
+        if let Some(ms) = outcome.correct_ms {
+            self.stats.verified += 1;
+            self.stats.correct_ms.push(ms);
+        }
+        let (map, corrected, candidate) = match outcome.result {
+            Ok(r) => r,
+            Err(why) => {
+                if outcome.rejected {
+                    self.stats.rejected += 1;
+                } else {
+                    self.stats.failed += 1;
+                }
+                self.stats.reject(why);
                 return None;
             }
         };
-        self.stats.verified += 1;
-        let start = Instant::now();
-        let edges = self.loop_edges.get(&map_id).cloned().unwrap_or_default();
-        let corrected = correct_loop(&map, &verified, &edges, &self.correction);
-        self.stats
-            .correct_ms
-            .push(start.elapsed().as_secs_f64() * 1e3);
-        let corrected = match corrected {
-            Ok(c) => c,
-            Err(e) => {
-                self.stats.failed += 1;
-                self.stats.reject(format!(
-                    "KF{query} ↔ {}: correction failed: {e}",
-                    verified.candidate
-                ));
-                return None;
-            }
+        let Some(replica) = replica else {
+            self.stats.failed += 1;
+            self.stats.reject(format!(
+                "map {} is gone: correction dropped",
+                outcome.map_id
+            ));
+            return None;
         };
         self.stats.corrected += 1;
-        self.loop_edges.insert(map_id, corrected.loop_edges.clone());
-        let version = self.versions.entry(map_id).or_insert(0);
+        self.loop_edges
+            .insert(outcome.map_id, corrected.loop_edges.clone());
+        let version = self.versions.entry(outcome.map_id).or_insert(0);
         *version += 1;
         let correction = correction_of(&map, &corrected.map);
         replica.apply_correction(&correction);
         Some(LoopCorrection {
-            map_id,
+            map_id: outcome.map_id,
             version: *version,
-            query,
-            candidate: verified.candidate.0,
+            query: outcome.query,
+            candidate: candidate.0,
             correction,
         })
+    }
+
+    /// Verifies the candidates of `query` in map `map_id` of `replica` and corrects the first
+    /// that passes, all at once. `None`: rejected (counted, reasons kept). The replica is
+    /// corrected in place when a correction is returned.
+    pub fn close(
+        &mut self,
+        replica: &mut ReplicaMap,
+        agent: u32,
+        map_id: u32,
+        query: u64,
+        candidates: &[u64],
+        camera: &PinholeCamera,
+    ) -> Option<LoopCorrection> {
+        let work = self.prepare(replica, agent, map_id, query, candidates, camera)?;
+        self.finish(Some(replica), work.run())
     }
 
     pub fn stats_json(&self) -> serde_json::Value {

@@ -48,6 +48,15 @@ pub struct AgentSession {
     pub stats: AgentStats,
     /// Loop closing on this agent's maps.
     pub loops: LoopCloser,
+    /// Run loop verification and correction on a worker thread (the server's sessions) rather
+    /// than inside [`AgentSession::receive`] (replays and in-memory tests, which need the
+    /// result in order). Why: one correction held the message loop, and with it every agent,
+    /// for 0.2–2 s (`correct_ms` p50 211 ms unloaded, 995 ms loaded on warehouse-figure8).
+    background_loops: bool,
+    /// The hint being worked on, and the ones waiting (one at a time per agent: each
+    /// correction starts from the loop edges of the one before).
+    running_loop: Option<std::thread::JoinHandle<crate::loops::LoopOutcome>>,
+    waiting_loops: std::collections::VecDeque<(u32, u64, Vec<u64>, geometry::PinholeCamera)>,
     log: Option<PathBuf>,
 }
 
@@ -74,8 +83,108 @@ impl AgentSession {
             down_dirty_since_us: None,
             stats: AgentStats::default(),
             loops: LoopCloser::default(),
+            background_loops: false,
+            running_loop: None,
+            waiting_loops: std::collections::VecDeque::new(),
             log: state_dir.map(|d| log_path(d, agent)),
         }
+    }
+
+    /// Loop hints are verified and corrected on a worker thread from now on; their
+    /// corrections come out of [`AgentSession::poll_loops`].
+    pub fn set_background_loops(&mut self, on: bool) {
+        self.background_loops = on;
+    }
+
+    /// Hints being verified or waiting.
+    pub fn loops_in_progress(&self) -> usize {
+        usize::from(self.running_loop.is_some()) + self.waiting_loops.len()
+    }
+
+    /// Collects a finished background verification (its correction as a map update to send)
+    /// and starts the next waiting hint. `wait`: block until the running one finishes.
+    pub fn poll_loops(&mut self, wait: bool) -> Vec<Envelope> {
+        let mut out = Vec::new();
+        loop {
+            let finished = self
+                .running_loop
+                .as_ref()
+                .is_some_and(|h| wait || h.is_finished());
+            if finished && let Some(handle) = self.running_loop.take() {
+                match handle.join() {
+                    Ok(outcome) => {
+                        let map_id = outcome.map_id();
+                        let correction = self
+                            .loops
+                            .finish(self.replica.maps.get_mut(&map_id), outcome);
+                        out.extend(self.loop_reply(correction));
+                    }
+                    Err(_) => {
+                        self.loops.stats.failed += 1;
+                        eprintln!("edge: agent {}: loop verification panicked", self.agent);
+                    }
+                }
+            }
+            if self.running_loop.is_some() {
+                return out;
+            }
+            let Some((map_id, query, candidates, camera)) = self.waiting_loops.pop_front() else {
+                return out;
+            };
+            let Some(map) = self.replica.maps.get(&map_id) else {
+                self.stats.payload_errors += 1;
+                eprintln!(
+                    "edge: agent {}: loop candidate in map {map_id}, which the edge lacks",
+                    self.agent
+                );
+                continue;
+            };
+            let Some(work) =
+                self.loops
+                    .prepare(map, self.agent, map_id, query, &candidates, &camera)
+            else {
+                out.extend(self.loop_reply(None));
+                continue;
+            };
+            match std::thread::Builder::new()
+                .name(format!("loop-{}", self.agent))
+                .spawn(move || work.run())
+            {
+                Ok(handle) => self.running_loop = Some(handle),
+                Err(e) => {
+                    self.loops.stats.failed += 1;
+                    eprintln!("edge: agent {}: no loop thread: {e}", self.agent);
+                }
+            }
+            if !wait {
+                return out;
+            }
+        }
+    }
+
+    /// Logs what a hint came to; the map update for a correction.
+    fn loop_reply(&mut self, correction: Option<map_sync::LoopCorrection>) -> Vec<Envelope> {
+        let Some(correction) = correction else {
+            eprintln!(
+                "edge: agent {}: loop rejected: {}",
+                self.agent,
+                self.loops.stats.last_rejections.last().map_or("", |s| s)
+            );
+            return Vec::new();
+        };
+        eprintln!(
+            "edge: agent {}: loop KF{} ↔ KF{} corrected (map {} version {}, {} keyframes, {} points, {} fused)",
+            self.agent,
+            correction.query,
+            correction.candidate,
+            correction.map_id,
+            correction.version,
+            correction.correction.keyframes.len(),
+            correction.correction.points.len(),
+            correction.correction.fused.len()
+        );
+        self.stats.map_updates_sent += 1;
+        vec![self.down_with_stamp(MessageKind::MapUpdate, correction.encode(), unix_micros())]
     }
 
     pub fn agent(&self) -> u32 {
@@ -262,37 +371,23 @@ impl AgentSession {
                 candidates,
                 camera,
             } => {
-                let Some(map) = self.replica.maps.get_mut(&map_id) else {
+                if !self.replica.maps.contains_key(&map_id) {
                     return Err(format!(
                         "loop candidate in map {map_id}, which the edge lacks"
                     ));
+                }
+                if self.background_loops {
+                    self.waiting_loops
+                        .push_back((map_id, query, candidates, camera));
+                    return Ok(self.poll_loops(false));
+                }
+                let Some(map) = self.replica.maps.get_mut(&map_id) else {
+                    return Ok(Vec::new());
                 };
                 let outcome =
                     self.loops
                         .close(map, self.agent, map_id, query, &candidates, &camera);
-                let Some(correction) = outcome else {
-                    eprintln!(
-                        "edge: agent {}: loop KF{query} rejected: {}",
-                        self.agent,
-                        self.loops.stats.last_rejections.last().map_or("", |s| s)
-                    );
-                    return Ok(Vec::new());
-                };
-                eprintln!(
-                    "edge: agent {}: loop KF{query} ↔ KF{} corrected (map {map_id} version {}, {} keyframes, {} points, {} fused)",
-                    self.agent,
-                    correction.candidate,
-                    correction.version,
-                    correction.correction.keyframes.len(),
-                    correction.correction.points.len(),
-                    correction.correction.fused.len()
-                );
-                self.stats.map_updates_sent += 1;
-                Ok(vec![self.down_with_stamp(
-                    MessageKind::MapUpdate,
-                    correction.encode(),
-                    unix_micros(),
-                )])
+                Ok(self.loop_reply(outcome))
             }
             Control::Ack { .. } => Err("acknowledgements travel down, not up".into()),
             Control::Bye => {

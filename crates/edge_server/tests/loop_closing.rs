@@ -32,10 +32,15 @@ impl SyncLink for SessionLink {
             stamp_us: 0,
             payload: upload.payload,
         };
-        let replies = self
+        let mut replies = self
             .session
             .receive(&envelope)
             .map_err(|e| PipelineError::Link(e.to_string()))?;
+        // The server's way (verification on a worker thread), waited for so that the run is
+        // the same every time.
+        if self.session.loops_in_progress() > 0 {
+            replies.extend(self.session.poll_loops(true));
+        }
         self.updates.extend(
             replies
                 .into_iter()
@@ -62,21 +67,18 @@ fn run(spec: &str, loop_closing: bool) -> Outcome {
     let sequence = synth::open_sequence(spec, &SpecOptions::default()).unwrap();
     let tracker = tracker::TrackerSettings::new(sequence.camera, 30.0);
     let n_features = tracker.orb.n_features;
+    let mut session = AgentSession::new(1, None);
+    session.set_background_loops(true);
     let link = SessionLink {
-        session: AgentSession::new(1, None),
+        session,
         sequence: 0,
         updates: Vec::new(),
     };
     let mut slam = SyncedSlam::new(
         tracker,
         local_ba::LocalMappingSettings::default(),
-        Box::new(EventPolicy::new(
-            1,
-            EventConfig {
-                trim: None,
-                ..EventConfig::default()
-            },
-        )),
+        // Trimmed uploads, and what a raised hint adds by default.
+        Box::new(EventPolicy::new(1, EventConfig::default())),
         link,
     )
     .unwrap();

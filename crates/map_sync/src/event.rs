@@ -33,7 +33,13 @@ pub struct EventConfig {
     pub loop_upload: LoopUpload,
 }
 
-/// What Event 1 adds, untrimmed, to the trimmed upload of everything not yet synced.
+/// What Event 1 adds, untrimmed, to the trimmed upload of everything not yet synced. Measured
+/// with `scripts/loops.py` (wifi, one run each, 2026-12-25; refined ATE, MB up):
+/// warehouse-figure8 untrimmed uploads 0.0340 m / 3.76 MB, `Windows` 0.0466 / 1.76, `Map`
+/// (before later uploads went untrimmed too) 0.0334 / 4.70; warehouse-loop?laps=3 0.0119 /
+/// 1.78, 0.0210 / 1.04, 0.0118 / 1.75; warehouse-drive (no hint raised) 0.94 MB untrimmed,
+/// 0.21 with either. `Windows` verifies as many loops but corrects them on a trimmed map,
+/// and the global BA on it is worse; `Map` is the default.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum LoopUpload {
     /// Nothing: the edge verifies and corrects on the trimmed map.
@@ -41,7 +47,8 @@ pub enum LoopUpload {
     /// The keyframes the edge's verification reads ([`verification_window`] with this many
     /// covisible keyframes each) with every point they observe.
     Windows(usize),
-    /// Every keyframe with a point trimming left out: the edge then holds the whole map.
+    /// Every keyframe with a point trimming left out, and every later upload of the map
+    /// untrimmed: the edge then holds the whole map it corrects.
     Map,
 }
 
@@ -59,7 +66,7 @@ impl Default for EventConfig {
             trim: Some(TrimConfig::default()),
             stable_keyframes: STABLE_SUBMAP_KEYFRAMES,
             cool_down_steps: COOL_DOWN_STEPS,
-            loop_upload: LoopUpload::verification_windows(),
+            loop_upload: LoopUpload::Map,
         }
     }
 }
@@ -78,6 +85,8 @@ pub struct EventPolicy {
     /// Points the device holds that trimming left out of their last upload (the edge lacks
     /// them, or holds an older version).
     trimmed_out: BTreeSet<MapPointId>,
+    /// [`LoopUpload::Map`] after a hint: the rest of this map goes up untrimmed.
+    untrimmed_after_loop: bool,
     events: EventCounts,
 }
 
@@ -92,6 +101,7 @@ impl EventPolicy {
             stable: BTreeSet::new(),
             synced: Synced::default(),
             trimmed_out: BTreeSet::new(),
+            untrimmed_after_loop: false,
             events: EventCounts::default(),
         }
     }
@@ -157,7 +167,8 @@ impl EventPolicy {
         {
             return Ok(None);
         }
-        let codec = match &self.config.trim {
+        let trim = self.config.trim.filter(|_| !self.untrimmed_after_loop);
+        let codec = match &trim {
             Some(trim) if !submap.keyframes.is_empty() => {
                 let (bytes, _, kept) =
                     map_codec::encode_trimmed_with_submap(&submap, trim, &self.config.codec)?;
@@ -354,6 +365,8 @@ impl SyncPolicy for EventPolicy {
         let mut out = self.everything(map, UploadEvent::Loop, now)?;
         if self.config.trim.is_some() {
             out.extend(self.verification_supplement(map, hint, now)?);
+            // The edge corrects this map from now on: it gets all of it.
+            self.untrimmed_after_loop |= self.config.loop_upload == LoopUpload::Map;
         }
         out.push(Upload {
             kind: UploadKind::Control,
@@ -380,6 +393,7 @@ impl SyncPolicy for EventPolicy {
         self.stable.clear();
         self.synced = Synced::default();
         self.trimmed_out.clear();
+        self.untrimmed_after_loop = false;
         Ok(out)
     }
 

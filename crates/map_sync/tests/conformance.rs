@@ -208,15 +208,25 @@ fn event_policy_fires_its_events_and_trims() {
     assert!(o.edge.bytes() < full.edge.bytes());
 }
 
-#[test]
-fn loop_candidate_sends_the_verification_windows_untrimmed() {
-    let sequence = sequence();
+/// 150 frames with the event policy under `loop_upload`, then a loop hint from the newest
+/// keyframe to the first; returns the edge and the hint.
+fn hint_after_150_frames(
+    sequence: &Sequence,
+    loop_upload: map_sync::event::LoopUpload,
+) -> (SyncedSlam<MemoryEdge>, map_sync::LoopHint, usize) {
     let tracker =
         tracker::TrackerSettings::new(sequence.camera, sequence.frame_rate_hz.unwrap_or(30.0));
+    let policy = EventPolicy::new(
+        1,
+        EventConfig {
+            loop_upload,
+            ..EventConfig::default()
+        },
+    );
     let mut slam = SyncedSlam::new(
         tracker,
         local_ba::LocalMappingSettings::default(),
-        policy_by_name("event", 1).unwrap(),
+        Box::new(policy),
         MemoryEdge::new(1),
     )
     .unwrap();
@@ -241,37 +251,51 @@ fn loop_candidate_sends_the_verification_windows_untrimmed() {
         "{:?}",
         &edge.redundant[..edge.redundant.len().min(5)]
     );
-    // The trimmed upload of everything, the untrimmed windows, the hint itself.
-    assert_eq!(edge.uploads.len() - before, 3, "uploads for one hint");
+    let uploads = edge.uploads.len() - before;
+    (slam, hint, uploads)
+}
+
+/// Keyframes of the device's map whose points are all on the edge, and those that are not.
+fn complete_on_edge(slam: &SyncedSlam<MemoryEdge>) -> (Vec<map::KeyframeId>, Vec<map::KeyframeId>) {
     let device = slam.device_map().expect("a map");
-    let windows = map_sync::event::verification_window(device, &hint, 10);
-    assert!(windows.contains(&hint.query) && windows.contains(&hint.candidates[0]));
-    let held = &edge.replica.maps[&0];
-    let mut trimmed_elsewhere = false;
-    for kf in device.keyframes() {
-        let observed: Vec<u64> = kf
-            .points()
+    let held = &slam.link().replica.maps[&0];
+    device.keyframes().map(|kf| kf.id).partition(|id| {
+        let kf = device.keyframe(*id).unwrap();
+        let on_edge = &held.keyframes[&id.0];
+        kf.points()
             .iter()
             .flatten()
             .filter(|p| device.point(**p).is_some())
-            .map(|p| p.0)
-            .collect();
-        let on_edge = &held.keyframes[&kf.id.0];
-        let complete = observed
-            .iter()
-            .all(|p| on_edge.observations.contains_key(p) && held.points.contains_key(p));
-        if windows.contains(&kf.id) {
-            assert!(
-                complete,
-                "{}: window keyframe still trimmed on the edge",
-                kf.id
-            );
-        } else {
-            trimmed_elsewhere |= !complete;
-        }
+            .all(|p| on_edge.observations.contains_key(&p.0) && held.points.contains_key(&p.0))
+    })
+}
+
+#[test]
+fn a_loop_hint_sends_what_trimming_left_out() {
+    let sequence = sequence();
+    // Windows: the trimmed upload of everything, the untrimmed windows, the hint itself.
+    let (slam, hint, uploads) = hint_after_150_frames(
+        &sequence,
+        map_sync::event::LoopUpload::verification_windows(),
+    );
+    assert_eq!(uploads, 3, "uploads for one hint");
+    let windows = map_sync::event::verification_window(slam.device_map().unwrap(), &hint, 10);
+    assert!(windows.contains(&hint.query) && windows.contains(&hint.candidates[0]));
+    let (complete, trimmed) = complete_on_edge(&slam);
+    for k in &windows {
+        assert!(
+            complete.contains(k),
+            "{k}: window keyframe still trimmed on the edge"
+        );
     }
     assert!(
-        trimmed_elsewhere,
+        !trimmed.is_empty(),
         "no keyframe outside the windows was trimmed"
     );
+
+    // Map: every keyframe complete on the edge after the hint.
+    let (slam, _, uploads) = hint_after_150_frames(&sequence, map_sync::event::LoopUpload::Map);
+    assert_eq!(uploads, 3, "uploads for one hint");
+    let (_, trimmed) = complete_on_edge(&slam);
+    assert!(trimmed.is_empty(), "{trimmed:?} still trimmed on the edge");
 }
