@@ -1,6 +1,6 @@
 //! The paper's event-responsive map synchronisation (§III-B).
 
-use std::collections::{BTreeSet, VecDeque};
+use std::collections::{BTreeMap, BTreeSet, VecDeque};
 
 use local_ba::StepReport;
 use map::{KeyframeId, Map, MapPointId};
@@ -85,6 +85,9 @@ pub struct EventPolicy {
     /// Points the device holds that trimming left out of their last upload (the edge lacks
     /// them, or holds an older version).
     trimmed_out: BTreeSet<MapPointId>,
+    /// The observations each keyframe's last upload carried (trimming drops the features of
+    /// the points it leaves out).
+    sent_observations: BTreeMap<KeyframeId, BTreeSet<MapPointId>>,
     /// [`LoopUpload::Map`] after a hint: the rest of this map goes up untrimmed.
     untrimmed_after_loop: bool,
     events: EventCounts,
@@ -101,14 +104,35 @@ impl EventPolicy {
             stable: BTreeSet::new(),
             synced: Synced::default(),
             trimmed_out: BTreeSet::new(),
+            sent_observations: BTreeMap::new(),
             untrimmed_after_loop: false,
             events: EventCounts::default(),
         }
     }
 
-    /// Points trimming left out of their last upload (for tests and logs).
-    pub fn trimmed_out_len(&self) -> usize {
-        self.trimmed_out.len()
+    /// Notes what the edge now holds of the keyframes of `sent` (after trimming).
+    fn note_sent(&mut self, sent: &Submap) {
+        for kf in &sent.keyframes {
+            self.sent_observations.insert(
+                KeyframeId(kf.id),
+                kf.features
+                    .iter()
+                    .filter_map(|f| f.point_id.map(MapPointId))
+                    .collect(),
+            );
+        }
+    }
+
+    /// Points `kf` observes whose observation, or whose latest version, the edge lacks.
+    fn missing(&self, map: &Map, kf: &map::Keyframe) -> BTreeSet<MapPointId> {
+        let sent = self.sent_observations.get(&kf.id);
+        kf.points()
+            .iter()
+            .flatten()
+            .filter(|p| map.point(**p).is_some())
+            .filter(|p| self.trimmed_out.contains(p) || !sent.is_some_and(|s| s.contains(p)))
+            .copied()
+            .collect()
     }
 
     /// Keyframes in the stable submap now (for tests and logs).
@@ -172,6 +196,7 @@ impl EventPolicy {
             Some(trim) if !submap.keyframes.is_empty() => {
                 let (bytes, _, kept) =
                     map_codec::encode_trimmed_with_submap(&submap, trim, &self.config.codec)?;
+                self.note_sent(&kept);
                 let kept: BTreeSet<u64> = kept.points.iter().map(|p| p.id).collect();
                 for p in &submap.points {
                     if kept.contains(&p.id) {
@@ -183,6 +208,7 @@ impl EventPolicy {
                 bytes
             }
             _ => {
+                self.note_sent(&submap);
                 for p in &submap.points {
                     self.trimmed_out.remove(&MapPointId(p.id));
                 }
@@ -226,8 +252,9 @@ impl EventPolicy {
         }))
     }
 
-    /// The keyframes of [`EventConfig::loop_upload`] that observe a point the edge lacks, sent
-    /// untrimmed with every point they observe.
+    /// What the edge lacks of the keyframes [`EventConfig::loop_upload`] names: the points
+    /// trimming left out (or whose latest version it left out) and the features observing
+    /// them, added on the edge to the keyframes it holds.
     fn verification_supplement(
         &mut self,
         map: &Map,
@@ -235,29 +262,46 @@ impl EventPolicy {
         now: f64,
     ) -> Result<Option<Upload>, SyncError> {
         self.trimmed_out.retain(|p| map.point(*p).is_some());
-        if self.trimmed_out.is_empty() {
-            return Ok(None);
-        }
+        self.sent_observations
+            .retain(|k, _| map.keyframe(*k).is_some());
         let keyframes: BTreeSet<KeyframeId> = match self.config.loop_upload {
             LoopUpload::Trimmed => return Ok(None),
             LoopUpload::Windows(window) => verification_window(map, hint, window),
             LoopUpload::Map => map.keyframe_ids().collect(),
         };
-        let chosen: Vec<KeyframeId> = keyframes
-            .into_iter()
-            .filter(|k| {
-                map.keyframe(*k).is_some_and(|kf| {
-                    kf.points()
-                        .iter()
-                        .flatten()
-                        .any(|p| self.trimmed_out.contains(p))
-                })
-            })
-            .collect();
+        let mut chosen = Vec::new();
+        let mut wanted = BTreeSet::new();
+        for k in keyframes {
+            let Some(kf) = map.keyframe(k) else { continue };
+            let missing = self.missing(map, kf);
+            if !missing.is_empty() {
+                chosen.push(k);
+                wanted.extend(missing);
+            }
+        }
         if chosen.is_empty() {
             return Ok(None);
         }
-        let submap = Submap::from_map_keyframes(map, &chosen, self.agent, self.map_id, map.epoch());
+        let whole = Submap::from_map_keyframes(map, &chosen, self.agent, self.map_id, map.epoch());
+        let keep: Vec<bool> = whole
+            .points
+            .iter()
+            .map(|p| wanted.contains(&MapPointId(p.id)))
+            .collect();
+        let mut submap = whole.retain_points(&keep);
+        submap
+            .keyframes
+            .retain(|kf| kf.features.iter().any(|f| f.point_id.is_some()));
+        for kf in &submap.keyframes {
+            self.sent_observations
+                .entry(KeyframeId(kf.id))
+                .or_default()
+                .extend(
+                    kf.features
+                        .iter()
+                        .filter_map(|f| f.point_id.map(MapPointId)),
+                );
+        }
         let codec = map_codec::encode(&submap, &self.config.codec)?;
         for p in &submap.points {
             self.trimmed_out.remove(&MapPointId(p.id));
@@ -265,7 +309,7 @@ impl EventPolicy {
         Ok(Some(Upload {
             kind: UploadKind::Submap,
             payload: SubmapUpload {
-                event: UploadEvent::Loop,
+                event: UploadEvent::Supplement,
                 map_id: self.map_id,
                 removed_keyframes: Vec::new(),
                 removed_points: Vec::new(),
@@ -393,6 +437,7 @@ impl SyncPolicy for EventPolicy {
         self.stable.clear();
         self.synced = Synced::default();
         self.trimmed_out.clear();
+        self.sent_observations.clear();
         self.untrimmed_after_loop = false;
         Ok(out)
     }

@@ -207,7 +207,11 @@ pub fn apply_upload(
             let upload = SubmapUpload::decode(payload)?;
             let submap = map_codec::decode(&upload.codec)?;
             let map = replica.map_mut(upload.map_id);
-            let mut applied = map.merge_submap(&submap);
+            let mut applied = if upload.event == messages::UploadEvent::Supplement {
+                map.add_observations(&submap)
+            } else {
+                map.merge_submap(&submap)
+            };
             applied.removed = map.remove(&upload.removed_keyframes, &upload.removed_points);
             Ok(applied)
         }

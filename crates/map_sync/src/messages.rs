@@ -42,13 +42,23 @@ pub enum UploadEvent {
     NewMap = 3,
     /// The end of a run: whatever is not yet on the edge.
     Final = 4,
+    /// Points that trimming left out of earlier uploads, with the features that observe them:
+    /// added to the keyframes the edge holds instead of replacing them (so that the rest of
+    /// each keyframe need not go up twice).
+    Supplement = 5,
 }
 
 impl UploadEvent {
     fn from_byte(b: u8) -> Option<Self> {
-        [Self::Loop, Self::Stable, Self::NewMap, Self::Final]
-            .into_iter()
-            .find(|e| *e as u8 == b)
+        [
+            Self::Loop,
+            Self::Stable,
+            Self::NewMap,
+            Self::Final,
+            Self::Supplement,
+        ]
+        .into_iter()
+        .find(|e| *e as u8 == b)
     }
 }
 

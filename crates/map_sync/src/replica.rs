@@ -89,6 +89,46 @@ impl ReplicaMap {
         }
     }
 
+    /// Merges a supplement ([`crate::messages::UploadEvent::Supplement`]): its points replace
+    /// the stored versions, its keyframes' observations are added to the stored keyframes
+    /// (whose poses stay: a supplement carries no news about them). A keyframe the edge lacks
+    /// is taken whole.
+    pub fn add_observations(&mut self, submap: &Submap) -> Applied {
+        for kf in &submap.keyframes {
+            let observations = kf
+                .features
+                .iter()
+                .filter_map(|f| f.point_id.map(|p| (p, (f.keypoint, f.descriptor))));
+            match self.keyframes.get_mut(&kf.id) {
+                Some(held) => held.observations.extend(observations),
+                None => {
+                    self.keyframes.insert(
+                        kf.id,
+                        ReplicaKeyframe {
+                            camera_from_world: kf.camera_from_world,
+                            observations: observations.collect(),
+                            features: Vec::new(),
+                        },
+                    );
+                }
+            }
+        }
+        for p in &submap.points {
+            self.points.insert(
+                p.id,
+                ReplicaPoint {
+                    position: p.position,
+                    descriptor: p.descriptor,
+                },
+            );
+        }
+        Applied {
+            keyframes: submap.keyframes.len(),
+            points: submap.points.len(),
+            ..Applied::default()
+        }
+    }
+
     /// Removes keyframes and points the device erased.
     pub fn remove(&mut self, keyframes: &[u64], points: &[u64]) -> usize {
         let mut n = 0;

@@ -164,7 +164,15 @@ fn every_policy_delivers_everything_once() {
 #[test]
 fn event_policy_fires_its_events_and_trims() {
     let sequence = sequence();
-    let o = run(&sequence, policy_by_name("event", 1).unwrap(), Some(120));
+    // Trimming alone (with the default, a loop hint sends the rest of the map).
+    let trimmed_only = Box::new(EventPolicy::new(
+        1,
+        EventConfig {
+            loop_upload: map_sync::event::LoopUpload::Trimmed,
+            ..EventConfig::default()
+        },
+    ));
+    let o = run(&sequence, trimmed_only, Some(120));
     assert_eq!(o.events.loop_candidates, 1);
     assert!(
         o.events.stable >= 1,
