@@ -129,6 +129,13 @@ struct RunArgs {
     /// (1..=100). report.json gets the bytes per frame under `offload`.
     #[arg(long, value_name = "dct:Q|jpeg:QUALITY")]
     offload_frames: Option<frame_codec::Codec>,
+    /// Emulate a smaller core: run under a cgroup CPU quota of FRACTION of one core (e.g.
+    /// 0.25), in 10 ms periods. With --processes the tracker and local mapping each get it on
+    /// their own core (camera and control are not limited); in-process the whole process
+    /// does (start the edge separately: `--edge tcp/HOST:PORT`). Needs a cgroup CPU
+    /// controller and root. See README "Constrained-core study".
+    #[arg(long, value_name = "FRACTION")]
+    cpu_budget: Option<runtime::cgroup::CpuBudget>,
     #[command(flatten)]
     processes: multiprocess::ProcessArgs,
     #[command(flatten)]
@@ -193,6 +200,30 @@ fn run(args: RunArgs) -> Result<()> {
         }
         return multiprocess::run(&args);
     }
+    // In-process under a budget: this whole process joins the group, and leaves it (the
+    // group removed) when `budget_group` drops at the end of the run, on errors too.
+    let budget_group = match args.cpu_budget {
+        Some(budget) => {
+            if args.sync.edge.as_deref() == Some("spawn") {
+                bail!(
+                    "--cpu-budget with --edge spawn would put the edge under the budget too: start `edge` separately and pass --edge tcp/HOST:PORT"
+                );
+            }
+            let group = runtime::cgroup::CpuCgroup::create("inprocess", budget, false)
+                .context("--cpu-budget")?;
+            group
+                .add_process(std::process::id())
+                .context("--cpu-budget: joining the group")?;
+            eprintln!(
+                "cpu budget: {budget} of a core for this process ({} us per {} us, {})",
+                group.quota.quota_us,
+                group.quota.period_us,
+                group.path().display()
+            );
+            Some(group)
+        }
+        None => None,
+    };
     let spec = args.spec.as_deref().unwrap_or(DEFAULT_SPEC);
     let options = dataset::SpecOptions {
         calibration: args.calib.clone(),
@@ -284,7 +315,7 @@ fn run(args: RunArgs) -> Result<()> {
         sync::run(
             &args.sync, &sequence, settings, &args.out, args.quiet, recorder,
         )?;
-        return Ok(());
+        return record_budget(&args.out, budget_group.as_ref());
     }
     eprintln!(
         "{}: {} frames {}x{}, {} features, local mapping {}",
@@ -348,7 +379,21 @@ fn run(args: RunArgs) -> Result<()> {
         println!("{}", record::summary_line(&r));
     }
     println!("outputs in {}", args.out.display());
-    Ok(())
+    record_budget(&args.out, budget_group.as_ref())
+}
+
+/// Adds the budget's group and throttling counters to `OUT/report.json` (`cpu_budget`).
+fn record_budget(out: &std::path::Path, group: Option<&runtime::cgroup::CpuCgroup>) -> Result<()> {
+    let Some(group) = group else {
+        return Ok(());
+    };
+    let path = out.join("report.json");
+    let mut report =
+        eval::Report::read_json(&path).with_context(|| format!("reading {}", path.display()))?;
+    report.extra.insert("cpu_budget".into(), group.to_json());
+    report
+        .write_json(&path)
+        .with_context(|| format!("writing {}", path.display()))
 }
 
 fn summary(evaluation: &slam::run::Evaluation) -> String {

@@ -84,6 +84,9 @@ fn options(args: &RunArgs) -> Result<runtime::RunOptions> {
     if let Some(n) = args.features {
         cli.extend(["--features".into(), n.to_string()]);
     }
+    if let Some(budget) = args.cpu_budget {
+        cli.extend(["--cpu-budget".into(), budget.to_string()]);
+    }
     if let Some(kill) = &p.kill {
         cli.extend(["--kill".into(), kill.clone()]);
     }

@@ -36,6 +36,9 @@ pub enum RuntimeError {
         #[source]
         source: std::io::Error,
     },
+    /// A CPU budget (`--cpu-budget`) cannot be set up: no cgroup CPU controller, not root, …
+    #[error("cpu budget: {0}")]
+    Budget(String),
     /// A role failed in a way that stops the run.
     #[error("{role}: {why}")]
     Role { role: &'static str, why: String },

@@ -6,6 +6,8 @@
 //! * [`roles`]: `camera`, `tracker`, `local_ba`, `control` loops around the crates.
 //! * [`isolation`]: the tracker alone on one core with SCHED_FIFO, everything else elsewhere,
 //!   read back from the kernel and recorded in `report.json` (`"isolation"`).
+//! * [`cgroup`]: CPU budgets (`--cpu-budget`): roles in cgroups with a CPU quota that
+//!   emulates a smaller core (the constrained-core study, issue 27).
 //! * [`supervisor`]: starts the roles as child processes, heartbeats, restarts a crashed
 //!   role (a restarted local mapping resumes from the tracker's newest snapshot), clean
 //!   shutdown on SIGINT/SIGTERM, stale shared memory of a killed run removed at start.
@@ -20,6 +22,7 @@
 //! A binary that uses [`supervisor::supervise`] must hand `role <name> …` arguments to
 //! [`child_main`] (the `mobile` binary's hidden `role` subcommand does).
 
+pub mod cgroup;
 mod error;
 pub mod isolation;
 pub mod journal;

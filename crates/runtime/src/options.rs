@@ -6,6 +6,7 @@ use std::ops::Range;
 use std::path::PathBuf;
 
 use crate::RuntimeError;
+use crate::cgroup::CpuBudget;
 use crate::isolation::IsolationMode;
 use crate::roles::mavlink::CameraMount;
 use ipc::messages::Role;
@@ -99,6 +100,10 @@ pub struct RunOptions {
     pub kills: Vec<(Role, usize)>,
     /// The camera starts here (a restarted camera resumes after the last posed frame).
     pub start_frame: usize,
+    /// The tracker and local mapping each in a cgroup with this share of one core
+    /// ([`crate::cgroup`]); the camera (the sensor) and control (the flight controller's
+    /// core) stay unlimited.
+    pub cpu_budget: Option<CpuBudget>,
     pub quiet: bool,
 }
 
@@ -127,6 +132,7 @@ impl RunOptions {
             camera_mount: CameraMount::default(),
             kills: Vec::new(),
             start_frame: 0,
+            cpu_budget: None,
             quiet: false,
         }
     }
@@ -173,6 +179,9 @@ impl RunOptions {
             push("--kill", kills.join(","));
         }
         push("--start-frame", self.start_frame.to_string());
+        if let Some(budget) = self.cpu_budget {
+            push("--cpu-budget", budget.to_string());
+        }
         if self.quiet {
             a.push("--quiet".into());
         }
@@ -273,6 +282,9 @@ impl RunOptions {
                         bad("start-frame", format!("`{value}` is not a frame index"))
                     })?
                 }
+                "--cpu-budget" => {
+                    o.cpu_budget = Some(value.parse().map_err(|e| bad("cpu-budget", e))?)
+                }
                 _ => rest.push((key.to_string(), value)),
             }
             i += 2;
@@ -343,6 +355,7 @@ mod tests {
         o.camera_mount = "2,-30,5,0.1,0,0.05".parse().unwrap();
         o.kills = vec![(Role::Tracker, 77), (Role::LocalBa, 127)];
         o.start_frame = 5;
+        o.cpu_budget = Some(CpuBudget::new(0.3).unwrap());
         o.quiet = true;
         o.instance = Instance::new("t1").unwrap();
         let mut args = o.to_args();
@@ -358,5 +371,10 @@ mod tests {
         assert!(kill("camera@3,").is_err());
         assert!(kill("camera").is_err());
         assert!(Instance::new("a/b").is_err());
+        let budget = |v: &str| {
+            RunOptions::parse(&["--spec".into(), "s".into(), "--cpu-budget".into(), v.into()])
+        };
+        assert_eq!(budget("0.25").unwrap().0.cpu_budget, CpuBudget::new(0.25).ok());
+        assert!(budget("2").is_err());
     }
 }

@@ -14,6 +14,7 @@ use iceoryx2::prelude::ipc;
 use serde_json::{Value, json};
 
 use crate::RuntimeError;
+use crate::cgroup::{self, CpuBudget, CpuCgroup};
 use crate::isolation::{self, IsolationPlan, format_cores};
 use crate::options::{MappingSync, RunOptions};
 use crate::steal::StealClock;
@@ -154,7 +155,11 @@ pub fn supervise(options: &RunOptions, child: &ChildCommand) -> Result<RunSummar
     let _ = std::fs::remove_file(crate::journal::path_in(&options.out));
     let _ = std::fs::remove_file(options.out.join("report.json"));
     let _ = std::fs::remove_file(crate::roles::camera::unreadable_path(&options.out));
-    let plan = IsolationPlan::for_this_machine(options.isolation)?;
+    let mut plan = IsolationPlan::for_this_machine(options.isolation)?;
+    let budget = match options.cpu_budget {
+        Some(budget) => Some(BudgetGroups::create(budget, &mut plan)?),
+        None => None,
+    };
     eprintln!(
         "supervisor: {} on cores {}: tracker on {} ({}), other roles on {}{}",
         plan.mode.name(),
@@ -167,6 +172,20 @@ pub fn supervise(options: &RunOptions, child: &ChildCommand) -> Result<RunSummar
             .as_ref()
             .map_or(String::new(), |n| format!(" ({n})"))
     );
+    if let Some(b) = &budget {
+        eprintln!(
+            "supervisor: cpu budget {} of a core for tracker and local_ba ({} us per {} us, {}{})",
+            b.tracker.budget,
+            b.tracker.quota.quota_us,
+            b.tracker.quota.period_us,
+            b.tracker.path().display(),
+            if b.tracker.limits_fifo {
+                ", SCHED_FIFO held to it too"
+            } else {
+                ""
+            }
+        );
+    }
     let transport = Transport::<ipc::Service>::new(instance, "supervisor")?;
     let heartbeats = transport.heartbeat_receiver()?;
     let poses = transport.pose_receiver()?;
@@ -218,14 +237,25 @@ pub fn supervise(options: &RunOptions, child: &ChildCommand) -> Result<RunSummar
             args.push(format_cores(&plan.other_cores));
             command.stdin(Stdio::piped());
         }
-        command
+        let mut child = command
             .args(&args)
             .env("IOX2_LOG_LEVEL", "Error")
             .spawn()
             .map_err(|source| RuntimeError::Os {
                 what: format!("starting the {} role", role.name()),
                 source,
-            })
+            })?;
+        // A spare joins its role's budget when it is activated: waiting (and opening the
+        // sequence) it must not spend the running role's budget.
+        if !standby
+            && let Some(b) = &budget
+            && let Err(e) = b.join(role, child.id())
+        {
+            let _ = child.kill();
+            let _ = child.wait();
+            return Err(e);
+        }
+        Ok(child)
     };
 
     // Start the roles one by one, each once the previous one is up.
@@ -451,7 +481,11 @@ pub fn supervise(options: &RunOptions, child: &ChildCommand) -> Result<RunSummar
             };
             let child = match spares.remove(&role) {
                 Some(mut spare) => {
-                    if activate(&mut spare, start_frame) {
+                    if activate(&mut spare, start_frame)
+                        && budget
+                            .as_ref()
+                            .is_none_or(|b| b.join(role, spare.id()).is_ok())
+                    {
                         eprintln!(
                             "supervisor: {} spare (pid {}) takes over from frame {start_frame}",
                             role.name(),
@@ -550,6 +584,9 @@ pub fn supervise(options: &RunOptions, child: &ChildCommand) -> Result<RunSummar
     if report.exists() {
         let mut r = eval::Report::read_json(&report)?;
         r.extra.insert("isolation".into(), isolation_at_end.clone());
+        if let Some(b) = &budget {
+            r.extra.insert("cpu_budget".into(), b.to_json());
+        }
         r.extra.insert("supervision".into(), supervision.clone());
         if let Some(m) = crate::roles::control::mavlink_summary(&options.out) {
             r.extra.insert("mavlink".into(), m);
@@ -573,6 +610,53 @@ pub fn supervise(options: &RunOptions, child: &ChildCommand) -> Result<RunSummar
     })
 }
 
+/// The budgeted roles' cgroups (`--cpu-budget`): the tracker in one, local mapping in
+/// another, each held to the budget on its own core (DESIGN "Processes and cores"). The camera
+/// is the sensor and control stands in for the flight controller's core: not budgeted.
+struct BudgetGroups {
+    tracker: CpuCgroup,
+    local_ba: CpuCgroup,
+}
+
+impl BudgetGroups {
+    /// Creates the groups; a tracker whose SCHED_FIFO the group cannot hold to the budget
+    /// (cgroup v2) runs SCHED_OTHER instead (the plan says so).
+    fn create(budget: CpuBudget, plan: &mut IsolationPlan) -> Result<Self, RuntimeError> {
+        let stale = cgroup::remove_stale()?;
+        if stale > 0 {
+            eprintln!("supervisor: removed {stale} cpu-budget group(s) of a killed run");
+        }
+        let tracker = CpuCgroup::create("tracker", budget, plan.tracker_fifo.is_some())?;
+        let local_ba = CpuCgroup::create("local_ba", budget, false)?;
+        if plan.tracker_fifo.is_some() && !tracker.limits_fifo {
+            plan.tracker_fifo = None;
+            let note = "cpu budget: SCHED_FIFO would escape the quota here, tracker SCHED_OTHER";
+            plan.note = Some(match plan.note.take() {
+                Some(n) => format!("{n}; {note}"),
+                None => note.into(),
+            });
+        }
+        Ok(Self { tracker, local_ba })
+    }
+
+    fn join(&self, role: Role, pid: u32) -> Result<(), RuntimeError> {
+        match role {
+            Role::Tracker => self.tracker.add_process(pid),
+            Role::LocalBa => self.local_ba.add_process(pid),
+            _ => Ok(()),
+        }
+    }
+
+    fn to_json(&self) -> Value {
+        json!({
+            "budget": self.tracker.budget.fraction(),
+            "tracker": self.tracker.to_json(),
+            "local_ba": self.local_ba.to_json(),
+            "unlimited": ["camera", "control"],
+        })
+    }
+}
+
 /// Makes a waiting spare the role, starting at `start_frame` (false: it is gone).
 fn activate(spare: &mut Child, start_frame: usize) -> bool {
     if !matches!(spare.try_wait(), Ok(None)) {
@@ -589,9 +673,13 @@ fn activate(spare: &mut Child, start_frame: usize) -> bool {
 /// too: that mode is reproducible only while every step finishes within the delay, and at
 /// normal priority a step shares its core with whatever else runs there (steps of 115 ms
 /// instead of 60 on this machine while another engineer's test ran).
+/// Under a CPU budget local mapping stays SCHED_OTHER: its group has no real-time runtime
+/// (the tracker's takes what the parent has).
 fn fifo_for(plan: &IsolationPlan, options: &RunOptions, role: Role) -> Option<i32> {
     match role {
-        Role::LocalBa if options.mapping == MappingSync::Delayed => {
+        Role::LocalBa
+            if options.mapping == MappingSync::Delayed && options.cpu_budget.is_none() =>
+        {
             plan.tracker_fifo.map(|_| isolation::LOCAL_BA_FIFO_PRIORITY)
         }
         _ => plan.fifo_for(role),
