@@ -8,7 +8,7 @@ budget that keeps 30 Hz tracking with at most 1 % late frames.
     python3 scripts/constrained.py --sequences kitti07 --budgets 1,0.5,0.3
     python3 scripts/constrained.py --plot target/constrained        # redraw the SVG only
 
-Each sequence at each budget runs twice, both paced at the sequence's frame rate (30 Hz):
+Each sequence at each budget runs twice:
 
 * `mobile run SPEC --processes --pacing realtime --cpu-budget B`: the design's layout, the
   tracker alone on core 0 and local mapping on core 1, each in a cgroup holding it to B of its
@@ -17,9 +17,10 @@ Each sequence at each budget runs twice, both paced at the sequence's frame rate
   frames from control_poses.csv: a frame is late when its pose was published more than
   --deadline-ms after the camera published the image, or never (dropped while the tracker was
   behind, or not posed).
-* `mobile run SPEC --edge tcp/... --cpu-budget B` (the in-process pipeline with sync and loop
-  closing; an `edge` started by this script, outside the budget): loop detection (per
-  keyframe) and sync (per frame) under the same budget. This process runs tracking, local
+* `mobile run SPEC --edge tcp/... --no-pace --cpu-budget B` (the in-process pipeline with sync
+  and loop closing; an `edge` started by this script, outside the budget): loop detection (per
+  keyframe) and sync (per frame) under the same budget. Not paced: its pacing follows the
+  timestamps, and ICL-NUIM's TUM files count frames (1 s apart). This process runs tracking, local
   mapping, loop detection and sync on one thread, so it is the "everything on one small core"
   case; only those two blocks are taken from it.
 
@@ -172,7 +173,7 @@ def edge_run(args, spec, features, budget, out):
     edge = Edge(args.edge, out + ".edge.log")
     try:
         command = [args.mobile, "run", spec, "--edge", edge.endpoint, "--sync", "event",
-                   "--link", "wifi", "--quiet", "--record", "off", "--out", out]
+                   "--link", "wifi", "--no-pace", "--quiet", "--record", "off", "--out", out]
         if budget is not None:
             command += ["--cpu-budget", str(budget)]
         if features:

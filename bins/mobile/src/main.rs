@@ -130,7 +130,7 @@ struct RunArgs {
     #[arg(long, value_name = "dct:Q|jpeg:QUALITY")]
     offload_frames: Option<frame_codec::Codec>,
     /// Emulate a smaller core: run under a cgroup CPU quota of FRACTION of one core (e.g.
-    /// 0.25), in 10 ms periods. With --processes the tracker and local mapping each get it on
+    /// 0.25): 1 ms of CPU per period of 1/FRACTION ms. With --processes the tracker and local mapping each get it on
     /// their own core (camera and control are not limited); in-process the whole process
     /// does (start the edge separately: `--edge tcp/HOST:PORT`). Needs a cgroup CPU
     /// controller and root. See README "Constrained-core study".

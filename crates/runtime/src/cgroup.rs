@@ -9,13 +9,15 @@
 //! * cgroup v2 (`cpu.max`): throttles SCHED_OTHER tasks only, so a budgeted role must run
 //!   SCHED_OTHER there ([`CpuCgroup::limits_fifo`] says which).
 //!
-//! The period is short on purpose: with the kernel's default 100 ms, a quarter budget lets a
-//! role run 25 ms and then stops it for 75 ms — two or three 30 Hz frames stall in a burst,
-//! which is not what a slower core does. With [`DEFAULT_PERIOD_US`] = 10 ms a throttled role
-//! waits at most `(1 − budget) × 10 ms` at a time, under a third of a 33 ms frame period, and
-//! a frame needing `w` ms of CPU takes about `w / budget`. Shorter is not possible for small
-//! budgets: the kernel refuses quotas under 1 ms ([`MIN_QUOTA_US`]), so budgets under 0.1
-//! stretch the period until the quota is 1 ms.
+//! The period is as short as the kernel allows, on purpose: a quota lets a role run at full
+//! speed until the quota is spent, then stops it for the rest of the period. With the
+//! kernel's default 100 ms, a quarter budget runs 25 ms and stops 75 ms — two or three 30 Hz
+//! frames stall in a burst — and any work shorter than the quota is not slowed at all (a
+//! 3.5 ms frame under 0.5 of a 10 ms period ran as fast as unconstrained, measured). A slower
+//! core slows every frame. So the quota is the kernel's minimum, 1 ms ([`MIN_QUOTA_US`]), and
+//! the period `1 ms / budget` (2 ms at 0.5, 5 ms at 0.2, 10 ms at 0.1): a role waits at most
+//! `(1 − budget) / budget` ms at a time (4 ms at 0.2, an eighth of a frame period) and work of
+//! `w` ms takes about `w / budget`.
 //!
 //! Groups are created under this process's own cgroup, named after the creating process
 //! (`edgeslam2-budget-<pid>-<role>`), and removed on drop (their processes moved back to the
@@ -27,9 +29,8 @@ use serde_json::{Value, json};
 
 use crate::RuntimeError;
 
-/// Period of the budget's bandwidth control (see the module doc for why 10 ms).
-pub const DEFAULT_PERIOD_US: u64 = 10_000;
-/// The smallest quota (and period) the kernel accepts (`min_cfs_quota_period`, 1 ms).
+/// The smallest quota (and period) the kernel accepts (`min_cfs_quota_period`, 1 ms); every
+/// budget's quota (see the module doc for why).
 pub const MIN_QUOTA_US: u64 = 1_000;
 /// The largest period the kernel accepts (1 s).
 pub const MAX_PERIOD_US: u64 = 1_000_000;
@@ -58,13 +59,11 @@ impl CpuBudget {
         self.0
     }
 
-    /// Quota and period for this budget: [`DEFAULT_PERIOD_US`], stretched for budgets whose
-    /// quota would fall under [`MIN_QUOTA_US`].
+    /// Quota and period for this budget: [`MIN_QUOTA_US`] per `MIN_QUOTA_US / budget`, the
+    /// shortest period the kernel accepts for it.
     pub fn quota(self) -> Quota {
-        let mut period_us = DEFAULT_PERIOD_US;
-        if self.0 * (period_us as f64) < MIN_QUOTA_US as f64 {
-            period_us = ((MIN_QUOTA_US as f64 / self.0).ceil() as u64).min(MAX_PERIOD_US);
-        }
+        let period_us =
+            ((MIN_QUOTA_US as f64 / self.0).round() as u64).clamp(MIN_QUOTA_US, MAX_PERIOD_US);
         let quota_us = ((self.0 * period_us as f64).round() as u64).clamp(MIN_QUOTA_US, period_us);
         Quota {
             quota_us,
@@ -131,7 +130,8 @@ fn own_groups(text: &str) -> (Option<PathBuf>, Option<PathBuf>) {
     let mut v2 = None;
     for line in text.lines() {
         let mut fields = line.splitn(3, ':');
-        let (Some(_), Some(controllers), Some(path)) = (fields.next(), fields.next(), fields.next())
+        let (Some(_), Some(controllers), Some(path)) =
+            (fields.next(), fields.next(), fields.next())
         else {
             continue;
         };
@@ -163,8 +163,8 @@ fn detect() -> Result<Hierarchy, RuntimeError> {
     }
     if let Some(own) = v2 {
         for mount in [root.to_path_buf(), root.join("unified")] {
-            let controllers = std::fs::read_to_string(mount.join("cgroup.controllers"))
-                .unwrap_or_default();
+            let controllers =
+                std::fs::read_to_string(mount.join("cgroup.controllers")).unwrap_or_default();
             if controllers.split_whitespace().any(|c| c == "cpu") {
                 return Ok(Hierarchy::V2 { mount, own });
             }
@@ -204,6 +204,12 @@ impl CpuCgroup {
     /// group without real-time runtime cannot take a SCHED_FIFO thread at all).
     pub fn create(name: &str, budget: CpuBudget, fifo: bool) -> Result<Self, RuntimeError> {
         let hierarchy = detect()?;
+        // A killed run (SIGKILL, or SIGTERM in-process) could not remove its groups.
+        match remove_stale() {
+            Ok(0) => {}
+            Ok(n) => eprintln!("cpu budget: removed {n} group(s) of a killed run"),
+            Err(e) => eprintln!("cpu budget: {e}"),
+        }
         let parent = hierarchy.parent();
         let dir = parent.join(format!("{GROUP_PREFIX}{}-{name}", std::process::id()));
         let quota = budget.quota();
@@ -388,27 +394,29 @@ mod tests {
         assert_eq!(
             q(0.25),
             Quota {
-                quota_us: 2_500,
-                period_us: 10_000
+                quota_us: 1_000,
+                period_us: 4_000
             }
         );
-        assert_eq!(q(1.0).quota_us, q(1.0).period_us);
-        assert_eq!(q(0.1).quota_us, MIN_QUOTA_US);
-        // Under 0.1 the period stretches so that the quota stays at the kernel's minimum.
         assert_eq!(
-            q(0.05),
+            q(1.0),
             Quota {
                 quota_us: 1_000,
-                period_us: 20_000
+                period_us: 1_000
             }
         );
+        assert_eq!(q(0.1).period_us, 10_000);
+        assert_eq!(q(0.15).period_us, 6_667);
         assert_eq!(q(CpuBudget::MIN).period_us, MAX_PERIOD_US);
         for f in [0.001, 0.0333, 0.15, 0.3, 0.5, 0.77] {
             let quota = q(f);
             assert!(quota.quota_us >= MIN_QUOTA_US && quota.quota_us <= quota.period_us);
             assert!(quota.period_us <= MAX_PERIOD_US);
             let share = quota.quota_us as f64 / quota.period_us as f64;
-            assert!((share - f).abs() <= 0.5 / quota.period_us as f64 + 1e-12, "{f}");
+            assert!(
+                (share - f).abs() <= 0.5 / quota.period_us as f64 + 1e-12,
+                "{f}"
+            );
         }
         for bad in ["0", "-0.5", "1.5", "nan", "inf", "x", "0.0001"] {
             assert!(bad.parse::<CpuBudget>().is_err(), "{bad}");

@@ -374,7 +374,10 @@ mod tests {
         let budget = |v: &str| {
             RunOptions::parse(&["--spec".into(), "s".into(), "--cpu-budget".into(), v.into()])
         };
-        assert_eq!(budget("0.25").unwrap().0.cpu_budget, CpuBudget::new(0.25).ok());
+        assert_eq!(
+            budget("0.25").unwrap().0.cpu_budget,
+            CpuBudget::new(0.25).ok()
+        );
         assert!(budget("2").is_err());
     }
 }

@@ -14,7 +14,7 @@ use iceoryx2::prelude::ipc;
 use serde_json::{Value, json};
 
 use crate::RuntimeError;
-use crate::cgroup::{self, CpuBudget, CpuCgroup};
+use crate::cgroup::{CpuBudget, CpuCgroup};
 use crate::isolation::{self, IsolationPlan, format_cores};
 use crate::options::{MappingSync, RunOptions};
 use crate::steal::StealClock;
@@ -622,10 +622,6 @@ impl BudgetGroups {
     /// Creates the groups; a tracker whose SCHED_FIFO the group cannot hold to the budget
     /// (cgroup v2) runs SCHED_OTHER instead (the plan says so).
     fn create(budget: CpuBudget, plan: &mut IsolationPlan) -> Result<Self, RuntimeError> {
-        let stale = cgroup::remove_stale()?;
-        if stale > 0 {
-            eprintln!("supervisor: removed {stale} cpu-budget group(s) of a killed run");
-        }
         let tracker = CpuCgroup::create("tracker", budget, plan.tracker_fifo.is_some())?;
         let local_ba = CpuCgroup::create("local_ba", budget, false)?;
         if plan.tracker_fifo.is_some() && !tracker.limits_fifo {
