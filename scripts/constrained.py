@@ -122,6 +122,10 @@ def processes_run(args, spec, features, budget, out):
                for r in read_csv(os.path.join(out, "control_poses.csv"))}
     n = report["frames"]
     late = [i for i in range(n) if latency.get(i, math.inf) > args.deadline_ms]
+    # The frames before the map exists extract twice the features and run two-view attempts:
+    # the late frames from the first tracked pose on say what steady tracking keeps up with.
+    init = report.get("initialised_at_frame")
+    late_after = [i for i in late if init is not None and i > init]
     mp = report.get("multiprocess") or {}
     budget_section = report.get("cpu_budget") or {}
     stat = (budget_section.get("tracker") or {}).get("cpu_stat") or {}
@@ -135,6 +139,9 @@ def processes_run(args, spec, features, budget, out):
         "frames": n,
         "late": len(late),
         "late_fraction": len(late) / max(n, 1),
+        "initialised_at_frame": init,
+        "late_after_init": len(late_after),
+        "late_after_init_fraction": len(late_after) / max(n - (init or 0) - 1, 1),
         "not_posed": sum(1 for i in range(n) if i not in latency),
         "frames_not_received": mp.get("frames_not_received"),
         "late_at_tracker_deadline": (report.get("late_frames") or {}).get("count"),
@@ -220,6 +227,11 @@ def print_tables(results, deadline_ms, late_limit):
             (f"late frames (> {deadline_ms:g} ms or never)", lambda r: (
                 f"{r['processes']['late']} of {r['processes']['frames']} "
                 f"({100 * r['processes']['late_fraction']:.1f} %)")),
+            ("late frames after initialisation", lambda r: (
+                f"{r['processes']['late_after_init']} "
+                f"({100 * r['processes']['late_after_init_fraction']:.1f} %, map from frame "
+                f"{r['processes']['initialised_at_frame']})"
+                if "late_after_init" in r["processes"] else "–")),
             ("tracked", lambda r: f"{100 * (r['processes']['tracked_fraction'] or 0):.1f} %"),
             ("ATE m (Sim3)", lambda r: fmt(r["processes"]["ate_rmse_m"], 4)),
             ("tracker periods throttled", lambda r: (
@@ -232,7 +244,7 @@ def print_tables(results, deadline_ms, late_limit):
         for label, cell in rows:
             print(f"| {label} | " + " | ".join(cell(seq["runs"][b]) for b in budgets) + " |")
         print(f"\nlowest budget keeping 30 Hz tracking (late ≤ {100 * late_limit:g} %, tracked "
-              f"within 2 points of the largest budget): {seq.get('lowest') or 'none of those run'}")
+              f"within 2 points of the largest budget): {seq.get('lowest') or lowest_budget(seq, late_limit) or 'none of those run'}")
 
 
 def lowest_budget(seq, late_limit):
