@@ -46,7 +46,7 @@ impl CpuBudget {
     pub const MIN: f64 = MIN_QUOTA_US as f64 / MAX_PERIOD_US as f64;
 
     pub fn new(fraction: f64) -> Result<Self, String> {
-        if !(fraction.is_finite() && fraction >= Self::MIN && fraction <= 1.0) {
+        if !(fraction.is_finite() && (Self::MIN..=1.0).contains(&fraction)) {
             return Err(format!(
                 "{fraction} is not a share of one core in [{}, 1]",
                 Self::MIN
