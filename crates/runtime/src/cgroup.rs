@@ -34,6 +34,8 @@ use crate::RuntimeError;
 pub const MIN_QUOTA_US: u64 = 1_000;
 /// The largest period the kernel accepts (1 s).
 pub const MAX_PERIOD_US: u64 = 1_000_000;
+/// Tries (50 ms apart) to give a new group its real-time runtime.
+const RT_RUNTIME_TRIES: u32 = 60;
 /// Prefix of the groups this module creates.
 pub const GROUP_PREFIX: &str = "edgeslam2-budget-";
 
@@ -251,12 +253,20 @@ impl CpuCgroup {
                         &group.dir.join("cpu.rt_period_us"),
                         &quota.period_us.to_string(),
                     )?;
-                    write(&rt_runtime, &quota.quota_us.to_string()).map_err(|e| {
-                        RuntimeError::Budget(format!(
-                            "{e}: the parent group has too little real-time runtime left for {} of a core",
-                            budget.0
-                        ))
-                    })?;
+                    // A group just removed (the previous run's) keeps its real-time share
+                    // until the kernel frees it, a moment later (seen: EINVAL for 0.6 right
+                    // after a 0.7 run): retry for a while before giving up.
+                    let mut tries = 0;
+                    while let Err(e) = write(&rt_runtime, &quota.quota_us.to_string()) {
+                        tries += 1;
+                        if tries >= RT_RUNTIME_TRIES {
+                            return Err(RuntimeError::Budget(format!(
+                                "{e}: the parent group has too little real-time runtime left for {} of a core",
+                                budget.0
+                            )));
+                        }
+                        std::thread::sleep(std::time::Duration::from_millis(50));
+                    }
                     group.limits_fifo = true;
                 }
             }
