@@ -79,9 +79,12 @@ struct RunArgs {
     /// Only frames START..END of the sequence.
     #[arg(long, value_parser = parse_range)]
     frames: Option<std::ops::Range<usize>>,
-    /// ORB features per frame.
-    #[arg(long)]
-    features: Option<usize>,
+    /// ORB features: `N` (features per frame, fixed parameters), `fixed[:N]` or
+    /// `adaptive[:N]` (scale factor, levels, count and matching thresholds chosen on the first
+    /// frames and held; `adaptive-orb` / `adaptive-match` adapt one part only; README
+    /// "Adaptive ORB parameters").
+    #[arg(long, value_name = "N|fixed[:N]|adaptive[:N]", value_parser = parse_features)]
+    features: Option<FeaturesArg>,
     /// Run each two-view initialisation attempt on the tracking thread instead of a
     /// background thread (the default overlaps it with the next frame's extraction; both give
     /// the same trajectory, bit for bit).
@@ -133,6 +136,36 @@ struct RunArgs {
     processes: multiprocess::ProcessArgs,
     #[command(flatten)]
     sync: sync::SyncArgs,
+}
+
+/// `--features`: a mode and an optional count.
+#[derive(Clone, Copy, Debug, PartialEq)]
+struct FeaturesArg {
+    mode: features::FeatureMode,
+    count: Option<usize>,
+}
+
+fn parse_features(text: &str) -> Result<FeaturesArg, String> {
+    let count = |c: &str| {
+        c.parse::<usize>()
+            .ok()
+            .filter(|&n| n > 0)
+            .ok_or_else(|| format!("`{c}` is not a feature count"))
+    };
+    if text.starts_with(|c: char| c.is_ascii_digit()) {
+        return Ok(FeaturesArg {
+            mode: features::FeatureMode::Fixed,
+            count: Some(count(text)?),
+        });
+    }
+    let (mode, n) = match text.split_once(':') {
+        Some((m, n)) => (m, Some(count(n)?)),
+        None => (text, None),
+    };
+    Ok(FeaturesArg {
+        mode: mode.parse()?,
+        count: n,
+    })
 }
 
 fn parse_range(text: &str) -> Result<std::ops::Range<usize>, String> {
@@ -191,6 +224,12 @@ fn run(args: RunArgs) -> Result<()> {
         if args.sync.edge.is_some() {
             bail!("--edge with --processes: the sync role is not a process yet (in-process only)");
         }
+        if args
+            .features
+            .is_some_and(|f| f.mode != features::FeatureMode::Fixed)
+        {
+            bail!("--features adaptive with --processes: the search runs in-process only");
+        }
         return multiprocess::run(&args);
     }
     let spec = args.spec.as_deref().unwrap_or(DEFAULT_SPEC);
@@ -226,9 +265,21 @@ fn run(args: RunArgs) -> Result<()> {
     let mode: slam::MappingMode = args.mode.parse().map_err(anyhow::Error::msg)?;
     let frame_rate = sequence.frame_rate_hz.unwrap_or(30.0);
     let mut tracker = tracker::TrackerSettings::new(sequence.camera, frame_rate);
-    if let Some(n) = args.features {
+    let feature_mode = args
+        .features
+        .map_or(features::FeatureMode::Fixed, |f| f.mode);
+    if let Some(n) = args.features.and_then(|f| f.count) {
         tracker.orb.n_features = n;
     }
+    let feature_report = slam::feature_mode::apply(
+        feature_mode,
+        &sequence,
+        &mut tracker,
+        &features::AdaptiveOrbSettings::default(),
+    )
+    .context("--features")?;
+    eprintln!("{}", feature_report.summary(&tracker));
+    let features_json = feature_report.to_json(&tracker);
     // The attempt overlaps the next frame's extraction; the pipeline places the second
     // keyframe's pose, reported a frame late. Same trajectory as inline.
     tracker.background_init = !args.inline_init;
@@ -328,6 +379,10 @@ fn run(args: RunArgs) -> Result<()> {
         eprintln!("frame {}: {}", e.index, e.error);
     }
     let mut evaluation = slam::run::evaluate(&run, &sequence, &errors, &args.mode);
+    evaluation
+        .report
+        .extra
+        .insert("features".into(), features_json);
     if let Some(offload) = &offload {
         evaluation
             .report

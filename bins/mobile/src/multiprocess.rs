@@ -81,7 +81,7 @@ fn options(args: &RunArgs) -> Result<runtime::RunOptions> {
     if let Some(range) = &args.frames {
         cli.extend(["--frames".into(), format!("{}..{}", range.start, range.end)]);
     }
-    if let Some(n) = args.features {
+    if let Some(n) = args.features.and_then(|f| f.count) {
         cli.extend(["--features".into(), n.to_string()]);
     }
     if let Some(kill) = &p.kill {

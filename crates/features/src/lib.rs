@@ -8,6 +8,9 @@
 //!   it follows edgeSLAM2's reordered pipeline (§III-D: detect and describe, then filter);
 //!   levels run in parallel on request. Frames short of features are re-extracted with relaxed
 //!   thresholds / more levels ([`AdaptiveConfig`], after the adaptive-ORB paper).
+//!   Per sequence, [`adaptive::choose_parameters`] picks scale factor, levels, feature count
+//!   and matching thresholds on the first frames from a bounded list of candidates (the
+//!   paper's "repeat until the most features", off the per-frame path).
 //!   Output: [`Features`] with level-0 keypoints in OpenCV's conventions, undistorted positions
 //!   (through `geometry::PinholeCamera::undistort_pixel`) and contiguous 32-byte descriptors.
 //! * **Matching** ([`matching`]): brute-force k=2 over four 64-bit popcount lanes with a 4-way
@@ -30,6 +33,7 @@
 // vectorises reliably (checked with perf annotate on the FAST and descriptor kernels).
 #![allow(clippy::needless_range_loop)]
 
+pub mod adaptive;
 pub mod blur;
 pub mod bow;
 pub mod describe;
@@ -42,6 +46,7 @@ mod orb_pattern;
 pub mod pyramid;
 mod simd;
 
+pub use adaptive::{AdaptiveChoice, AdaptiveOrbSettings, FeatureMode, MatchDistances};
 pub use describe::Descriptor;
 pub use image::{GrayImage, GrayView};
 pub use orb::{

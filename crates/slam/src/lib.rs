@@ -13,6 +13,7 @@
 //! controller got), the refined trajectory (each frame re-placed on its reference keyframe's
 //! final pose, as ORB-SLAM saves trajectories), the keyframe trajectory and the final map.
 
+pub mod feature_mode;
 pub mod run;
 
 use std::sync::Arc;

@@ -261,6 +261,7 @@ pub fn search_last_frame(
     camera: &PinholeCamera,
     bounds: &ImageBounds,
     th: f64,
+    max_distance: u32,
 ) -> usize {
     let features = &current.features.features;
     let last_features = &last.features.features;
@@ -295,7 +296,7 @@ pub fn search_last_frame(
             &mut candidates,
         );
         if let Some(i) = best.best
-            && best.best_distance <= TH_HIGH
+            && best.best_distance <= max_distance
             && best.best_distance < best_for_feature[i].0
         {
             best_for_feature[i] = (best.best_distance, Some(point.id), last_index);
@@ -322,6 +323,7 @@ pub fn search_local_points(
     map: &Map,
     th: f64,
     ratio: f32,
+    max_distance: u32,
 ) -> usize {
     let features = &frame.features.features;
     let scale_factor = frame.scale_factor();
@@ -360,7 +362,7 @@ pub fn search_local_points(
             );
         }
         let Some(i) = best.best else { continue };
-        if best.best_distance > TH_HIGH {
+        if best.best_distance > max_distance {
             continue;
         }
         if best.best_octave == best.second_octave

@@ -16,8 +16,8 @@ use crate::frame::Frame;
 use crate::initializer::{InitOutcome, InitQualityGate, InitialMap, Initializer};
 use crate::relocalization;
 use crate::search::{
-    ImageBounds, LocalPointQuery, TH_LOW, in_frustum, search_keyframe_by_descriptor,
-    search_last_frame, search_local_points,
+    ImageBounds, LocalPointQuery, in_frustum, search_keyframe_by_descriptor, search_last_frame,
+    search_local_points,
 };
 
 /// Smallest parallax (the 50th-largest over the triangulated points, as ORB-SLAM measures it)
@@ -156,6 +156,10 @@ impl TrackingState {
 pub struct TrackerSettings {
     pub camera: PinholeCamera,
     pub orb: OrbConfig,
+    /// Hamming thresholds of the motion-model, reference-keyframe and local-map searches
+    /// (ORB-SLAM's `TH_HIGH` / `TH_LOW` by default; `features::adaptive` may tighten them).
+    /// Initialisation and relocalisation keep ORB-SLAM's constants.
+    pub match_distances: features::MatchDistances,
     /// Frames per second of the input; a keyframe is forced at least this often.
     pub frame_rate_hz: f64,
     pub init: InitSettings,
@@ -188,6 +192,7 @@ impl TrackerSettings {
         Self {
             camera,
             orb: OrbConfig::default(),
+            match_distances: features::MatchDistances::default(),
             frame_rate_hz,
             init: InitSettings {
                 min_parallax_deg: INIT_MIN_PARALLAX_DEG,
@@ -947,6 +952,7 @@ impl Tracker {
             &camera,
             &self.bounds,
             MOTION_MODEL_RADIUS,
+            self.settings.match_distances.high,
         );
         if n < MOTION_MODEL_MIN_MATCHES {
             frame.clear_matches();
@@ -957,6 +963,7 @@ impl Tracker {
                 &camera,
                 &self.bounds,
                 2.0 * MOTION_MODEL_RADIUS,
+                self.settings.match_distances.high,
             );
         }
         timings.matching_ms += ms_since(start);
@@ -981,7 +988,7 @@ impl Tracker {
             &reference,
             &self.snapshot,
             REFERENCE_RATIO,
-            TH_LOW,
+            self.settings.match_distances.low,
         );
         timings.matching_ms += ms_since(start);
         self.diagnostics.reference_matches = n;
@@ -1100,8 +1107,14 @@ impl Tracker {
         self.diagnostics.local_keyframes = self.local_keyframes.len();
         self.diagnostics.local_map_points = self.local_points.len();
         self.diagnostics.local_map_in_view = queries.len();
-        self.diagnostics.local_map_matches =
-            search_local_points(frame, &queries, &self.snapshot, radius, LOCAL_MAP_RATIO);
+        self.diagnostics.local_map_matches = search_local_points(
+            frame,
+            &queries,
+            &self.snapshot,
+            radius,
+            LOCAL_MAP_RATIO,
+            self.settings.match_distances.high,
+        );
         let ms = ms_since(start);
         timings.matching_ms += ms;
         timings.local_map_ms += ms;
