@@ -14,12 +14,14 @@
 //! candidate keyframes → matches → PnP RANSAC → optimisation → guided search.
 
 mod frame;
+mod init_worker;
 mod initializer;
 mod relocalization;
 pub mod search;
 mod tracker;
 
 pub use frame::Frame;
+pub use init_worker::WorkerPlacement;
 pub use initializer::{
     InitOutcome, InitQuality, InitQualityGate, InitialMap, Initializer, global_bundle_adjustment,
     relative_pose_uncertainty,

@@ -16,8 +16,13 @@ use crate::search::{
     ImageBounds, TH_HIGH, TH_LOW, search_keyframe_by_descriptor, search_keyframe_by_projection,
 };
 
-/// Candidate keyframes tried per relocalisation attempt.
+/// Candidate keyframes tried per relocalisation attempt (each: descriptor matching, PnP RANSAC,
+/// pose optimisation and up to two guided searches).
 const MAX_CANDIDATES: usize = 10;
+/// Keyframe BoW vectors computed per attempt at most (issue 23: an attempt's cost must not grow
+/// with the map). The first attempt in a large map searches the newest keyframes; each later
+/// attempt adds older ones, so a map of N keyframes is covered after N / this many frames.
+const MAX_NEW_WORDS_PER_ATTEMPT: usize = 16;
 /// Descriptor ratio for candidate matching (ORB-SLAM: 0.75) and matches a candidate needs (15).
 const CANDIDATE_RATIO: f32 = 0.75;
 const MIN_CANDIDATE_MATCHES: usize = 15;
@@ -62,14 +67,18 @@ impl KeyframeWords {
         self.vocabulary.transform(descriptors, 0).0
     }
 
-    /// Computes the vectors of keyframes seen for the first time, forgets culled ones.
+    /// Computes the vectors of up to [`MAX_NEW_WORDS_PER_ATTEMPT`] keyframes seen for the first
+    /// time, newest first, and forgets culled ones.
     fn update(&mut self, map: &Map) {
         self.vectors.retain(|id, _| map.keyframe(*id).is_some());
-        for kf in map.keyframes() {
-            if !self.vectors.contains_key(&kf.id) {
-                let words = self.words(&kf.features.features.descriptors);
-                self.vectors.insert(kf.id, words);
-            }
+        let mut missing: Vec<&Keyframe> = map
+            .keyframes()
+            .filter(|kf| !self.vectors.contains_key(&kf.id))
+            .collect();
+        missing.sort_by(|a, b| b.id.cmp(&a.id));
+        for kf in missing.into_iter().take(MAX_NEW_WORDS_PER_ATTEMPT) {
+            let words = self.words(&kf.features.features.descriptors);
+            self.vectors.insert(kf.id, words);
         }
     }
 }

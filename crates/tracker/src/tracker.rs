@@ -13,6 +13,7 @@ use multiview::{InitSettings, PoseObservation, PoseOptimizationSettings, sigma2_
 use nalgebra::Isometry3;
 
 use crate::frame::Frame;
+use crate::init_worker::{Decided, InitWorker, PickUp, WorkerPlacement};
 use crate::initializer::{InitOutcome, InitQualityGate, InitialMap, Initializer};
 use crate::relocalization;
 use crate::search::{
@@ -131,6 +132,23 @@ struct Probation {
     next_seconds: f64,
 }
 
+/// An initial-map check whose reconstruction runs on another thread.
+struct CheckJob {
+    check: DueCheck,
+    /// The checked frame (the second keyframe if the check re-initialises).
+    frame: Frame,
+    handle: std::thread::JoinHandle<Result<InitialMap, InitOutcome>>,
+}
+
+/// What a due [`InitCheck`] compares its reconstruction with.
+struct DueCheck {
+    first_kf: Keyframe,
+    /// The tracked motion from the first keyframe to the checked frame.
+    camera_from_first: Isometry3<f64>,
+    baseline: f64,
+    overdue: bool,
+}
+
 /// ORB-SLAM's tracking states.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum TrackingState {
@@ -162,12 +180,19 @@ pub struct TrackerSettings {
     /// What the initial map must show on top of the two-view geometry's checks.
     pub init_gate: InitQualityGate,
     pub pose_optimization: PoseOptimizationSettings,
-    /// Run each two-view initialisation attempt on another thread while the next frame is
-    /// extracted; that frame joins it before matching, so every decision is the one inline
-    /// initialisation makes (deterministic, same map) and only the attempt's cost leaves the
-    /// tracking thread. The second keyframe's pose is then reported one frame late (in
-    /// [`TrackResult::late`]). Off: the frame that initialises waits for its own attempt.
+    /// Initialise beside tracking: until the map exists, a worker thread extracts each frame
+    /// (with the initialisation extractor) and runs the two-view attempt; the tracking thread
+    /// only copies the image to it and picks up its decision at the next frame, so every
+    /// decision is the one inline initialisation makes (same frames, same map) and neither the
+    /// doubled extraction nor the attempt runs on the tracking thread. The second keyframe's
+    /// pose is then reported late (in [`TrackResult::late`]). Off: each frame extracts and
+    /// attempts inline.
     pub background_init: bool,
+    /// With `background_init`: pick the worker's decision up only when it is ready (never wait
+    /// on the frame budget). A frame arriving while the worker is still busy is left out of
+    /// initialisation; when the worker keeps up with the frame rate (real-time input) the
+    /// decisions are those of waiting. Off: wait for it (deterministic for unpaced input).
+    pub init_without_waiting: bool,
     /// Relocalisation candidates by bag of words (the embedded default vocabulary), as ORB-SLAM;
     /// off: every keyframe is matched by brute force.
     pub bow_relocalisation: bool,
@@ -196,6 +221,7 @@ impl TrackerSettings {
             init_gate: InitQualityGate::default(),
             pose_optimization: PoseOptimizationSettings::default(),
             background_init: false,
+            init_without_waiting: false,
             bow_relocalisation: true,
             init_check: Some(InitCheck::default()),
             deadline_ms: DEFAULT_DEADLINE_MS,
@@ -328,13 +354,8 @@ pub enum TrackerError {
     Vocabulary(#[from] features::bow::VocabularyError),
     #[error("bad tracker setting `{field}`: {why}")]
     BadSetting { field: &'static str, why: String },
-}
-
-/// Two-view initialisation running on another thread, and the frame it would make the second
-/// keyframe.
-struct InitJob {
-    second: Frame,
-    handle: std::thread::JoinHandle<Result<InitialMap, InitOutcome>>,
+    #[error("background initialisation: {0}")]
+    InitWorker(String),
 }
 
 /// The last tracked frame, kept for the motion model.
@@ -354,7 +375,10 @@ pub struct Tracker {
     bounds: ImageBounds,
     state: TrackingState,
     initializer: Initializer,
-    init_job: Option<InitJob>,
+    /// The worker of [`TrackerSettings::background_init`], started at the first frame that
+    /// needs it.
+    init_worker: Option<InitWorker>,
+    worker_placement: Option<WorkerPlacement>,
     /// Keyframe BoW vectors for relocalisation (with `bow_relocalisation`).
     keyframe_words: Option<relocalization::KeyframeWords>,
     snapshot: MapSnapshot,
@@ -378,6 +402,8 @@ pub struct Tracker {
     localisation_only: bool,
     /// The young map while [`TrackerSettings::init_check`] watches it.
     probation: Option<Probation>,
+    /// Its check running beside tracking (with `background_init`).
+    check_job: Option<CheckJob>,
 }
 
 impl std::fmt::Debug for Tracker {
@@ -431,7 +457,8 @@ impl Tracker {
         Ok(Self {
             keyframe_words,
             initializer: Initializer::new(settings.init, settings.init_gate),
-            init_job: None,
+            init_worker: None,
+            worker_placement: None,
             settings,
             extractor,
             init_extractor,
@@ -451,6 +478,7 @@ impl Tracker {
             diagnostics: TrackDiagnostics::default(),
             localisation_only: false,
             probation: None,
+            check_job: None,
         })
     }
 
@@ -460,6 +488,19 @@ impl Tracker {
 
     pub fn settings(&self) -> &TrackerSettings {
         &self.settings
+    }
+
+    /// Runs `place` first on the background initialisation worker (when it starts, at the
+    /// first frame before a map): a deployment keeps that thread off the tracking core, which
+    /// it would otherwise inherit.
+    pub fn set_worker_placement(&mut self, place: WorkerPlacement) {
+        self.worker_placement = Some(place);
+    }
+
+    fn restart_init_worker(&mut self) {
+        if let Some(worker) = &mut self.init_worker {
+            worker.restart();
+        }
     }
 
     pub fn snapshot(&self) -> &MapSnapshot {
@@ -483,7 +524,7 @@ impl Tracker {
     /// mapping messages) and never gives the map up: a lost frame relocalises again, however
     /// long that takes.
     pub fn localise_in(&mut self, snapshot: MapSnapshot) {
-        self.init_job = None;
+        self.restart_init_worker();
         if let Some(words) = &mut self.keyframe_words {
             // Cached per keyframe id; the new map's keyframes may reuse ids.
             words.clear();
@@ -501,6 +542,7 @@ impl Tracker {
         self.local_points.clear();
         self.localisation_only = true;
         self.probation = None;
+        self.check_job = None;
     }
 
     /// Resumes tracking in `snapshot` after the tracking process restarted (issue 24: local
@@ -546,8 +588,15 @@ impl Tracker {
                 expected_height: camera.height,
             });
         }
-        let mut timings = StageTimings::default();
         self.diagnostics = TrackDiagnostics::default();
+        if self.state == TrackingState::NotInitialised
+            && self.settings.background_init
+            && let Some(done) =
+                self.initialise_beside(frame_index, timestamp, image, mapping_idle, start)?
+        {
+            return Ok(done);
+        }
+        let mut timings = StageTimings::default();
         let extractor = if self.state == TrackingState::NotInitialised {
             &mut self.init_extractor
         } else {
@@ -558,33 +607,17 @@ impl Tracker {
         timings.extraction_ms = ms_since(start);
         let mut frame = Frame::new(frame_index, timestamp, features);
         let mut messages = Vec::new();
-        let mut result = TrackResult {
-            frame_index,
-            timestamp,
-            state: self.state,
-            world_from_camera: None,
-            tracked_points: 0,
-            features: frame.len(),
-            keyframe: None,
-            relative: None,
-            initial_frame: None,
-            late: Vec::new(),
-            replaced: Vec::new(),
-            keyframe_deferred: false,
-            missed_deadline: false,
-            timings,
-            diagnostics: TrackDiagnostics::default(),
-            map_epoch: self.snapshot.epoch(),
-            note: None,
-        };
+        let mut result = self.blank_result(frame_index, timestamp, frame.len(), timings);
 
         let tracked = match self.state {
             TrackingState::NotInitialised => {
-                self.initialise(&mut frame, image, &mut result, &mut messages)?
+                self.initialise(&mut frame, &mut result, &mut messages)?
             }
             TrackingState::Ok => {
+                self.settle_check(&mut result, &mut messages);
                 let ok = self.track_ok(&mut frame, &mut result.timings);
                 if !ok {
+                    self.check_job = None;
                     if self.localisation_only
                         || self.snapshot.n_keyframes() > MIN_KEYFRAMES_TO_KEEP_MAP
                     {
@@ -622,17 +655,159 @@ impl Tracker {
         } else {
             self.velocity = None;
         }
+        self.finish_result(&mut result, start);
+        Ok((result, messages))
+    }
+
+    fn blank_result(
+        &self,
+        frame_index: usize,
+        timestamp: f64,
+        features: usize,
+        timings: StageTimings,
+    ) -> TrackResult {
+        TrackResult {
+            frame_index,
+            timestamp,
+            state: self.state,
+            world_from_camera: None,
+            tracked_points: 0,
+            features,
+            keyframe: None,
+            relative: None,
+            initial_frame: None,
+            late: Vec::new(),
+            replaced: Vec::new(),
+            keyframe_deferred: false,
+            missed_deadline: false,
+            timings,
+            diagnostics: TrackDiagnostics::default(),
+            map_epoch: self.snapshot.epoch(),
+            note: None,
+        }
+    }
+
+    fn finish_result(&self, result: &mut TrackResult, start: Instant) {
         result.state = self.state;
         result.diagnostics = self.diagnostics;
         result.map_epoch = self.snapshot.epoch();
         result.timings.total_ms = ms_since(start);
         result.missed_deadline = result.timings.total_ms > self.settings.deadline_ms;
-        Ok((result, messages))
+    }
+
+    /// One frame before the map exists, with [`TrackerSettings::background_init`]: picks up the
+    /// worker's decision on the frame handed over before, then hands this one over (unless the
+    /// map now exists: this frame is then extracted and tracked in it, as the frame after an
+    /// inline initialisation). `None` when no worker thread could be started: this frame and
+    /// the next ones are then initialised inline.
+    fn initialise_beside(
+        &mut self,
+        frame_index: usize,
+        timestamp: f64,
+        image: GrayView<'_>,
+        mapping_idle: bool,
+        start: Instant,
+    ) -> Result<Option<(TrackResult, Vec<MappingInput>)>, TrackerError> {
+        let camera = self.settings.camera;
+        if self.init_worker.is_none() {
+            let extractor = OrbExtractor::new(self.init_extractor.config().clone())?;
+            let initializer = Initializer::new(self.settings.init, self.settings.init_gate);
+            match InitWorker::spawn(
+                extractor,
+                initializer,
+                camera,
+                self.worker_placement.clone(),
+            ) {
+                Ok(worker) => self.init_worker = Some(worker),
+                Err(_) => {
+                    self.settings.background_init = false;
+                    return Ok(None);
+                }
+            }
+        }
+        let wait = !self.settings.init_without_waiting;
+        let Some(worker) = self.init_worker.as_mut() else {
+            return Ok(None);
+        };
+        let picked = worker.pick_up(wait)?;
+        let mut messages = Vec::new();
+        let mut result = self.blank_result(frame_index, timestamp, 0, StageTimings::default());
+        let busy = match picked {
+            PickUp::Busy => true,
+            PickUp::Idle => false,
+            PickUp::Decided(decided) => {
+                let Decided {
+                    frame: mut second,
+                    outcome,
+                    had_first,
+                    ..
+                } = *decided;
+                match outcome {
+                    Ok(initial) => {
+                        self.adopt(initial, &mut second, &mut result, &mut messages);
+                        // The second keyframe is the earlier frame (placed late); this frame
+                        // gets its own keyframe decision, as after an inline initialisation.
+                        result.keyframe = None;
+                        let ms = ms_since(start);
+                        result.timings.pose_estimation_ms += ms;
+                        result.timings.initialisation_ms += ms;
+                        let extraction = Instant::now();
+                        let features = self.extractor.extract(image, Some(&camera))?;
+                        let mut frame = Frame::new(
+                            frame_index,
+                            timestamp,
+                            Arc::new(KeyframeFeatures::new(camera, features)),
+                        );
+                        result.features = frame.len();
+                        result.timings.extraction_ms += ms_since(extraction);
+                        if self.track_ok(&mut frame, &mut result.timings) {
+                            self.after_tracking(
+                                &mut frame,
+                                mapping_idle,
+                                &mut result,
+                                &mut messages,
+                            );
+                        } else {
+                            self.velocity = None;
+                            self.reset_map(
+                                &mut messages,
+                                "tracking lost right after initialisation",
+                            );
+                            result.note =
+                                Some("lost right after initialisation: starting over".into());
+                        }
+                        self.finish_result(&mut result, start);
+                        return Ok(Some((result, messages)));
+                    }
+                    Err(InitOutcome::Restarted { reason } | InitOutcome::Refused { reason }) => {
+                        if had_first {
+                            result.note =
+                                Some(format!("initialisation (frame {}): {reason}", second.index));
+                        }
+                    }
+                    Err(InitOutcome::Started) => {}
+                }
+                false
+            }
+        };
+        if busy {
+            result.note = Some(
+                "initialisation: the worker is still on an earlier frame, this one is left out"
+                    .into(),
+            );
+        } else if let Some(worker) = self.init_worker.as_mut() {
+            worker.hand_over(frame_index, timestamp, image, self.next_keyframe_id)?;
+        }
+        let ms = ms_since(start);
+        result.timings.pose_estimation_ms += ms;
+        result.timings.initialisation_ms += ms;
+        self.finish_result(&mut result, start);
+        Ok(Some((result, messages)))
     }
 
     fn reset_map(&mut self, messages: &mut Vec<MappingInput>, _why: &str) {
         messages.push(MappingInput::Reset);
-        self.init_job = None;
+        self.restart_init_worker();
         if let Some(words) = &mut self.keyframe_words {
             words.clear();
         }
@@ -647,68 +822,18 @@ impl Tracker {
         self.local_keyframes.clear();
         self.local_points.clear();
         self.probation = None;
+        self.check_job = None;
     }
 
-    /// One frame before the map exists. Returns true when the frame itself was tracked (the
-    /// background initialisation finished and the frame was tracked against the new map).
+    /// One frame before the map exists, initialised inline. Returns true when the frame itself
+    /// was tracked (never: an inline initialisation makes the frame the second keyframe).
     fn initialise(
         &mut self,
         frame: &mut Frame,
-        image: GrayView<'_>,
         result: &mut TrackResult,
         messages: &mut Vec<MappingInput>,
     ) -> Result<bool, TrackerError> {
         let start = Instant::now();
-        if let Some(job) = self.init_job.take() {
-            // The attempt started at the previous frame is always settled here, finished or
-            // not (joined): every frame then sees the initialiser exactly as inline
-            // initialisation leaves it, so the run is deterministic and identical to inline;
-            // only the attempt's cost has moved off the tracking thread, overlapping this
-            // frame's extraction.
-            let outcome = job.handle.join().unwrap_or_else(|_| {
-                Err(InitOutcome::Restarted {
-                    reason: "the initialisation worker panicked".into(),
-                })
-            });
-            self.initializer.settle(&job.second, &outcome);
-            match outcome {
-                Ok(initial) => {
-                    let mut second = job.second;
-                    self.adopt(initial, &mut second, result, messages);
-                    // The second keyframe is the previous frame (placed late); this frame
-                    // gets its own keyframe decision, as after an inline initialisation.
-                    result.keyframe = None;
-                    let ms = ms_since(start);
-                    result.timings.pose_estimation_ms += ms;
-                    result.timings.initialisation_ms += ms;
-                    // Tracked as after an inline initialisation: with the tracking extractor's
-                    // features, not the initialisation extractor's it was extracted with.
-                    let extraction = Instant::now();
-                    let camera = self.settings.camera;
-                    let features = self.extractor.extract(image, Some(&camera))?;
-                    *frame = Frame::new(
-                        frame.index,
-                        frame.timestamp,
-                        Arc::new(KeyframeFeatures::new(camera, features)),
-                    );
-                    result.features = frame.len();
-                    result.timings.extraction_ms += ms_since(extraction);
-                    let ok = self.track_ok(frame, &mut result.timings);
-                    if !ok {
-                        self.reset_map(messages, "tracking lost right after initialisation");
-                        result.note = Some("lost right after initialisation: starting over".into());
-                    }
-                    return Ok(ok);
-                }
-                Err(InitOutcome::Restarted { reason } | InitOutcome::Refused { reason }) => {
-                    result.note = Some(format!(
-                        "initialisation (frame {}): {reason}",
-                        job.second.index
-                    ));
-                }
-                Err(InitOutcome::Started) => {}
-            }
-        }
         let first_before = self.initializer.has_first_frame();
         let attempt = match self.initializer.prepare(frame) {
             Ok(attempt) => attempt,
@@ -729,32 +854,6 @@ impl Tracker {
             }
         };
         let next_id = self.next_keyframe_id;
-        if self.settings.background_init {
-            let second = frame.clone();
-            // H and F one after the other: the tracking thread is busy extracting meanwhile,
-            // and a third thread on two cores slowed that extraction (same result either way).
-            let attempt = attempt.sequential();
-            let spawned = std::thread::Builder::new()
-                .name("initialisation".into())
-                .spawn(move || attempt.solve(next_id));
-            match spawned {
-                Ok(handle) => {
-                    self.init_job = Some(InitJob { second, handle });
-                    let ms = ms_since(start);
-                    result.timings.pose_estimation_ms += ms;
-                    result.timings.initialisation_ms += ms;
-                    return Ok(false);
-                }
-                Err(_) => {
-                    // No thread to be had: the attempt went with the failed spawn; the next
-                    // frame tries again, inline.
-                    self.settings.background_init = false;
-                    result.note =
-                        Some("no thread for background initialisation: inline from now on".into());
-                    return Ok(false);
-                }
-            }
-        }
         let outcome = attempt.solve(next_id);
         Ok(self.finish_inline(frame, outcome, result, messages, start))
     }
@@ -1270,32 +1369,114 @@ impl Tracker {
 
     /// [`InitCheck`] on a tracked frame. Returns true when the map was re-initialised with this
     /// frame as its second keyframe (`result` then says so and the frame needs nothing more).
+    /// With [`TrackerSettings::background_init`] the check's reconstruction runs on another
+    /// thread and its decision is applied at a later frame ([`Tracker::settle_check`]); this
+    /// then returns false.
     fn check_initial_map(
         &mut self,
         frame: &mut Frame,
         result: &mut TrackResult,
         messages: &mut Vec<MappingInput>,
     ) -> bool {
-        let (Some(check), Some(probation)) = (self.settings.init_check, self.probation.as_ref())
-        else {
+        if self.check_job.is_some() {
             return false;
+        }
+        let Some((check, attempt)) = self.due_check(frame) else {
+            return false;
+        };
+        let next_id = self.next_keyframe_id;
+        if self.settings.background_init {
+            let place = self.worker_placement.clone();
+            let spawned = std::thread::Builder::new()
+                .name("initial-map check".into())
+                .spawn(move || {
+                    if let Some(place) = place {
+                        place();
+                    }
+                    attempt.solve(next_id)
+                });
+            if let Ok(handle) = spawned {
+                self.check_job = Some(CheckJob {
+                    check,
+                    frame: frame.clone(),
+                    handle,
+                });
+                return false;
+            }
+            // No thread to be had: the check is not made this time (it is due again next
+            // frame, inline then).
+            self.settings.background_init = false;
+            return false;
+        }
+        let check_start = Instant::now();
+        let wider = attempt.solve(next_id);
+        result.timings.init_check_ms += ms_since(check_start);
+        self.decide_check(frame, check, wider, result, messages)
+    }
+
+    /// Picks up the check started at an earlier frame, before `result`'s frame is tracked
+    /// (waiting for it unless [`TrackerSettings::init_without_waiting`]). When it re-initialised
+    /// the map, the checked frame is the second keyframe, placed late, and `result`'s frame is
+    /// then tracked in the new map.
+    fn settle_check(&mut self, result: &mut TrackResult, messages: &mut Vec<MappingInput>) {
+        let Some(job) = self.check_job.take() else {
+            return;
+        };
+        if self.settings.init_without_waiting && !job.handle.is_finished() {
+            self.check_job = Some(job);
+            return;
+        }
+        let start = Instant::now();
+        let CheckJob {
+            check,
+            mut frame,
+            handle,
+        } = job;
+        let wider = handle.join().unwrap_or_else(|_| {
+            Err(InitOutcome::Restarted {
+                reason: "the initial-map check's thread panicked".into(),
+            })
+        });
+        if let Some(probation) = &mut self.probation {
+            // The checked frame is the new second keyframe if it comes to that, not a frame to
+            // re-place.
+            probation.frames.retain(|f| f.index != frame.index);
+        }
+        let reinitialised = self.decide_check(&mut frame, check, wider, result, messages);
+        if reinitialised {
+            if let (Some(relative), Some(pose)) =
+                (result.relative.take(), result.world_from_camera.take())
+            {
+                result.late.push((relative, pose));
+            }
+            result.tracked_points = 0;
+            // This frame gets its own keyframe decision, as after a background initialisation.
+            result.keyframe = None;
+            self.velocity = None;
+        }
+        result.timings.init_check_ms += ms_since(start);
+    }
+
+    /// Whether the check is due at `frame`, and the two-view attempt it makes.
+    fn due_check(&mut self, frame: &Frame) -> Option<(DueCheck, crate::initializer::InitAttempt)> {
+        let (Some(_), Some(probation)) = (self.settings.init_check, self.probation.as_ref()) else {
+            return None;
         };
         let Some(first_pose) = self.snapshot.keyframe_pose(probation.first_keyframe) else {
             self.probation = None;
-            return false;
+            return None;
         };
         let camera_from_first = frame.camera_from_world * first_pose.inverse();
         let baseline = camera_from_first.translation.vector.norm();
         let overdue = frame.index as f64
             >= probation.since as f64 + probation.next_seconds * self.settings.frame_rate_hz;
         if !(overdue || baseline >= probation.next_factor * probation.baseline) {
-            return false;
+            return None;
         }
         let Some(first_kf) = self.snapshot.keyframe(probation.first_keyframe).cloned() else {
             self.probation = None;
-            return false;
+            return None;
         };
-        let check_start = Instant::now();
         // The first keyframe's features and this frame's, matched through the map points the
         // frame tracked that the first keyframe observes.
         let pairs: Vec<(usize, usize)> = frame
@@ -1327,8 +1508,36 @@ impl Tracker {
                 ..self.settings.init
             },
         );
-        let wider = attempt.solve(self.next_keyframe_id);
-        result.timings.init_check_ms += ms_since(check_start);
+        Some((
+            DueCheck {
+                first_kf,
+                camera_from_first,
+                baseline,
+                overdue,
+            },
+            attempt,
+        ))
+    }
+
+    /// What the check's reconstruction `wider` of the first keyframe and `frame` means.
+    /// Returns true when the map was re-initialised with `frame` as its second keyframe.
+    fn decide_check(
+        &mut self,
+        frame: &mut Frame,
+        due: DueCheck,
+        wider: Result<InitialMap, InitOutcome>,
+        result: &mut TrackResult,
+        messages: &mut Vec<MappingInput>,
+    ) -> bool {
+        let DueCheck {
+            first_kf,
+            camera_from_first,
+            baseline,
+            overdue,
+        } = due;
+        let Some(check) = self.settings.init_check else {
+            return false;
+        };
         let Some(probation) = self.probation.as_mut() else {
             return false;
         };

@@ -35,7 +35,7 @@ use crate::RuntimeError;
 use crate::isolation;
 use crate::journal::{self, Journal, JournalWriter};
 use crate::maplock::MapLock;
-use crate::options::{MapAccess, MappingSync};
+use crate::options::{MapAccess, MappingSync, Pacing};
 use ipc::messages::{
     FrameKind, MapperBody, PoseMessage, Role, Sequenced, SnapshotMessage, encode_next,
     encode_resume, now_ns,
@@ -472,8 +472,26 @@ pub struct TrackerOutcome {
 pub fn run<S: Service>(ctx: &RoleContext) -> Result<TrackerOutcome, RuntimeError> {
     let o = &ctx.options;
     let sequence = o.open_sequence()?;
-    let settings = o.tracker_settings(&sequence);
+    let mut settings = o.tracker_settings(&sequence);
+    // Initialisation beside tracking (issue 23): until the map exists a worker thread on the
+    // helper cores extracts and attempts each frame; the tracking thread copies the image to
+    // it and picks its decision up. Real-time input never waits for it (a frame arriving while
+    // it is busy is left out of initialisation); lockstep input waits (reproducible).
+    settings.background_init = true;
+    settings.init_without_waiting = o.pacing == Pacing::Realtime;
     let mut tracker = Tracker::new(settings)?;
+    {
+        let (cores, fifo) = (ctx.helper_cores.clone(), ctx.helper_fifo);
+        tracker.set_worker_placement(Arc::new(move || {
+            let applied = isolation::apply_to_current_thread(cores.as_deref(), fifo);
+            if !applied.errors.is_empty() {
+                eprintln!(
+                    "tracker: initialisation worker placement: {:?}",
+                    applied.errors
+                );
+            }
+        }));
+    }
     // A spare has done the long part (opening the sequence: 0.5 s for a synthetic one) and
     // waits here to be the tracker.
     if ctx.activate()?.is_none() {
