@@ -1414,29 +1414,35 @@ impl Tracker {
         self.decide_check(frame, check, wider, result, messages)
     }
 
-    /// Picks up the check started at an earlier frame, before `result`'s frame is tracked
-    /// (waiting for it unless [`TrackerSettings::init_without_waiting`]). When it re-initialised
+    /// Picks up the check started at the previous frame, before `result`'s frame is tracked
+    /// (waiting for it unless [`TrackerSettings::init_without_waiting`]: then a check not yet
+    /// back counts as one that could not reconstruct). When it re-initialised
     /// the map, the checked frame is the second keyframe, placed late, and `result`'s frame is
     /// then tracked in the new map.
     fn settle_check(&mut self, result: &mut TrackResult, messages: &mut Vec<MappingInput>) {
         let Some(job) = self.check_job.take() else {
             return;
         };
-        if self.settings.init_without_waiting && !job.handle.is_finished() {
-            self.check_job = Some(job);
-            return;
-        }
         let start = Instant::now();
         let CheckJob {
             check,
             mut frame,
             handle,
         } = job;
-        let wider = handle.join().unwrap_or_else(|_| {
-            Err(InitOutcome::Restarted {
-                reason: "the initial-map check's thread panicked".into(),
+        let wider = if self.settings.init_without_waiting && !handle.is_finished() {
+            // Not back by the next frame: counted as a check that could not reconstruct (the
+            // thread finishes on its own). A decision that lands frames later would re-place
+            // the map on a pair the tracking has long left; this bounds it to one frame.
+            Err(InitOutcome::Refused {
+                reason: "the initial-map check was not back by the next frame".into(),
             })
-        });
+        } else {
+            handle.join().unwrap_or_else(|_| {
+                Err(InitOutcome::Restarted {
+                    reason: "the initial-map check's thread panicked".into(),
+                })
+            })
+        };
         if let Some(probation) = &mut self.probation {
             // The checked frame is the new second keyframe if it comes to that, not a frame to
             // re-place.

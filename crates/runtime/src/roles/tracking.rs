@@ -35,7 +35,7 @@ use crate::RuntimeError;
 use crate::isolation;
 use crate::journal::{self, Journal, JournalWriter};
 use crate::maplock::MapLock;
-use crate::options::{MapAccess, MappingSync, Pacing};
+use crate::options::{MapAccess, MappingSync};
 use ipc::messages::{
     FrameKind, MapperBody, PoseMessage, Role, Sequenced, SnapshotMessage, encode_next,
     encode_resume, now_ns,
@@ -475,13 +475,23 @@ pub fn run<S: Service>(ctx: &RoleContext) -> Result<TrackerOutcome, RuntimeError
     let mut settings = o.tracker_settings(&sequence);
     // Initialisation beside tracking (issue 23): until the map exists a worker thread on the
     // helper cores extracts and attempts each frame; the tracking thread copies the image to
-    // it and picks its decision up. Real-time input never waits for it (a frame arriving while
-    // it is busy is left out of initialisation); lockstep input waits (reproducible).
+    // it and picks its decision up at the next frame. It waits for that decision (the inline
+    // decisions, whatever the timing): the worker has a frame period for ~10 ms of work.
+    // Without waiting (`init_without_waiting`, the worker at normal priority) one run under a
+    // saturating load gave KITTI 06 5.07 m ATE and ICL-NUIM 80 % tracked (0.28 m and 87.5 %
+    // inline).
     settings.background_init = true;
-    settings.init_without_waiting = o.pacing == Pacing::Realtime;
     let mut tracker = Tracker::new(settings)?;
     {
-        let (cores, fifo) = (ctx.helper_cores.clone(), ctx.helper_fifo);
+        // SCHED_FIFO below the camera when the tracker is isolated, so that a load on the
+        // helper cores does not delay the decision the tracking thread waits for.
+        let fifo = match o.isolation {
+            isolation::IsolationMode::Isolated => {
+                ctx.helper_fifo.or(Some(isolation::LOCAL_BA_FIFO_PRIORITY))
+            }
+            isolation::IsolationMode::Shared => ctx.helper_fifo,
+        };
+        let cores = ctx.helper_cores.clone();
         tracker.set_worker_placement(Arc::new(move || {
             let applied = isolation::apply_to_current_thread(cores.as_deref(), fifo);
             if !applied.errors.is_empty() {
