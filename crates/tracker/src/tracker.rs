@@ -1369,8 +1369,9 @@ impl Tracker {
 
     /// [`InitCheck`] on a tracked frame. Returns true when the map was re-initialised with this
     /// frame as its second keyframe (`result` then says so and the frame needs nothing more).
-    /// With [`TrackerSettings::background_init`] the check's reconstruction runs on another
-    /// thread and its decision is applied at a later frame ([`Tracker::settle_check`]); this
+    /// With [`TrackerSettings::background_init`] and
+    /// [`TrackerSettings::init_without_waiting`] the check's reconstruction runs on another
+    /// thread and its decision is applied at the next frame ([`Tracker::settle_check`]); this
     /// then returns false.
     fn check_initial_map(
         &mut self,
@@ -1385,7 +1386,11 @@ impl Tracker {
             return false;
         };
         let next_id = self.next_keyframe_id;
-        if self.settings.background_init {
+        // Beside tracking only without waiting: waiting, its decision would land a frame
+        // later than inline, and a re-initialisation one frame later made the synthetic
+        // family worse (yard-loop seed 1 0.144 → 0.227 % of the path, warehouse-loop seed 3
+        // 0.163 → 0.233 %, yard-figure8 seed 3 0.182 → 0.280 %).
+        if self.settings.background_init && self.settings.init_without_waiting {
             let place = self.worker_placement.clone();
             let spawned = std::thread::Builder::new()
                 .name("initial-map check".into())
