@@ -75,7 +75,7 @@ impl KeyframeWords {
             .keyframes()
             .filter(|kf| !self.vectors.contains_key(&kf.id))
             .collect();
-        missing.sort_by(|a, b| b.id.cmp(&a.id));
+        missing.sort_by_key(|k| std::cmp::Reverse(k.id));
         for kf in missing.into_iter().take(MAX_NEW_WORDS_PER_ATTEMPT) {
             let words = self.words(&kf.features.features.descriptors);
             self.vectors.insert(kf.id, words);
