@@ -73,20 +73,7 @@ impl ReplicaMap {
                 },
             );
         }
-        for p in &submap.points {
-            self.points.insert(
-                p.id,
-                ReplicaPoint {
-                    position: p.position,
-                    descriptor: p.descriptor,
-                },
-            );
-        }
-        Applied {
-            keyframes: submap.keyframes.len(),
-            points: submap.points.len(),
-            ..Applied::default()
-        }
+        self.merge_points(submap)
     }
 
     /// Merges a supplement ([`crate::messages::UploadEvent::Supplement`]): its points replace
@@ -113,6 +100,11 @@ impl ReplicaMap {
                 }
             }
         }
+        self.merge_points(submap)
+    }
+
+    /// The points of `submap` replace the stored versions; what a merge applied.
+    fn merge_points(&mut self, submap: &Submap) -> Applied {
         for p in &submap.points {
             self.points.insert(
                 p.id,
