@@ -23,6 +23,8 @@ import subprocess
 import sys
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+from family import parse_seeds  # noqa: E402  (the same seed lists as the family runs)
 
 # name, spec under the data folder, features (ORB-SLAM3's settings for the camera; as
 # scripts/family.py and scripts/tail.py).
@@ -36,17 +38,6 @@ SYNTHETIC = "warehouse-loop,warehouse-figure8,warehouse-drive,yard-figure8"
 # fraction more than this much below (the strict comparison is printed as well).
 ATE_TOLERANCE = 1.10
 TRACKED_TOLERANCE = 0.01
-
-
-def parse_seeds(text):
-    seeds = []
-    for part in text.split(","):
-        if "-" in part:
-            a, b = part.split("-")
-            seeds.extend(range(int(a), int(b) + 1))
-        else:
-            seeds.append(int(part))
-    return seeds
 
 
 def safe(name):
