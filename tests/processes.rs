@@ -315,10 +315,7 @@ const TRACKER_MIN_TRACKED: f64 = 0.97;
 /// without a kill, and the ATE within 10 % of it.
 const OTHER_TRACKED_TOLERANCE: f64 = 0.005;
 const KILL_ATE_TOLERANCE_24: f64 = 0.10;
-// Two of the issue's targets are printed, not asserted, because they are not met yet:
-// * CAMERA_GAP_NOT_MET: a camera crash gaps poses by 90–167 ms (the spare takes over in
-//   ~80 ms, most of it the killed process's exit before the supervisor sees it), not ≤ 2
-//   frame periods;
+// One of the issue's targets is printed, not asserted, because it is not met yet:
 // * ATE_NOT_MET: within 10 % of the run without a kill: the undisturbed run's ATE is ~1 cm
 //   and a restart moves keyframe timing; local_ba alone (issue 5's kill) gave +25 %.
 
@@ -458,30 +455,14 @@ fn every_role_killed() {
         } else {
             let gap_ok = gap <= MAX_GAP_FRAMES * FRAME_PERIOD_MS;
             let gap_why = format!("pose gap {gap:.0} ms > {MAX_GAP_FRAMES} frame periods");
-            if row.label == Role::Camera.name() {
-                // Not met yet (see CAMERA_GAP_NOT_MET): said, not asserted.
-                if !gap_ok {
-                    unmet.push(format!("{}: {gap_why}", row.label));
-                }
-            } else {
-                check(gap_ok, gap_why);
-            }
+            check(gap_ok, gap_why);
             let tracked_ok = (r.tracked_fraction - calm.report.tracked_fraction).abs()
                 <= OTHER_TRACKED_TOLERANCE;
             let tracked_why = format!(
                 "tracked {:.4} vs {:.4} without a kill",
                 r.tracked_fraction, calm.report.tracked_fraction
             );
-            if row.label == Role::Camera.name() {
-                // Not met reliably: on CI's check of 2026-12-25 the camera restart (183 ms gap)
-                // lost the map (48 % tracked, one map retired); three runs before it tracked
-                // 99.3 %. Said, not asserted, until the camera gap is bounded.
-                if !tracked_ok {
-                    unmet.push(format!("{}: {tracked_why}", row.label));
-                }
-            } else {
-                check(tracked_ok, tracked_why);
-            }
+            check(tracked_ok, tracked_why);
         }
         // Not met (see ATE_NOT_MET): said, not asserted.
         if ate > (1.0 + KILL_ATE_TOLERANCE_24) * calm_ate {

@@ -54,6 +54,9 @@ pub struct Instance {
     pub name: String,
 }
 
+/// Where iceoryx2 keeps its node and service files (see [`Instance::config`]).
+pub const ROOT_DIR: &str = "/dev/shm/edgeslam2-iceoryx2/";
+
 impl Instance {
     pub const DEFAULT: &'static str = "edgeslam2";
 
@@ -83,6 +86,16 @@ impl Instance {
             FileName::new(self.prefix().as_bytes()).map_err(|e| IpcError::BadInstance {
                 why: format!("{e:?}"),
             })?;
+        // iceoryx2's node and service files (not the shared memory) on tmpfs too: under its
+        // default /tmp/iceoryx2 (ext4 here) a restarted camera's cleanup of its dead node took
+        // 30-60 ms of file operations (fchmod alone up to 3 ms each, strace), most of the
+        // restart's pose gap (issue 24).
+        let root = iceoryx2::prelude::Path::new(ROOT_DIR.as_bytes()).map_err(|e| {
+            IpcError::BadInstance {
+                why: format!("{ROOT_DIR}: {e:?}"),
+            }
+        })?;
+        config.global.set_root_path(&root);
         Ok(config)
     }
 

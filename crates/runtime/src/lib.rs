@@ -24,6 +24,7 @@
 
 pub mod cgroup;
 mod error;
+pub mod frame_cache;
 pub mod isolation;
 pub mod journal;
 pub mod maplock;

@@ -320,6 +320,12 @@ impl RunOptions {
         settings
     }
 
+    /// The camera's frame cache ([`crate::frame_cache`]): on /dev/shm, which iceoryx2 needs
+    /// anyway; removed by the supervisor at the start and the end of a run.
+    pub fn frame_cache_path(&self) -> PathBuf {
+        PathBuf::from("/dev/shm").join(format!("edgeslam2_{}_frames", self.instance.name))
+    }
+
     /// The map lock file of the locked-map baseline.
     pub fn lock_path(&self) -> PathBuf {
         std::env::temp_dir().join(format!("edgeslam2_{}_map.lock", self.instance.name))

@@ -155,6 +155,7 @@ pub fn supervise(options: &RunOptions, child: &ChildCommand) -> Result<RunSummar
     let _ = std::fs::remove_file(crate::journal::path_in(&options.out));
     let _ = std::fs::remove_file(options.out.join("report.json"));
     let _ = std::fs::remove_file(crate::roles::camera::unreadable_path(&options.out));
+    let _ = std::fs::remove_file(options.frame_cache_path());
     let mut plan = IsolationPlan::for_this_machine(options.isolation)?;
     let budget = match options.cpu_budget {
         Some(budget) => Some(BudgetGroups::create(budget, &mut plan)?),
@@ -564,6 +565,7 @@ pub fn supervise(options: &RunOptions, child: &ChildCommand) -> Result<RunSummar
     let _ = instance.remove_counter_if_unused();
     let leftover_files = instance.leftover_files();
     let _ = std::fs::remove_file(options.lock_path());
+    let _ = std::fs::remove_file(options.frame_cache_path());
 
     let supervision = json!({
         "restarts": restarts,

@@ -2,10 +2,11 @@
 //! ([`Pacing::Realtime`]) or each as soon as the tracker has posed the previous one
 //! ([`Pacing::Lockstep`]), then an end-of-stream marker, then idles until stopped.
 
-use std::collections::{BTreeMap, VecDeque};
+use std::collections::BTreeMap;
 use std::io::Write as _;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
+use std::sync::atomic::{AtomicUsize, Ordering};
 use std::sync::mpsc;
 use std::time::{Duration, Instant};
 
@@ -13,6 +14,7 @@ use iceoryx2::prelude::Service;
 
 use super::{Pulse, RoleContext, sleep_until};
 use crate::RuntimeError;
+use crate::frame_cache::FrameCache;
 use crate::options::{DEFAULT_FRAME_RATE_HZ, Pacing};
 use ipc::messages::{FrameHeader, FrameKind, Role, now_ns};
 use ipc::services::Transport;
@@ -41,6 +43,39 @@ const RESTART_URGENT_FRAMES: usize = 4;
 /// (a restarted camera adds to it).
 pub fn unreadable_path(out: &Path) -> PathBuf {
     out.join("unreadable_frames.csv")
+}
+
+/// A frame the reader has for the publisher.
+enum Item {
+    /// In the frame cache (read from it when published).
+    Cached(Arc<FrameCache>),
+    /// Read into memory (no cache), or why it could not be read.
+    Read(Result<dataset::Frame, dataset::DatasetError>),
+}
+
+/// The camera's first start makes the cache; a restart seeks into it (frames it lacks are
+/// read from the sequence). Without one the camera still runs: a restart then reads again.
+fn frame_cache(
+    ctx: &RoleContext,
+    width: u32,
+    height: u32,
+    slots: usize,
+) -> Option<Arc<FrameCache>> {
+    let path = ctx.options.frame_cache_path();
+    let cache = if ctx.restarted {
+        FrameCache::open(&path, width, height)
+    } else {
+        FrameCache::create(&path, width, height, slots).map_err(|e| e.to_string())
+    };
+    match cache {
+        // Too few slots to read ahead into (frames over ~100 MB each): memory, as before.
+        Ok(cache) if cache.slots() < RESTART_URGENT_FRAMES + 2 => None,
+        Ok(cache) => Some(Arc::new(cache)),
+        Err(why) => {
+            eprintln!("camera: no frame cache ({why}): frames are read from the sequence");
+            None
+        }
+    }
 }
 
 fn note_unreadable(out: &Path, index: usize, why: &str) {
@@ -75,11 +110,13 @@ pub fn run<S: Service>(ctx: &RoleContext) -> Result<(), RuntimeError> {
     let o = &ctx.options;
     let sequence = Arc::new(o.open_sequence()?);
     // A spare has opened the sequence (the long part) and waits here to be the camera.
+    // Its node too (creating it took ~3 ms of the restart, measured).
+    let transport = Transport::<S>::new(&o.instance, "camera")?;
     let Some(start_frame) = ctx.activate()? else {
         return Ok(());
     };
+    let activated = Instant::now();
     let (width, height) = (sequence.camera.width, sequence.camera.height);
-    let transport = Transport::<S>::new(&o.instance, "camera")?;
     let frames = transport.frame_sender(width as usize * height as usize)?;
     let poses = match o.pacing {
         Pacing::Lockstep => Some(transport.pose_receiver()?),
@@ -101,6 +138,7 @@ pub fn run<S: Service>(ctx: &RoleContext) -> Result<(), RuntimeError> {
         std::thread::sleep(Duration::from_millis(10));
     }
 
+    let subscribed = Instant::now();
     let start = start_frame.min(sequence.len());
     // A restarted camera has nothing read ahead: it reads just below its publishing
     // priority (SCHED_FIFO does not share a core between equals: a reader at the same
@@ -110,60 +148,83 @@ pub fn run<S: Service>(ctx: &RoleContext) -> Result<(), RuntimeError> {
         _ => None,
     };
     let read_ahead = (READ_AHEAD_BYTES / (width as usize * height as usize).max(1)).max(1);
+    let cache = frame_cache(ctx, width, height, read_ahead.min(sequence.len()));
     // A restarted camera reads a few frames ahead, just below its publishing priority: it has
     // no frames in hand, and local mapping (SCHED_FIFO below the camera in delayed mode) would
     // otherwise hold the reading off for whole steps (frames 150 ms late, measured).
-    let capacity = if ctx.restarted {
+    let mut capacity = if ctx.restarted {
         RESTART_URGENT_FRAMES
     } else {
         read_ahead
     };
-    let (tx, rx) = mpsc::sync_channel(capacity);
+    if let Some(c) = &cache {
+        // The reader stays within the ring: the channel, the frame it writes and the one
+        // being published.
+        capacity = capacity.min(c.slots() - 2);
+    }
+    let (tx, rx) = mpsc::sync_channel::<(usize, Item)>(capacity);
+    let read = Arc::new(AtomicUsize::new(0));
     let reader = {
         let sequence = Arc::clone(&sequence);
+        let read = Arc::clone(&read);
         std::thread::spawn(move || {
             // Otherwise reading is not time-critical with the sequence read ahead: normal
             // priority even if publishing is real-time.
             crate::isolation::apply_to_current_thread(None, reader_fifo);
+            let mut cache = cache;
             for i in start..sequence.len() {
-                if tx.send((i, sequence.frame(i))).is_err() {
+                let item = match &cache {
+                    // A restart: what the camera before it read.
+                    Some(c) if c.holds(i) => Item::Cached(Arc::clone(c)),
+                    Some(c) => match sequence.frame(i) {
+                        Ok(frame) => match c.put(&frame) {
+                            Ok(()) => Item::Cached(Arc::clone(c)),
+                            Err(e) => {
+                                eprintln!(
+                                    "camera: frame cache: {e}; frames are kept in memory, a restart reads them again"
+                                );
+                                cache = None;
+                                Item::Read(Ok(frame))
+                            }
+                        },
+                        Err(e) => Item::Read(Err(e)),
+                    },
+                    None => Item::Read(sequence.frame(i)),
+                };
+                read.fetch_add(1, Ordering::Relaxed);
+                if tx.send((i, item)).is_err() {
                     break;
                 }
             }
         })
     };
-    let mut queue = VecDeque::new();
+    // The read-ahead waits in the channel (frames in the cache, or in memory without one).
     let wanted = if ctx.restarted {
         RESTART_READ_AHEAD
     } else {
         read_ahead
     }
+    .min(capacity)
     .min(sequence.len() - start);
-    while queue.len() < wanted {
+    while read.load(Ordering::Relaxed) < wanted && !reader.is_finished() {
         if ctx.stopping(&transport) {
             return Ok(());
         }
         pulse.beat(0);
-        match rx.recv_timeout(Duration::from_millis(50)) {
-            Ok(item) => queue.push_back(item),
-            Err(mpsc::RecvTimeoutError::Timeout) => {}
-            Err(mpsc::RecvTimeoutError::Disconnected) => break,
-        }
+        std::thread::sleep(Duration::from_millis(if ctx.restarted { 1 } else { 20 }));
     }
     let period = 1.0 / sequence.frame_rate_hz.unwrap_or(DEFAULT_FRAME_RATE_HZ);
     let t0 = Instant::now();
+    if ctx.restarted {
+        eprintln!(
+            "camera: restarted at frame {start}, first frame in hand {:.1} ms after activation (subscribed at {:.1} ms)",
+            (t0 - activated).as_secs_f64() * 1e3,
+            (subscribed - activated).as_secs_f64() * 1e3
+        );
+    }
     let mut published = 0u64;
     let mut last_index = None;
-    loop {
-        // (A restarted camera leaves them in the bounded channel, which paces its reader.)
-        while !ctx.restarted
-            && let Ok(item) = rx.try_recv()
-        {
-            queue.push_back(item);
-        }
-        let Some((index, frame)) = queue.pop_front().or_else(|| rx.recv().ok()) else {
-            break;
-        };
+    while let Ok((index, item)) = rx.recv() {
         match (&poses, last_index) {
             (None, _) => {
                 let due = t0 + Duration::from_secs_f64((index - start) as f64 * period);
@@ -191,12 +252,18 @@ pub fn run<S: Service>(ctx: &RoleContext) -> Result<(), RuntimeError> {
             }
             (Some(_), None) => {}
         }
+        let frame = match item {
+            Item::Cached(cache) => cache
+                .get(index)
+                .ok_or_else(|| format!("not in the frame cache {}", cache.path().display())),
+            Item::Read(frame) => frame.map_err(|e| e.to_string()),
+        };
         let frame = match frame {
             Ok(frame) => frame,
             Err(e) => {
                 eprintln!("camera: frame {index}: {e}");
                 // For the run's report (the tracker records the frame as never arrived).
-                note_unreadable(&o.out, index, &e.to_string());
+                note_unreadable(&o.out, index, &e);
                 continue;
             }
         };
