@@ -229,7 +229,16 @@ fn run(args: RunArgs) -> Result<()> {
             bail!("--offload-frames with --processes: the offload baseline runs in-process only");
         }
         if args.sync.edge.is_some() {
-            bail!("--edge with --processes: the sync role is not a process yet (in-process only)");
+            if args.sync.loop_closing == "on" {
+                bail!(
+                    "--processes --edge: loop closing runs in-process only (no correction path back to the local_ba process yet); pass --loop-closing off"
+                );
+            }
+            if args.sync.sync == "periodic" {
+                bail!(
+                    "--processes --sync periodic: periodic runs local mapping on the edge, the processes deployment runs it on the device; use event, mapit or none (or drop --processes)"
+                );
+            }
         }
         if args
             .features

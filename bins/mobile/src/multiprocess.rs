@@ -100,11 +100,42 @@ fn options(args: &RunArgs) -> Result<runtime::RunOptions> {
 
 /// `mobile run --processes …`: supervise the roles, then print the run's report.
 pub fn run(args: &RunArgs) -> Result<()> {
-    let options = options(args)?;
+    let mut options = options(args)?;
+    // The edge outlives the sync role (a restarted sync reconnects to the same one).
+    let spawned = match args.sync.edge.as_deref() {
+        Some("spawn") => Some(crate::sync::LocalEdge::start()?),
+        _ => None,
+    };
+    if let Some(edge) = args.sync.edge.as_deref() {
+        let endpoint = spawned
+            .as_ref()
+            .map_or_else(|| edge.to_string(), |s| s.endpoint().to_string());
+        options.sync = Some(runtime::SyncOptions {
+            endpoint,
+            policy: args.sync.sync.clone(),
+            link: args.sync.link.clone(),
+            agent: args.sync.agent,
+            trimmed: args.sync.upload == "trimmed",
+            login: args.sync.login.clone(),
+        });
+    }
     let child = runtime::ChildCommand::current_exe(Vec::new())?;
-    let summary = runtime::supervise(&options, &child).context("multi-process run")?;
-    let report = eval::Report::read_json(&summary.report)
+    let supervised = runtime::supervise(&options, &child).context("multi-process run");
+    let edge_stats = spawned.and_then(crate::sync::LocalEdge::stop);
+    let summary = supervised?;
+    let mut report = eval::Report::read_json(&summary.report)
         .with_context(|| format!("reading {}", summary.report.display()))?;
+    if options.sync.is_some() {
+        match report.extra.get_mut("sync") {
+            Some(section) => {
+                section["edge"] = edge_stats.unwrap_or(serde_json::Value::Null);
+            }
+            None => eprintln!("sync: the sync role left no report section"),
+        }
+        report
+            .write_json(&summary.report)
+            .with_context(|| format!("writing {}", summary.report.display()))?;
+    }
     let extra = |path: &[&str]| {
         let mut v = serde_json::Value::Object(report.extra.clone());
         for key in path {
@@ -165,6 +196,19 @@ pub fn run(args: &RunArgs) -> Result<()> {
             fault["frame"],
             f(fault["restarted_after_ms"].clone()),
             f(fault["max_pose_gap_ms"].clone())
+        );
+    }
+    if let Some(section) = report.extra.get("sync") {
+        println!("{}", crate::sync::summary(section));
+        let p = &section["processes"];
+        println!(
+            "sync role           {} process(es), {} steps ({} merged onto a newer map, {} missed), edge {} keyframes / {} points",
+            p["incarnations"],
+            p["steps_seen"],
+            p["steps_merged"],
+            p["steps_missed"],
+            section["edge"]["agents"][args.sync.agent.to_string()]["keyframes"],
+            section["edge"]["agents"][args.sync.agent.to_string()]["points"],
         );
     }
     println!("outputs in {}", args.out.display());

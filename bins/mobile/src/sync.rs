@@ -59,13 +59,13 @@ pub struct SyncArgs {
 /// The edge of `--edge spawn`: the `edge` binary as a child process when it is built next to
 /// `mobile`, else the same server on a thread of this process (so that `cargo run --bin mobile`
 /// alone gives the whole system).
-enum LocalEdge {
+pub(crate) enum LocalEdge {
     Child(SpawnedEdge),
     Thread(ThreadEdge),
 }
 
 impl LocalEdge {
-    fn start() -> Result<Self> {
+    pub(crate) fn start() -> Result<Self> {
         let exe = std::env::current_exe().context("locating the mobile binary")?;
         let edge = exe.with_file_name("edge");
         let port = std::net::TcpListener::bind("127.0.0.1:0")
@@ -86,7 +86,7 @@ impl LocalEdge {
         }
     }
 
-    fn endpoint(&self) -> &str {
+    pub(crate) fn endpoint(&self) -> &str {
         match self {
             Self::Child(c) => &c.endpoint,
             Self::Thread(t) => &t.endpoint,
@@ -94,7 +94,7 @@ impl LocalEdge {
     }
 
     /// Stops the edge; its statistics.
-    fn stop(self) -> Option<serde_json::Value> {
+    pub(crate) fn stop(self) -> Option<serde_json::Value> {
         match self {
             Self::Child(c) => c.stop(),
             Self::Thread(t) => t.stop(),
@@ -103,7 +103,7 @@ impl LocalEdge {
 }
 
 /// [`edge_server::EdgeServer`] on its own thread, stopped through a flag.
-struct ThreadEdge {
+pub(crate) struct ThreadEdge {
     endpoint: String,
     state_dir: PathBuf,
     stop: Arc<std::sync::atomic::AtomicBool>,
@@ -174,7 +174,7 @@ impl ThreadEdge {
 }
 
 /// An edge binary started as a child; stopped (SIGTERM) on drop.
-struct SpawnedEdge {
+pub(crate) struct SpawnedEdge {
     child: Child,
     endpoint: String,
     state_dir: PathBuf,

@@ -125,10 +125,18 @@ pub enum Role {
     Tracker,
     LocalBa,
     Control,
+    /// Map sync with the edge (runs only when the run has an edge).
+    Sync,
 }
 
 impl Role {
-    pub const ALL: [Role; 4] = [Role::Camera, Role::Tracker, Role::LocalBa, Role::Control];
+    pub const ALL: [Role; 5] = [
+        Role::Camera,
+        Role::Tracker,
+        Role::LocalBa,
+        Role::Control,
+        Role::Sync,
+    ];
 
     pub fn name(self) -> &'static str {
         match self {
@@ -136,6 +144,7 @@ impl Role {
             Role::Tracker => "tracker",
             Role::LocalBa => "local_ba",
             Role::Control => "control",
+            Role::Sync => "sync",
         }
     }
 
@@ -154,7 +163,7 @@ impl std::str::FromStr for Role {
         Role::ALL
             .into_iter()
             .find(|r| r.name() == s)
-            .ok_or_else(|| format!("unknown role `{s}` (camera, tracker, local_ba, control)"))
+            .ok_or_else(|| format!("unknown role `{s}` (camera, tracker, local_ba, control, sync)"))
     }
 }
 
@@ -241,6 +250,7 @@ const BODY_KEYFRAME: u8 = 2;
 const BODY_RESET: u8 = 3;
 const BODY_FINISH: u8 = 4;
 const KIND_SNAPSHOT: u8 = 3;
+const KIND_STEP: u8 = 4;
 
 fn put_sequenced(w: &mut Writer, m: &Sequenced) {
     w.u64(m.seq);
@@ -443,6 +453,84 @@ impl SnapshotMessage {
             map,
             retired,
             steps,
+            published_ns,
+        })
+    }
+}
+
+// ---- local mapping → sync ----
+
+/// One local-mapping step, for the sync role (its policy's `on_mapping_step`): the map after
+/// it comes as the snapshot (latest only), so this record says which step it was and what the
+/// step did. Records are queued, not latest-only: a sync role slower than local mapping merges
+/// them onto the newest map rather than losing them.
+#[derive(Debug, Clone)]
+pub struct StepRecord {
+    /// The tracker session and the number of the message the step processed (the snapshot's
+    /// `ack` once it contains the step).
+    pub session: u64,
+    pub ack: u64,
+    /// Local mapping's process and its count of steps (from 1 per process): a gap in the
+    /// count is a record the sync role never saw.
+    pub mapper_pid: u32,
+    pub number: u64,
+    /// Sequence time (s) of the frame whose message the step processed.
+    pub timestamp: f64,
+    pub step: StepReport,
+    /// The map this step gave up (tracking lost for good), without keyframe features.
+    pub retired: Option<MapParts>,
+    pub published_ns: u64,
+}
+
+impl StepRecord {
+    pub fn encode(&self, w: &mut Writer) {
+        w.header(KIND_STEP);
+        w.u64(self.session);
+        w.u64(self.ack);
+        w.u32(self.mapper_pid);
+        w.u64(self.number);
+        w.f64(self.timestamp);
+        w.u64(self.published_ns);
+        wire::put_step(w, &self.step);
+        match &self.retired {
+            Some(parts) => {
+                w.bool(true);
+                wire::put_map_parts(w, parts);
+            }
+            None => w.bool(false),
+        }
+    }
+
+    pub fn decode(bytes: &[u8]) -> Result<Self, WireError> {
+        let mut r = Reader::new(bytes);
+        let kind = r.header()?;
+        if kind != KIND_STEP {
+            return Err(WireError::BadValue {
+                field: "message kind",
+                why: format!("{kind} is not a step record"),
+            });
+        }
+        let session = r.u64("session")?;
+        let ack = r.u64("step message")?;
+        let mapper_pid = r.u32("local mapping pid")?;
+        let number = r.u64("step number")?;
+        let timestamp = r.f64("step timestamp")?;
+        let published_ns = r.u64("published at")?;
+        let step = wire::get_step(&mut r)?;
+        let retired = if r.bool("retired map flag")? {
+            Some(wire::get_map_parts(&mut r)?)
+        } else {
+            None
+        };
+        r.finish()?;
+        Ok(Self {
+            session,
+            ack,
+            mapper_pid,
+            number,
+            timestamp,
+            step,
+            retired,
             published_ns,
         })
     }

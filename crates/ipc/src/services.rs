@@ -7,6 +7,7 @@
 //! | `frames` | grey image (`[u8]`) + [`FrameHeader`] | 8 frames buffered, oldest overwritten |
 //! | `keyframes` | [`ToMapper`] bytes | 32 buffered, never blocks the tracker |
 //! | `snapshots` | [`SnapshotMessage`] bytes | latest only (history 1, buffer 1, overwrite) |
+//! | `steps` | [`StepRecord`] bytes | 256 buffered, never blocks local mapping (gaps counted) |
 //! | `poses` | [`PoseMessage`] | 64 buffered, oldest overwritten |
 //! | `heartbeats` | [`Heartbeat`] | 64 buffered, oldest overwritten |
 //! | `abort` | event | local mapping stops its step early |
@@ -17,6 +18,7 @@
 //! [`FrameHeader`]: crate::messages::FrameHeader
 //! [`ToMapper`]: crate::messages::ToMapper
 //! [`SnapshotMessage`]: crate::messages::SnapshotMessage
+//! [`StepRecord`]: crate::messages::StepRecord
 //! [`PoseMessage`]: crate::messages::PoseMessage
 //! [`Heartbeat`]: crate::messages::Heartbeat
 
@@ -40,6 +42,11 @@ const FRAME_BUFFER: usize = 8;
 /// Messages buffered for local mapping: tracking sends at most one keyframe per mapping step,
 /// so this never fills unless local mapping is dead (then a resume replaces what was lost).
 const KEYFRAME_BUFFER: usize = 32;
+/// Step records buffered for the sync role: local mapping makes a few a second, and the sync
+/// role drains them at every turn of its loop; 256 covers a sync role stalled for a minute.
+const STEP_BUFFER: usize = 256;
+/// Step records are small (a retired map is the exception: the buffer grows for it).
+const INITIAL_STEP_BYTES: usize = 64 << 10;
 const POSE_BUFFER: usize = 64;
 const HEARTBEAT_BUFFER: usize = 64;
 /// Ports per service: restarted roles open new ports before the dead ones are cleaned up.
@@ -328,6 +335,11 @@ const SNAPSHOTS: Qos = Qos {
     history: 1,
     overflow: true,
 };
+const STEPS: Qos = Qos {
+    buffer: STEP_BUFFER,
+    history: 0,
+    overflow: false,
+};
 const POSES: Qos = Qos {
     buffer: POSE_BUFFER,
     history: 0,
@@ -529,6 +541,12 @@ impl<S: Service> Transport<S> {
     }
     pub fn snapshot_receiver(&self) -> Result<BytesReceiver<S, ()>, IpcError> {
         self.bytes_receiver("snapshots", SNAPSHOTS)
+    }
+    pub fn step_sender(&self) -> Result<BytesSender<S, ()>, IpcError> {
+        self.bytes_sender("steps", STEPS, INITIAL_STEP_BYTES)
+    }
+    pub fn step_receiver(&self) -> Result<BytesReceiver<S, ()>, IpcError> {
+        self.bytes_receiver("steps", STEPS)
     }
     pub fn pose_sender(&self) -> Result<ValueSender<S, PoseMessage>, IpcError> {
         self.value_sender("poses", POSES)

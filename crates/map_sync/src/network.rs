@@ -353,6 +353,17 @@ impl NetworkLink {
         Ok(false)
     }
 
+    /// After [`handshake`](Self::handshake) of a link that replaces a dead one of the same
+    /// agent (a restarted sync process): the edge acknowledged the hello with everything it
+    /// applied of the dead link's stream, so numbering goes on after that instead of from 1
+    /// (the edge drops numbers it has applied as duplicates). Returns the first number used.
+    pub fn continue_after_edge(&mut self) -> u64 {
+        if self.unacked.is_empty() {
+            self.next_sequence = self.next_sequence.max(self.stats.acked_through + 1);
+        }
+        self.next_sequence
+    }
+
     fn stop_sender(&mut self) {
         drop(self.to_sender.take());
         if let Some(s) = self.sender.take() {

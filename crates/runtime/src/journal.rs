@@ -110,6 +110,67 @@ impl JournalWriter {
     }
 }
 
+/// Reads a journal while the tracker writes it (the sync role takes keyframe features from
+/// it: snapshots carry none): each [`JournalTail::poll`] returns the messages recorded since
+/// the last one. A record still being written is read at the next poll.
+#[derive(Debug)]
+pub struct JournalTail {
+    path: PathBuf,
+    /// Bytes of the file consumed (whole records).
+    offset: u64,
+    pending: Vec<u8>,
+}
+
+impl JournalTail {
+    pub fn new(path: &Path) -> Self {
+        Self {
+            path: path.to_path_buf(),
+            offset: 0,
+            pending: Vec::new(),
+        }
+    }
+
+    /// The messages appended since the last call (none while the file does not exist yet).
+    pub fn poll(&mut self) -> Result<Vec<Sequenced>, RuntimeError> {
+        use std::io::{Read as _, Seek as _, SeekFrom};
+        let io = |source| RuntimeError::Io {
+            path: self.path.clone(),
+            source,
+        };
+        let mut file = match File::open(&self.path) {
+            Ok(f) => f,
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(Vec::new()),
+            Err(e) => return Err(io(e)),
+        };
+        let read_from = self.offset + self.pending.len() as u64;
+        file.seek(SeekFrom::Start(read_from)).map_err(io)?;
+        file.read_to_end(&mut self.pending).map_err(io)?;
+        let mut out = Vec::new();
+        let mut pos = 0;
+        while self.pending.len() - pos >= RECORD_HEAD {
+            let kind = self.pending[pos];
+            let mut len = [0u8; 4];
+            len.copy_from_slice(&self.pending[pos + 1..pos + RECORD_HEAD]);
+            let len = u32::from_le_bytes(len) as usize;
+            let Some(payload) = self.pending.get(pos + RECORD_HEAD..pos + RECORD_HEAD + len)
+            else {
+                break;
+            };
+            if kind == KIND_MESSAGE {
+                match ToMapper::decode(payload) {
+                    Ok(ToMapper::Next { message, .. }) => out.push(message),
+                    Ok(ToMapper::Resume { .. }) => {}
+                    Err(e) => eprintln!("journal: an undecodable message skipped: {e}"),
+                }
+            }
+            pos += RECORD_HEAD + len;
+        }
+        self.pending.drain(..pos);
+        self.offset += pos as u64;
+        Ok(out)
+    }
+}
+
 /// What a journal holds, in order.
 #[derive(Debug, Default)]
 pub struct Journal {

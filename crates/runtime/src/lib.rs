@@ -34,7 +34,7 @@ pub mod supervisor;
 
 pub use error::RuntimeError;
 pub use ipc::{Instance, Role};
-pub use options::{MapAccess, MappingSync, Pacing, RunOptions};
+pub use options::{MapAccess, MappingSync, Pacing, RunOptions, SyncOptions};
 pub use roles::{RoleContext, run_role};
 pub use supervisor::{ChildCommand, RunSummary, supervise};
 

@@ -104,7 +104,38 @@ pub struct RunOptions {
     /// ([`crate::cgroup`]); the camera (the sensor) and control (the flight controller's
     /// core) stay unlimited.
     pub cpu_budget: Option<CpuBudget>,
+    /// Map sync with an edge: the `sync` role runs when this is set.
+    pub sync: Option<SyncOptions>,
     pub quiet: bool,
+}
+
+/// What the `sync` role is told (`mobile run --processes --edge …`).
+#[derive(Debug, Clone, PartialEq)]
+pub struct SyncOptions {
+    /// The edge's zenoh endpoint (`tcp/HOST:PORT`; `--edge spawn` is resolved by the binary).
+    pub endpoint: String,
+    /// `event`, `mapit` or `none` (`periodic` maps on the edge: not as processes).
+    pub policy: String,
+    /// A link preset or explicit values (`net::LinkProfile::parse`).
+    pub link: String,
+    pub agent: u32,
+    /// `event` uploads with map point trimming (§III-C).
+    pub trimmed: bool,
+    /// zenoh login `user:password`.
+    pub login: Option<String>,
+}
+
+impl SyncOptions {
+    pub fn new(endpoint: impl Into<String>) -> Self {
+        Self {
+            endpoint: endpoint.into(),
+            policy: "event".into(),
+            link: "wifi".into(),
+            agent: 1,
+            trimmed: true,
+            login: None,
+        }
+    }
 }
 
 /// Where `control` sends MAVLink by default: loopback, the usual ground-station port.
@@ -133,6 +164,7 @@ impl RunOptions {
             kills: Vec::new(),
             start_frame: 0,
             cpu_budget: None,
+            sync: None,
             quiet: false,
         }
     }
@@ -182,6 +214,19 @@ impl RunOptions {
         if let Some(budget) = self.cpu_budget {
             push("--cpu-budget", budget.to_string());
         }
+        if let Some(sync) = &self.sync {
+            push("--edge", sync.endpoint.clone());
+            push("--sync", sync.policy.clone());
+            push("--link", sync.link.clone());
+            push("--agent", sync.agent.to_string());
+            push(
+                "--upload",
+                if sync.trimmed { "trimmed" } else { "untrimmed" }.into(),
+            );
+            if let Some(login) = &sync.login {
+                push("--login", login.clone());
+            }
+        }
         if self.quiet {
             a.push("--quiet".into());
         }
@@ -193,6 +238,8 @@ impl RunOptions {
     pub fn parse(args: &[String]) -> Result<(Self, Vec<(String, String)>), RuntimeError> {
         let mut o = RunOptions::new("", "");
         let mut spec = None;
+        let mut sync: Option<SyncOptions> = None;
+        let mut sync_settings: Vec<(String, String)> = Vec::new();
         let mut rest = Vec::new();
         let mut i = 0;
         while i < args.len() {
@@ -285,9 +332,35 @@ impl RunOptions {
                 "--cpu-budget" => {
                     o.cpu_budget = Some(value.parse().map_err(|e| bad("cpu-budget", e))?)
                 }
+                "--edge" => sync = Some(SyncOptions::new(value)),
+                "--sync" | "--link" | "--agent" | "--upload" | "--login" => {
+                    sync_settings.push((key.to_string(), value))
+                }
                 _ => rest.push((key.to_string(), value)),
             }
             i += 2;
+        }
+        if let Some(mut sync) = sync {
+            for (key, value) in sync_settings {
+                match key.as_str() {
+                    "--sync" => sync.policy = value,
+                    "--link" => sync.link = value,
+                    "--agent" => {
+                        sync.agent = value.parse().map_err(|_| RuntimeError::BadOption {
+                            option: "agent",
+                            why: format!("`{value}` is not an agent id"),
+                        })?
+                    }
+                    "--upload" => sync.trimmed = value != "untrimmed",
+                    _ => sync.login = Some(value),
+                }
+            }
+            o.sync = Some(sync);
+        } else if let Some((key, _)) = sync_settings.first() {
+            return Err(RuntimeError::BadOption {
+                option: "sync",
+                why: format!("`{key}` without `--edge`"),
+            });
         }
         o.spec = spec.ok_or_else(|| RuntimeError::BadOption {
             option: "spec",
@@ -356,6 +429,14 @@ mod tests {
         o.kills = vec![(Role::Tracker, 77), (Role::LocalBa, 127)];
         o.start_frame = 5;
         o.cpu_budget = Some(CpuBudget::new(0.3).unwrap());
+        o.sync = Some(SyncOptions {
+            policy: "mapit".into(),
+            link: "degraded".into(),
+            agent: 7,
+            trimmed: false,
+            login: Some("a:b".into()),
+            ..SyncOptions::new("tcp/127.0.0.1:7447")
+        });
         o.quiet = true;
         o.instance = Instance::new("t1").unwrap();
         let mut args = o.to_args();
@@ -379,5 +460,10 @@ mod tests {
             CpuBudget::new(0.25).ok()
         );
         assert!(budget("2").is_err());
+        assert!(
+            RunOptions::parse(&["--spec".into(), "s".into(), "--sync".into(), "event".into()])
+                .is_err(),
+            "--sync without --edge"
+        );
     }
 }

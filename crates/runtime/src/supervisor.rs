@@ -50,6 +50,9 @@ const WORST_GAPS: usize = 5;
 const SPARE_ROLES: [Role; 2] = [Role::Camera, Role::Tracker];
 /// The order roles start in: consumers before producers, so nothing is published unheard.
 const START_ORDER: [Role; 4] = [Role::LocalBa, Role::Control, Role::Tracker, Role::Camera];
+/// After the tracker is done, the sync role gets this long to upload the final map and have
+/// the edge acknowledge it (its own flush gives up after 120 s).
+const SYNC_FINISH_TIMEOUT: Duration = Duration::from_secs(150);
 
 /// How to start a child: `program args… role <name> <options…>`.
 #[derive(Debug, Clone)]
@@ -155,6 +158,7 @@ pub fn supervise(options: &RunOptions, child: &ChildCommand) -> Result<RunSummar
     let _ = std::fs::remove_file(crate::journal::path_in(&options.out));
     let _ = std::fs::remove_file(options.out.join("report.json"));
     let _ = std::fs::remove_file(crate::roles::camera::unreadable_path(&options.out));
+    let _ = std::fs::remove_file(options.out.join(crate::roles::sync::SECTION_FILE));
     let mut plan = IsolationPlan::for_this_machine(options.isolation)?;
     let budget = match options.cpu_budget {
         Some(budget) => Some(BudgetGroups::create(budget, &mut plan)?),
@@ -258,8 +262,15 @@ pub fn supervise(options: &RunOptions, child: &ChildCommand) -> Result<RunSummar
         Ok(child)
     };
 
-    // Start the roles one by one, each once the previous one is up.
-    for role in START_ORDER {
+    // Start the roles one by one, each once the previous one is up (sync, with an edge, first:
+    // it reads local mapping's step records from the first one on).
+    let start_order: Vec<Role> = options
+        .sync
+        .iter()
+        .map(|_| Role::Sync)
+        .chain(START_ORDER)
+        .collect();
+    for role in start_order {
         let child = spawn(role, false, 0, false)?;
         let pid = child.id();
         running.insert(
@@ -527,6 +538,19 @@ pub fn supervise(options: &RunOptions, child: &ChildCommand) -> Result<RunSummar
         let _ = spare.kill();
         let _ = spare.wait();
     }
+    // The sync role ends by itself once it has the final map on the edge.
+    if !interrupted
+        && failure.is_none()
+        && let Some(r) = running.get_mut(&Role::Sync)
+    {
+        let since = Instant::now();
+        while matches!(r.child.try_wait(), Ok(None))
+            && since.elapsed() < SYNC_FINISH_TIMEOUT
+            && !transport.termination_requested()
+        {
+            std::thread::sleep(TICK);
+        }
+    }
     // Stop what is still running.
     let restarts: BTreeMap<&'static str, u32> = running
         .iter()
@@ -590,6 +614,15 @@ pub fn supervise(options: &RunOptions, child: &ChildCommand) -> Result<RunSummar
         r.extra.insert("supervision".into(), supervision.clone());
         if let Some(m) = crate::roles::control::mavlink_summary(&options.out) {
             r.extra.insert("mavlink".into(), m);
+        }
+        if let Some(s) = crate::roles::sync::section_in(&options.out) {
+            let rate = |key: &str| s[key].as_f64().unwrap_or(0.0);
+            r.bandwidth = eval::BandwidthSummary {
+                up_mb_s: rate("mb_per_s_up"),
+                down_mb_s: rate("mb_per_s_down"),
+                total_mb_s: rate("mb_per_s_up") + rate("mb_per_s_down"),
+            };
+            r.extra.insert("sync".into(), s);
         }
         r.write_json(&report)?;
     }

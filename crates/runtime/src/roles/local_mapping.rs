@@ -17,7 +17,7 @@ use super::{Pulse, RoleContext};
 use crate::RuntimeError;
 use crate::maplock::MapLock;
 use crate::options::MapAccess;
-use ipc::messages::{MapperBody, Role, SnapshotMessage, ToMapper, now_ns};
+use ipc::messages::{MapperBody, Role, SnapshotMessage, StepRecord, ToMapper, now_ns};
 use ipc::services::{BytesSender, Transport};
 use ipc::wire::Writer;
 
@@ -92,12 +92,67 @@ impl Mapping {
     }
 }
 
+/// The step records for the sync role (only when the run has one): each step's report, before
+/// the snapshot with the map after it.
+struct StepFeed<S: Service> {
+    sender: BytesSender<S, ()>,
+    number: u64,
+    /// Sequence time of the newest message (a reset's step has none of its own).
+    last_timestamp: f64,
+    buf: Vec<u8>,
+}
+
+impl<S: Service> StepFeed<S> {
+    /// Notes the sequence time of `input` (before local mapping takes it).
+    fn note(&mut self, input: &MappingInput) {
+        match input {
+            MappingInput::Keyframe { keyframe, .. } => self.last_timestamp = keyframe.timestamp,
+            MappingInput::Initial(map) => {
+                if let Some(t) = map.keyframes().map(|k| k.timestamp).reduce(f64::max) {
+                    self.last_timestamp = t;
+                }
+            }
+            MappingInput::Reset => {}
+        }
+    }
+
+    fn send(&mut self, m: &Mapping, retired: Option<&Map>) {
+        self.number += 1;
+        let record = StepRecord {
+            session: m.session.unwrap_or(0),
+            ack: m.processed,
+            mapper_pid: std::process::id(),
+            number: self.number,
+            timestamp: self.last_timestamp,
+            step: m.mapper.last_step().clone(),
+            retired: retired.map(Map::to_parts),
+            published_ns: now_ns(),
+        };
+        let mut w = Writer::reuse(std::mem::take(&mut self.buf));
+        record.encode(&mut w);
+        // A sync role that is down (restarting) misses the record; it counts the gap.
+        if let Err(e) = self.sender.send((), &w.buf) {
+            eprintln!("local_ba: step record {}: {e}", self.number);
+        }
+        self.buf = w.buf;
+    }
+}
+
 pub fn run<S: Service>(ctx: &RoleContext) -> Result<(), RuntimeError> {
     let o = &ctx.options;
     let started = Instant::now();
     let transport = Transport::<S>::new(&o.instance, "local_ba")?;
     let inbox = transport.keyframe_receiver()?;
     let snapshots = transport.snapshot_sender()?;
+    let mut feed = match &o.sync {
+        Some(_) => Some(StepFeed {
+            sender: transport.step_sender()?,
+            number: 0,
+            last_timestamp: 0.0,
+            buf: Vec::new(),
+        }),
+        None => None,
+    };
     let mut pulse = Pulse::new(&transport, Role::LocalBa)?;
     let lock = match o.map_access {
         MapAccess::Locked => Some(MapLock::open(&o.lock_path())?),
@@ -171,21 +226,28 @@ pub fn run<S: Service>(ctx: &RoleContext) -> Result<(), RuntimeError> {
                         } else {
                             MappingInput::Initial(map)
                         };
+                        if let Some(f) = feed.as_mut() {
+                            f.note(&input);
+                        }
                         match m.mapper.process(input) {
                             Ok(Some(snapshot)) => {
                                 m.processed = ack;
-                                if let Some(old) = m.mapper.take_retired_map() {
-                                    m.retired.push(old);
-                                }
+                                let retired = m.mapper.take_retired_map();
                                 let ms = step.elapsed().as_secs_f64() * 1e3;
                                 m.steps.push((ms, m.mapper.last_step().clone()));
+                                if let Some(f) = feed.as_mut() {
+                                    f.send(&m, retired.as_ref());
+                                }
+                                m.retired.extend(retired);
                                 publish(&snapshots, &mut buf, &m, snapshot.to_parts(), false)?;
                             }
                             Ok(None) => {
                                 m.processed = ack;
-                                if let Some(old) = m.mapper.take_retired_map() {
-                                    m.retired.push(old);
+                                let retired = m.mapper.take_retired_map();
+                                if let Some(f) = feed.as_mut() {
+                                    f.send(&m, retired.as_ref());
                                 }
+                                m.retired.extend(retired);
                                 publish(&snapshots, &mut buf, &m, MapParts::default(), false)?;
                             }
                             Err(e) => {
@@ -214,12 +276,17 @@ pub fn run<S: Service>(ctx: &RoleContext) -> Result<(), RuntimeError> {
             match body {
                 MapperBody::Mapping(input) => {
                     let step = Instant::now();
+                    if let Some(f) = feed.as_mut() {
+                        f.note(&input);
+                    }
                     let published = m.mapper.process(input);
                     let ms = step.elapsed().as_secs_f64() * 1e3;
                     m.steps.push((ms, m.mapper.last_step().clone()));
-                    if let Some(old) = m.mapper.take_retired_map() {
-                        m.retired.push(old);
+                    let retired = m.mapper.take_retired_map();
+                    if let Some(f) = feed.as_mut() {
+                        f.send(&m, retired.as_ref());
                     }
+                    m.retired.extend(retired);
                     let parts = match published {
                         Ok(Some(snapshot)) => snapshot.to_parts(),
                         // A reset publishes no map; the empty one acknowledges the message.

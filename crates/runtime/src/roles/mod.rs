@@ -6,6 +6,7 @@ pub mod camera;
 pub mod control;
 pub mod local_mapping;
 pub mod mavlink;
+pub mod sync;
 pub mod tracking;
 
 use std::sync::Arc;
@@ -111,6 +112,7 @@ pub fn run_role<S: Service>(role: Role, ctx: &RoleContext) -> Result<(), Runtime
         Role::Tracker => tracking::run::<S>(ctx).map(|_| ()),
         Role::LocalBa => local_mapping::run::<S>(ctx),
         Role::Control => control::run::<S>(ctx).map(|_| ()),
+        Role::Sync => sync::run::<S>(ctx),
     }
 }
 
