@@ -4,7 +4,7 @@
 //! * the uploads reach the edge, bytes are counted per kind in `report.json`'s `sync`
 //!   section, and the edge ends with the device's final map (same keyframe and point ids and
 //!   observations: `edge_server::compare::compare_maps`);
-//! * the same with the sync role SIGKILLed at frame 100: it is restarted, poses never gap
+//! * the same with the sync role SIGKILLed at frame 200 (between two stable-submap uploads): it is restarted, poses never gap
 //!   because of it (it is off the tracking path), and the edge still ends with the device's map.
 //!
 //! A plain `main` (harness = false): the children need this binary to be a role runner.
@@ -20,7 +20,8 @@ use runtime::{ChildCommand, Instance, Role, RunOptions, RunSummary, SyncOptions,
 /// 300 frames (10 s at 30 Hz) of a sequence that never loses tracking, so that uploads happen
 /// before and after a kill at frame 100.
 const SPEC: &str = "synthetic:warehouse-drive?frames=300";
-const KILL_FRAME: usize = 100;
+/// After the first stable-submap upload (about frame 130 on this sequence), before the second.
+const KILL_FRAME: usize = 200;
 const FRAME_PERIOD_MS: f64 = 1000.0 / 30.0;
 /// Issue 24: a crash of a role other than the tracker gaps poses by at most 2 frame periods.
 const MAX_GAP_FRAMES: f64 = 2.0;
@@ -125,13 +126,21 @@ fn options(name: &str, endpoint: &str) -> RunOptions {
 }
 
 /// Runs `o` against a fresh edge; the run's summary, report and the edge at the end.
-fn run(o: &RunOptions, endpoint: &str, edge: RunningEdge) -> (RunSummary, eval::Report, EdgeServer) {
+fn run(
+    o: &RunOptions,
+    endpoint: &str,
+    edge: RunningEdge,
+) -> (RunSummary, eval::Report, EdgeServer) {
     let child = ChildCommand::current_exe(Vec::new()).unwrap();
     let summary = supervise(o, &child);
     let server = edge.stop();
     let summary = summary.unwrap();
     let report = eval::Report::read_json(&summary.report).unwrap();
-    assert!(summary.leftover_files.is_empty(), "{:?}", summary.leftover_files);
+    assert!(
+        summary.leftover_files.is_empty(),
+        "{:?}",
+        summary.leftover_files
+    );
     let _ = endpoint;
     (summary, report, server)
 }
@@ -151,11 +160,27 @@ fn check_edge_holds_the_devices_map(o: &RunOptions, report: &eval::Report, serve
     assert_eq!(section["policy"], "event");
     assert_eq!(section["deployment"], "processes");
     assert_eq!(section["unacknowledged_at_end"], 0);
-    assert!(section["flush_error"].is_null(), "{}", section["flush_error"]);
-    let submap_up = section["by_kind"]["submap"]["bytes_up"].as_u64().unwrap_or(0);
-    let control_up = section["by_kind"]["control"]["bytes_up"].as_u64().unwrap_or(0);
-    assert!(submap_up > 0, "no submap bytes counted: {}", section["by_kind"]);
-    assert!(control_up > 0, "no control bytes counted: {}", section["by_kind"]);
+    assert!(
+        section["flush_error"].is_null(),
+        "{}",
+        section["flush_error"]
+    );
+    let submap_up = section["by_kind"]["submap"]["bytes_up"]
+        .as_u64()
+        .unwrap_or(0);
+    let control_up = section["by_kind"]["control"]["bytes_up"]
+        .as_u64()
+        .unwrap_or(0);
+    assert!(
+        submap_up > 0,
+        "no submap bytes counted: {}",
+        section["by_kind"]
+    );
+    assert!(
+        control_up > 0,
+        "no control bytes counted: {}",
+        section["by_kind"]
+    );
     assert_eq!(
         section["bytes_up"].as_u64(),
         Some(
@@ -172,7 +197,10 @@ fn check_edge_holds_the_devices_map(o: &RunOptions, report: &eval::Report, serve
     assert_eq!(session.policy(), Some("event"));
     assert_eq!(session.stats.rejected, 0);
     assert_eq!(session.stats.payload_errors, 0);
-    assert_eq!(session.stats.gaps, 0, "the edge saw the stream out of order");
+    assert_eq!(
+        session.stats.gaps, 0,
+        "the edge saw the stream out of order"
+    );
     let replica = session.replica();
     assert_eq!(replica.maps.len(), 1, "the sequence should keep one map");
     let edge_map = edge_server::to_submap(&replica.maps[&0], AGENT, 0);
@@ -190,10 +218,19 @@ fn check_edge_holds_the_devices_map(o: &RunOptions, report: &eval::Report, serve
     assert_eq!(device.keyframes.len() as u64, report.keyframes);
     assert_eq!(device.points.len() as u64, report.map_points);
     assert!(comparison.same_ids(), "{comparison:?}");
-    assert_eq!(comparison.keyframes, (device.keyframes.len(), device.keyframes.len()));
-    assert_eq!(comparison.points, (device.points.len(), device.points.len()));
+    assert_eq!(
+        comparison.keyframes,
+        (device.keyframes.len(), device.keyframes.len())
+    );
+    assert_eq!(
+        comparison.points,
+        (device.points.len(), device.points.len())
+    );
     // Poses as sent (f32 positions on the wire): equal to the device's up to that rounding.
-    assert!(comparison.max_keyframe_centre_difference < 1e-3, "{comparison:?}");
+    assert!(
+        comparison.max_keyframe_centre_difference < 1e-3,
+        "{comparison:?}"
+    );
     assert!(comparison.max_point_difference < 1e-3, "{comparison:?}");
 }
 

@@ -152,8 +152,7 @@ impl JournalTail {
             let mut len = [0u8; 4];
             len.copy_from_slice(&self.pending[pos + 1..pos + RECORD_HEAD]);
             let len = u32::from_le_bytes(len) as usize;
-            let Some(payload) = self.pending.get(pos + RECORD_HEAD..pos + RECORD_HEAD + len)
-            else {
+            let Some(payload) = self.pending.get(pos + RECORD_HEAD..pos + RECORD_HEAD + len) else {
                 break;
             };
             if kind == KIND_MESSAGE {

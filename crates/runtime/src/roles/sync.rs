@@ -115,6 +115,8 @@ struct Carried {
     feature_errors: u64,
     /// Per restart: the last number of the stream the edge had applied (the hello included).
     edge_had_through: Vec<u64>,
+    /// The newest step record seen: local mapping's pid and its step count.
+    last_step: Option<(u32, u64)>,
 }
 
 fn event_array(e: EventCounts) -> [u64; 5] {
@@ -133,7 +135,10 @@ impl Carried {
         match serde_json::from_str(&text) {
             Ok(c) => Some(c),
             Err(e) => {
-                eprintln!("sync: {} unreadable ({e}): counting from zero", path.display());
+                eprintln!(
+                    "sync: {} unreadable ({e}): counting from zero",
+                    path.display()
+                );
                 None
             }
         }
@@ -176,15 +181,17 @@ impl Edge {
         })?;
         let upstream = net::endpoint_socket_addr(&options.endpoint).map_err(link_error)?;
         let local = "127.0.0.1:0".parse().map_err(link_error)?;
-        let emulator =
-            LinkEmulator::start(local, upstream, profile.clone()).map_err(link_error)?;
+        let emulator = LinkEmulator::start(local, upstream, profile.clone()).map_err(link_error)?;
         let via = net::endpoint_with_addr(&options.endpoint, emulator.local_addr());
         let mut session = SessionOptions::new();
         if let Some(login) = &options.login {
-            let (user, password) = login.split_once(':').ok_or_else(|| RuntimeError::BadOption {
-                option: "login",
-                why: "expected user:password".into(),
-            })?;
+            let (user, password) =
+                login
+                    .split_once(':')
+                    .ok_or_else(|| RuntimeError::BadOption {
+                        option: "login",
+                        why: "expected user:password".into(),
+                    })?;
             session.login = Some((user.to_string(), password.to_string()));
         }
         let accounting = Arc::new(Accounting::new());
@@ -208,7 +215,10 @@ impl Edge {
         let mut had_through = None;
         if restarted {
             let next = link.continue_after_edge();
-            eprintln!("sync: restarted: the edge has the stream through #{}", next - 1);
+            eprintln!(
+                "sync: restarted: the edge has the stream through #{}",
+                next - 1
+            );
             had_through = Some(next - 1);
         }
         eprintln!(
@@ -338,7 +348,6 @@ pub fn run<S: Service>(ctx: &RoleContext) -> Result<(), RuntimeError> {
     let mut features = Features::default();
     let mut pending: VecDeque<StepRecord> = VecDeque::new();
     let mut latest: Option<Latest> = None;
-    let mut last_step: Option<(u32, u64)> = None;
     let mut last_time = 0.0f64;
     let mut waiting_since: Option<Instant> = None;
     let mut removal_due = ctx.restarted;
@@ -358,22 +367,23 @@ pub fn run<S: Service>(ctx: &RoleContext) -> Result<(), RuntimeError> {
         for message in journal.poll()? {
             if let MapperBody::Mapping(input) = &message.body {
                 features.remember(input);
-                let uploads = policy.on_mapping_input(input, last_time).map_err(link_error)?;
+                let uploads = policy
+                    .on_mapping_input(input, last_time)
+                    .map_err(link_error)?;
                 edge.send(uploads)?;
             }
         }
         while let Some(sample) = steps.receive()? {
             match StepRecord::decode(sample.payload()) {
                 Ok(record) => {
-                    let expected = match last_step {
+                    // A new local mapping counts from 1 (sync starts before the first one).
+                    let expected = match carried.last_step {
                         Some((pid, n)) if pid == record.mapper_pid => n + 1,
-                        // A new local mapping (or this sync's first record) counts from its own
-                        // start: what it published before this process subscribed is missed.
-                        _ if ctx.restarted || last_step.is_some() => 1,
-                        _ => record.number,
+                        _ => 1,
                     };
                     carried.steps_missed += record.number.saturating_sub(expected);
-                    last_step = Some((record.mapper_pid, record.number));
+                    carried.last_step = Some((record.mapper_pid, record.number));
+                    dirty = true;
                     pending.push_back(record);
                 }
                 Err(e) => eprintln!("sync: undecodable step record: {e}"),
@@ -486,14 +496,20 @@ pub fn run<S: Service>(ctx: &RoleContext) -> Result<(), RuntimeError> {
                 continue;
             }
             edge.link.frame(p.timestamp);
-            let map = latest.as_ref().and_then(|l| l.map.as_ref()).unwrap_or(&empty);
+            let map = latest
+                .as_ref()
+                .and_then(|l| l.map.as_ref())
+                .unwrap_or(&empty);
             let uploads = policy.on_frame(map, p.timestamp).map_err(link_error)?;
             edge.send(uploads)?;
         }
         // Acknowledgements; map updates are loop corrections, which this role does not apply.
         let updates = edge.link.map_updates().map_err(link_error)?;
         if !updates.is_empty() {
-            eprintln!("sync: {} map update(s) from the edge ignored (no loop closing under --processes)", updates.len());
+            eprintln!(
+                "sync: {} map update(s) from the edge ignored (no loop closing under --processes)",
+                updates.len()
+            );
         }
         if let Some(l) = &latest
             && l.is_final
@@ -554,8 +570,11 @@ pub fn run<S: Service>(ctx: &RoleContext) -> Result<(), RuntimeError> {
         interrupted,
     );
     let path = o.out.join(SECTION_FILE);
-    std::fs::write(&path, serde_json::to_string_pretty(&section).unwrap_or_default())
-        .map_err(|source| RuntimeError::Io { path, source })?;
+    std::fs::write(
+        &path,
+        serde_json::to_string_pretty(&section).unwrap_or_default(),
+    )
+    .map_err(|source| RuntimeError::Io { path, source })?;
     Ok(())
 }
 
@@ -573,8 +592,10 @@ fn removal_upload(
     removed_points: Vec<u64>,
     now: f64,
 ) -> Result<Upload, RuntimeError> {
-    let empty = map_codec::Submap::from_map_keyframes(&Map::default(), &[], options.agent, map_id, 0);
-    let codec = map_codec::encode(&empty, &map_codec::CodecConfig::default()).map_err(link_error)?;
+    let empty =
+        map_codec::Submap::from_map_keyframes(&Map::default(), &[], options.agent, map_id, 0);
+    let codec =
+        map_codec::encode(&empty, &map_codec::CodecConfig::default()).map_err(link_error)?;
     Ok(Upload {
         kind: UploadKind::Submap,
         payload: SubmapUpload {
