@@ -10,8 +10,8 @@ use crate::RunArgs;
 /// Options of the multi-process run (ignored without `--processes`).
 #[derive(Args, Clone, Debug)]
 pub struct ProcessArgs {
-    /// Run the roles (camera, tracker, local_ba, control) as supervised processes over
-    /// iceoryx2, the tracker alone on one core.
+    /// Run the roles (camera, tracker, local_ba, control, and sync with --edge) as supervised
+    /// processes over iceoryx2, the tracker alone on one core.
     #[arg(long)]
     pub processes: bool,
     /// Camera pacing: realtime (the sequence's frame rate) or lockstep (as fast as possible).

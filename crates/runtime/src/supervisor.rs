@@ -135,6 +135,12 @@ impl Fault {
 
 /// Runs the mobile side as processes until the sequence is done (or SIGINT/SIGTERM).
 pub fn supervise(options: &RunOptions, child: &ChildCommand) -> Result<RunSummary, RuntimeError> {
+    if options.sync.is_none() && options.kills.iter().any(|(role, _)| *role == Role::Sync) {
+        return Err(RuntimeError::BadOption {
+            option: "kill",
+            why: "there is no sync role without an edge (--edge)".into(),
+        });
+    }
     let instance = &options.instance;
     let stale_nodes_removed = instance.remove_stale()?;
     let leftovers_before = instance.leftover_files();
