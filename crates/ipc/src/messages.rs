@@ -535,3 +535,49 @@ impl StepRecord {
         })
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use map::KeyframeId;
+
+    #[test]
+    fn step_records_round_trip_and_bad_bytes_are_refused() {
+        let record = StepRecord {
+            session: 9,
+            ack: 31,
+            mapper_pid: 4242,
+            number: 17,
+            timestamp: 3.25,
+            step: StepReport {
+                keyframe: Some(KeyframeId(12)),
+                points_created: 80,
+                keyframes_culled: vec![KeyframeId(3)],
+                n_keyframes: 20,
+                n_points: 1500,
+                ..StepReport::default()
+            },
+            retired: Some(MapParts::default()),
+            published_ns: 77,
+        };
+        let mut w = Writer::reuse(Vec::new());
+        record.encode(&mut w);
+        let back = StepRecord::decode(&w.buf).unwrap();
+        assert_eq!(
+            (back.session, back.ack, back.mapper_pid, back.number),
+            (9, 31, 4242, 17)
+        );
+        assert_eq!(back.timestamp, 3.25);
+        assert_eq!(back.published_ns, 77);
+        assert_eq!(back.step, record.step);
+        assert!(back.retired.is_some_and(|p| p.keyframes.is_empty()));
+        for cut in 0..w.buf.len() {
+            assert!(StepRecord::decode(&w.buf[..cut]).is_err(), "cut at {cut}");
+        }
+        // Another message kind is not a step record.
+        let mut other = w.buf.clone();
+        // The header is magic (u32), version (u16), kind (u8).
+        other[6] = KIND_SNAPSHOT;
+        assert!(StepRecord::decode(&other).is_err());
+    }
+}

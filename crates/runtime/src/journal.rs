@@ -576,4 +576,43 @@ mod tests {
         let junk = Journal::parse(&[7, 1, 0, 0, 0, 9, 9, 9]);
         assert!(junk.frames.is_empty() && junk.session.is_none());
     }
+
+    #[test]
+    fn a_tail_reads_messages_as_they_are_appended() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("j.bin");
+        let mut tail = JournalTail::new(&path);
+        assert!(tail.poll().unwrap().is_empty(), "no journal yet");
+        let reset = |seq| Sequenced {
+            seq,
+            body: MapperBody::Mapping(MappingInput::Reset),
+        };
+        let mut w = JournalWriter::open(&path, true).unwrap();
+        w.session(5);
+        w.message(5, &reset(1));
+        w.frame(&result(0));
+        w.flush().unwrap();
+        let got = tail.poll().unwrap();
+        assert_eq!(got.iter().map(|m| m.seq).collect::<Vec<_>>(), vec![1]);
+        // A record the tracker is still writing is read once it is whole.
+        let other = dir.path().join("k.bin");
+        let mut k = JournalWriter::open(&other, true).unwrap();
+        k.message(5, &reset(2));
+        k.flush().unwrap();
+        let record = std::fs::read(&other).unwrap();
+        let append = |bytes: &[u8]| {
+            use std::io::Write as _;
+            let mut f = std::fs::OpenOptions::new()
+                .append(true)
+                .open(&path)
+                .unwrap();
+            f.write_all(bytes).unwrap();
+        };
+        append(&record[..record.len() / 2]);
+        assert!(tail.poll().unwrap().is_empty());
+        append(&record[record.len() / 2..]);
+        let got = tail.poll().unwrap();
+        assert_eq!(got.iter().map(|m| m.seq).collect::<Vec<_>>(), vec![2]);
+        assert!(tail.poll().unwrap().is_empty(), "nothing new");
+    }
 }
