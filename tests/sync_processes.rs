@@ -4,7 +4,7 @@
 //! * the uploads reach the edge, bytes are counted per kind in `report.json`'s `sync`
 //!   section, and the edge ends with the device's final map (same keyframe and point ids and
 //!   observations: `edge_server::compare::compare_maps`);
-//! * the same with the sync role SIGKILLed at frame 200 (between two stable-submap uploads): it is restarted, poses never gap
+//! * the same with the sync role SIGKILLed at frame 240 (after the first stable-submap upload): it is restarted, poses never gap
 //!   because of it (it is off the tracking path), and the edge still ends with the device's map.
 //!
 //! A plain `main` (harness = false): the children need this binary to be a role runner.
@@ -20,8 +20,8 @@ use runtime::{ChildCommand, Instance, Role, RunOptions, RunSummary, SyncOptions,
 /// 300 frames (10 s at 30 Hz) of a sequence that never loses tracking, so that uploads happen
 /// before and after a kill at frame 100.
 const SPEC: &str = "synthetic:warehouse-drive?frames=300";
-/// After the first stable-submap upload (about frame 130 on this sequence), before the second.
-const KILL_FRAME: usize = 200;
+/// After the first stable-submap upload (frame 130–200 on this sequence, with the run's timing).
+const KILL_FRAME: usize = 240;
 const FRAME_PERIOD_MS: f64 = 1000.0 / 30.0;
 /// Issue 24: a crash of a role other than the tracker gaps poses by at most 2 frame periods.
 const MAX_GAP_FRAMES: f64 = 2.0;
