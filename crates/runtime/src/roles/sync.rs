@@ -373,6 +373,23 @@ pub fn run<S: Service>(ctx: &RoleContext) -> Result<(), RuntimeError> {
                 edge.send(uploads)?;
             }
         }
+        // The snapshot first: local mapping publishes each step's record before the snapshot
+        // with its map, so every record the snapshot contains is in the queue by then (and the
+        // final snapshot is never taken for the end with a record still unread).
+        if let Some(sample) = snapshots.receive_latest()? {
+            match SnapshotMessage::decode(sample.payload()) {
+                Ok(message) => {
+                    latest = Some(Latest {
+                        ack: message.ack,
+                        is_final: message.is_final,
+                        parts: message.map,
+                        retired: message.retired,
+                        map: None,
+                    });
+                }
+                Err(e) => eprintln!("sync: undecodable snapshot: {e}"),
+            }
+        }
         while let Some(sample) = steps.receive()? {
             match StepRecord::decode(sample.payload()) {
                 Ok(record) => {
@@ -387,20 +404,6 @@ pub fn run<S: Service>(ctx: &RoleContext) -> Result<(), RuntimeError> {
                     pending.push_back(record);
                 }
                 Err(e) => eprintln!("sync: undecodable step record: {e}"),
-            }
-        }
-        if let Some(sample) = snapshots.receive_latest()? {
-            match SnapshotMessage::decode(sample.payload()) {
-                Ok(message) => {
-                    latest = Some(Latest {
-                        ack: message.ack,
-                        is_final: message.is_final,
-                        parts: message.map,
-                        retired: message.retired,
-                        map: None,
-                    });
-                }
-                Err(e) => eprintln!("sync: undecodable snapshot: {e}"),
             }
         }
         // The steps the newest snapshot contains, with its map.
