@@ -3,7 +3,7 @@
 //!
 //! * the uploads reach the edge, bytes are counted per kind in `report.json`'s `sync`
 //!   section, and the edge ends with the device's final map (same keyframe and point ids and
-//!   observations: `edge_server::compare::compare_maps`);
+//!   observations: `edge_server::compare::compare_maps`), every map it held if tracking lost one;
 //! * the same with the sync role SIGKILLed at frame 240 (after the first stable-submap upload): it is restarted, poses never gap
 //!   because of it (it is off the tracking path), and the edge still ends with the device's map.
 //!
@@ -201,37 +201,50 @@ fn check_edge_holds_the_devices_map(o: &RunOptions, report: &eval::Report, serve
         session.stats.gaps, 0,
         "the edge saw the stream out of order"
     );
+    // Every map the device held (tracking can lose the map on a loaded machine: each map
+    // given up is uploaded as the policy's Event 3), the active one last.
+    let maps = section["events"]["new_map"].as_u64().unwrap() as u32 + 1;
     let replica = session.replica();
-    assert_eq!(replica.maps.len(), 1, "the sequence should keep one map");
-    let edge_map = edge_server::to_submap(&replica.maps[&0], AGENT, 0);
-    let path = runtime::roles::sync::device_map_path(&o.out, AGENT, 0);
-    let device = map_codec::decode(&std::fs::read(&path).unwrap()).unwrap();
-    let comparison = edge_server::compare::compare_maps(&device, &edge_map);
-    println!(
-        "  device {} keyframes / {} points, edge {} / {}; {:?}",
-        device.keyframes.len(),
-        device.points.len(),
-        edge_map.keyframes.len(),
-        edge_map.points.len(),
-        comparison
-    );
-    assert_eq!(device.keyframes.len() as u64, report.keyframes);
-    assert_eq!(device.points.len() as u64, report.map_points);
-    assert!(comparison.same_ids(), "{comparison:?}");
-    assert_eq!(
-        comparison.keyframes,
-        (device.keyframes.len(), device.keyframes.len())
-    );
-    assert_eq!(
-        comparison.points,
-        (device.points.len(), device.points.len())
-    );
-    // Poses as sent (f32 positions on the wire): equal to the device's up to that rounding.
-    assert!(
-        comparison.max_keyframe_centre_difference < 1e-3,
-        "{comparison:?}"
-    );
-    assert!(comparison.max_point_difference < 1e-3, "{comparison:?}");
+    let mut edge_maps = 0;
+    for map_id in 0..maps {
+        let path = runtime::roles::sync::device_map_path(&o.out, AGENT, map_id);
+        let device = map_codec::decode(&std::fs::read(&path).unwrap()).unwrap();
+        let active = map_id + 1 == maps;
+        if active {
+            assert_eq!(device.keyframes.len() as u64, report.keyframes);
+            assert_eq!(device.points.len() as u64, report.map_points);
+        }
+        if device.keyframes.is_empty() && !active {
+            continue;
+        }
+        edge_maps += 1;
+        let edge_map = edge_server::to_submap(&replica.maps[&map_id], AGENT, map_id);
+        let comparison = edge_server::compare::compare_maps(&device, &edge_map);
+        println!(
+            "  map {map_id}: device {} keyframes / {} points, edge {} / {}; {:?}",
+            device.keyframes.len(),
+            device.points.len(),
+            edge_map.keyframes.len(),
+            edge_map.points.len(),
+            comparison
+        );
+        assert!(comparison.same_ids(), "map {map_id}: {comparison:?}");
+        assert_eq!(
+            comparison.keyframes,
+            (device.keyframes.len(), device.keyframes.len())
+        );
+        assert_eq!(
+            comparison.points,
+            (device.points.len(), device.points.len())
+        );
+        // Poses as sent (f32 positions on the wire): equal to the device's up to that rounding.
+        assert!(
+            comparison.max_keyframe_centre_difference < 1e-3,
+            "{comparison:?}"
+        );
+        assert!(comparison.max_point_difference < 1e-3, "{comparison:?}");
+    }
+    assert_eq!(replica.maps.len(), edge_maps, "maps on the edge");
 }
 
 fn sync_role_uploads_the_map() {

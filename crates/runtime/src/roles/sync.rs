@@ -117,6 +117,9 @@ struct Carried {
     edge_had_through: Vec<u64>,
     /// The newest step record seen: local mapping's pid and its step count.
     last_step: Option<(u32, u64)>,
+    /// The sequence's duration (s), for MB/s: a successor need not open the sequence again
+    /// (0.5 s of its restart for a synthetic one).
+    duration_s: Option<f64>,
 }
 
 fn event_array(e: EventCounts) -> [u64; 5] {
@@ -327,12 +330,18 @@ pub fn run<S: Service>(ctx: &RoleContext) -> Result<(), RuntimeError> {
         let _ = policy.on_map_retired(&Map::default(), 0.0);
     }
     let events_at_start = event_array(policy.events());
-    let sequence = o.open_sequence()?;
-    let duration_s = match (sequence.timestamps.first(), sequence.timestamps.last()) {
-        (Some(a), Some(b)) if b > a => b - a,
-        _ => 0.0,
+    let duration_s = match carried.duration_s {
+        Some(d) => d,
+        None => {
+            let sequence = o.open_sequence()?;
+            let d = match (sequence.timestamps.first(), sequence.timestamps.last()) {
+                (Some(a), Some(b)) if b > a => b - a,
+                _ => 0.0,
+            };
+            carried.duration_s = Some(d);
+            d
+        }
     };
-    drop(sequence);
 
     let transport = Transport::<S>::new(&o.instance, "sync")?;
     let steps = transport.step_receiver()?;
