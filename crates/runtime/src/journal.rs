@@ -110,6 +110,66 @@ impl JournalWriter {
     }
 }
 
+/// Reads a journal while the tracker writes it (the sync role takes keyframe features from
+/// it: snapshots carry none): each [`JournalTail::poll`] returns the messages recorded since
+/// the last one. A record still being written is read at the next poll.
+#[derive(Debug)]
+pub struct JournalTail {
+    path: PathBuf,
+    /// Bytes of the file consumed (whole records).
+    offset: u64,
+    pending: Vec<u8>,
+}
+
+impl JournalTail {
+    pub fn new(path: &Path) -> Self {
+        Self {
+            path: path.to_path_buf(),
+            offset: 0,
+            pending: Vec::new(),
+        }
+    }
+
+    /// The messages appended since the last call (none while the file does not exist yet).
+    pub fn poll(&mut self) -> Result<Vec<Sequenced>, RuntimeError> {
+        use std::io::{Read as _, Seek as _, SeekFrom};
+        let io = |source| RuntimeError::Io {
+            path: self.path.clone(),
+            source,
+        };
+        let mut file = match File::open(&self.path) {
+            Ok(f) => f,
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(Vec::new()),
+            Err(e) => return Err(io(e)),
+        };
+        let read_from = self.offset + self.pending.len() as u64;
+        file.seek(SeekFrom::Start(read_from)).map_err(io)?;
+        file.read_to_end(&mut self.pending).map_err(io)?;
+        let mut out = Vec::new();
+        let mut pos = 0;
+        while self.pending.len() - pos >= RECORD_HEAD {
+            let kind = self.pending[pos];
+            let mut len = [0u8; 4];
+            len.copy_from_slice(&self.pending[pos + 1..pos + RECORD_HEAD]);
+            let len = u32::from_le_bytes(len) as usize;
+            let Some(payload) = self.pending.get(pos + RECORD_HEAD..pos + RECORD_HEAD + len) else {
+                break;
+            };
+            if kind == KIND_MESSAGE {
+                match ToMapper::decode(payload) {
+                    Ok(ToMapper::Next { message, .. }) => out.push(message),
+                    Ok(ToMapper::Resume { .. }) => {}
+                    Err(e) => eprintln!("journal: an undecodable message skipped: {e}"),
+                }
+            }
+            pos += RECORD_HEAD + len;
+        }
+        self.pending.drain(..pos);
+        self.offset += pos as u64;
+        Ok(out)
+    }
+}
+
 /// What a journal holds, in order.
 #[derive(Debug, Default)]
 pub struct Journal {
@@ -515,5 +575,44 @@ mod tests {
         // Garbage is not a journal, and does not panic.
         let junk = Journal::parse(&[7, 1, 0, 0, 0, 9, 9, 9]);
         assert!(junk.frames.is_empty() && junk.session.is_none());
+    }
+
+    #[test]
+    fn a_tail_reads_messages_as_they_are_appended() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("j.bin");
+        let mut tail = JournalTail::new(&path);
+        assert!(tail.poll().unwrap().is_empty(), "no journal yet");
+        let reset = |seq| Sequenced {
+            seq,
+            body: MapperBody::Mapping(MappingInput::Reset),
+        };
+        let mut w = JournalWriter::open(&path, true).unwrap();
+        w.session(5);
+        w.message(5, &reset(1));
+        w.frame(&result(0));
+        w.flush().unwrap();
+        let got = tail.poll().unwrap();
+        assert_eq!(got.iter().map(|m| m.seq).collect::<Vec<_>>(), vec![1]);
+        // A record the tracker is still writing is read once it is whole.
+        let other = dir.path().join("k.bin");
+        let mut k = JournalWriter::open(&other, true).unwrap();
+        k.message(5, &reset(2));
+        k.flush().unwrap();
+        let record = std::fs::read(&other).unwrap();
+        let append = |bytes: &[u8]| {
+            use std::io::Write as _;
+            let mut f = std::fs::OpenOptions::new()
+                .append(true)
+                .open(&path)
+                .unwrap();
+            f.write_all(bytes).unwrap();
+        };
+        append(&record[..record.len() / 2]);
+        assert!(tail.poll().unwrap().is_empty());
+        append(&record[record.len() / 2..]);
+        let got = tail.poll().unwrap();
+        assert_eq!(got.iter().map(|m| m.seq).collect::<Vec<_>>(), vec![2]);
+        assert!(tail.poll().unwrap().is_empty(), "nothing new");
     }
 }
