@@ -129,7 +129,9 @@ struct RunArgs {
     tracking: String,
     /// Send every frame through a codec before tracking (the frame-offload baseline):
     /// `dct:Q` (the adaptive-ORB paper's DCT codec, quantisation step Q >= 1) or `jpeg:QUALITY`
-    /// (1..=100). report.json gets the bytes per frame under `offload`.
+    /// (1..=100). The encoded frames cross the emulated `--link` (default wifi) to a receiver
+    /// on loopback and tracking gets what arrived; report.json gets the bytes per frame and
+    /// the link's bytes and time per frame under `offload`.
     #[arg(long, value_name = "dct:Q|jpeg:QUALITY")]
     offload_frames: Option<frame_codec::Codec>,
     /// Emulate a smaller core: run under a cgroup CPU quota of FRACTION of one core (e.g.
@@ -282,14 +284,19 @@ fn run(args: RunArgs) -> Result<()> {
             bail!("--tracking direct has no map to sync: drop --edge");
         }
         let first = args.frames.as_ref().map_or(0, |r| r.start);
-        return direct_tracking::run(spec, first, &sequence, &args.out);
+        let recorder = record::path(args.record.as_deref(), &args.out)
+            .map(|path| record::RunRecorder::create(&path, &sequence, args.record_images_every))
+            .transpose()?;
+        direct_tracking::run(spec, first, &sequence, &args.out, recorder)?;
+        return record_budget(&args.out, budget_group.as_ref());
     }
     let mut offload = None;
     if let Some(codec) = args.offload_frames {
         if args.sync.edge.is_some() {
             bail!("--offload-frames with --edge: the offload baseline runs without the edge");
         }
-        let (wrapped, costs) = offload::wrap(sequence, codec)?;
+        let link = net::LinkProfile::parse(&args.sync.link).context("--link")?;
+        let (wrapped, costs) = offload::wrap(sequence, codec, Some(link))?;
         sequence = wrapped;
         offload = Some(costs);
     }

@@ -50,7 +50,6 @@ impl RunRecorder {
         frame: &dataset::Frame,
         result: &tracker::TrackResult,
     ) {
-        let ground_truth = sequence.ground_truth.get(frame.index).copied().flatten();
         let t = &result.timings;
         let stats = FrameStats {
             index: frame.index,
@@ -73,14 +72,27 @@ impl RunRecorder {
             world_from_camera: result.world_from_camera,
         };
         let new_keyframe = match (result.keyframe, result.world_from_camera) {
-            (Some(_), Some(pose)) => {
-                self.keyframes.push(pose);
-                true
-            }
-            _ => false,
+            (Some(_), Some(pose)) => Some(pose),
+            _ => None,
         };
-        let note = result.note.clone();
-        let keyframes = new_keyframe.then(|| self.keyframes.clone());
+        self.frame_stats(sequence, frame, stats, new_keyframe, result.note.clone());
+    }
+
+    /// One frame with its statistics, whichever tracker made them; `new_keyframe` is the pose
+    /// of the keyframe made from it (the recording's keyframe list grows by it).
+    pub fn frame_stats(
+        &mut self,
+        sequence: &dataset::Sequence,
+        frame: &dataset::Frame,
+        stats: FrameStats,
+        new_keyframe: Option<nalgebra::Isometry3<f64>>,
+        note: Option<String>,
+    ) {
+        let ground_truth = sequence.ground_truth.get(frame.index).copied().flatten();
+        if let Some(pose) = new_keyframe {
+            self.keyframes.push(pose);
+        }
+        let keyframes = new_keyframe.map(|_| self.keyframes.clone());
         self.with(|r| {
             r.frame(frame.index, frame.timestamp, &frame.image, ground_truth)?;
             r.stats(stats)?;
@@ -96,7 +108,7 @@ impl RunRecorder {
 
     /// The final map (refined keyframe poses and points), the frame errors, and the summary.
     pub fn finish(
-        mut self,
+        self,
         run: &slam::SlamRun,
         errors: &[slam::run::FrameError],
     ) -> Result<Option<RecordingSummary>> {
@@ -107,6 +119,18 @@ impl RunRecorder {
             .iter()
             .map(|e| format!("frame {}: {}", e.index, e.error))
             .collect();
+        self.finish_with(end, keyframes, points, messages)
+    }
+
+    /// Ends the recording with the final keyframe poses, map points and error messages at
+    /// time `end` (s), and returns its summary.
+    pub fn finish_with(
+        mut self,
+        end: f64,
+        keyframes: Vec<nalgebra::Isometry3<f64>>,
+        points: Vec<nalgebra::Point3<f64>>,
+        messages: Vec<String>,
+    ) -> Result<Option<RecordingSummary>> {
         self.with(|r| {
             r.keyframes(end, keyframes)?;
             r.points(end, points)?;

@@ -23,7 +23,7 @@ pub use keyframe::{
     inverse_depth_from_points,
 };
 pub use normal::{NormalEquations, ResidualRow};
-pub use odometry::{FrameOutcome, Odometry, OdometryConfig};
+pub use odometry::{FrameOutcome, Odometry, OdometryConfig, TrackTimings};
 pub use pyramid::{GrayF32, LevelCamera, Pyramid, PyramidConfig, PyramidLevel};
 pub use tracker::{
     LevelStats, Linearisation, TrackResult, TrackerConfig, linearise, residual_row, track,

@@ -4,6 +4,8 @@
 //! still in view. The caller supplies the keyframe depth (renderer or map), so this module
 //! knows nothing about where depth comes from.
 
+use std::time::Instant;
+
 use geometry::PinholeCamera;
 use nalgebra::Isometry3;
 
@@ -49,6 +51,16 @@ pub enum FrameOutcome {
     NeedsKeyframe { error: Option<DirectError> },
 }
 
+/// Wall-clock milliseconds of the last [`Odometry::track`] call, by part (a run's per-stage
+/// latency; the keyframe's creation is the caller's [`Odometry::promote`] and timed there).
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct TrackTimings {
+    /// Resampling to the base size and building the pyramid with its gradients.
+    pub pyramid_ms: f64,
+    /// Coarse-to-fine Gauss–Newton against the keyframe (0 without a keyframe).
+    pub alignment_ms: f64,
+}
+
 /// The odometry state.
 #[derive(Debug)]
 pub struct Odometry {
@@ -62,6 +74,7 @@ pub struct Odometry {
     keyframe_age: usize,
     /// The last frame's pyramid, kept so that [`Odometry::promote`] need not rebuild it.
     last_pyramid: Option<Pyramid>,
+    last_timings: TrackTimings,
 }
 
 impl Odometry {
@@ -75,6 +88,7 @@ impl Odometry {
             velocity: Isometry3::identity(),
             keyframe_age: 0,
             last_pyramid: None,
+            last_timings: TrackTimings::default(),
         }
     }
 
@@ -83,15 +97,28 @@ impl Odometry {
         self.world_from_keyframe * self.camera_from_keyframe.inverse()
     }
 
+    /// How long the parts of the last [`Odometry::track`] took.
+    pub fn last_timings(&self) -> TrackTimings {
+        self.last_timings
+    }
+
     /// Tracks `image` against the keyframe.
     pub fn track(&mut self, image: &GrayF32) -> Result<FrameOutcome, DirectError> {
+        let start = Instant::now();
         let pyramid = Pyramid::new(image, &self.camera, &self.config.keyframe.pyramid)?;
+        let built = Instant::now();
+        self.last_timings = TrackTimings {
+            pyramid_ms: (built - start).as_secs_f64() * 1e3,
+            alignment_ms: 0.0,
+        };
         let Some(keyframe) = &self.keyframe else {
             self.last_pyramid = Some(pyramid);
             return Ok(FrameOutcome::NeedsKeyframe { error: None });
         };
         let prediction = self.velocity * self.camera_from_keyframe;
-        let outcome = match track(keyframe, &pyramid, &prediction, &self.config.tracker) {
+        let tracked = track(keyframe, &pyramid, &prediction, &self.config.tracker);
+        self.last_timings.alignment_ms = built.elapsed().as_secs_f64() * 1e3;
+        let outcome = match tracked {
             Ok(result) => {
                 self.velocity = result.camera_from_keyframe * self.camera_from_keyframe.inverse();
                 self.camera_from_keyframe = result.camera_from_keyframe;
