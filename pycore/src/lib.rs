@@ -5,6 +5,7 @@
 //!   (crates `dataset`, `synth`, `synth::open_sequence`).
 //! * `evaluation`: `ate`, `tum_rows` (crate `eval`, evo-compatible).
 //! * `tracking`: `Tracker`, `TrackResult` (crate `slam`: tracker plus local mapping).
+//! * `direct_tracking`: `DirectTracker`, `DirectResult` (crate `direct`: photometric odometry).
 //! * `features`: the `features` submodule (ORB extraction and matching).
 //! * `codec`: the `codec` submodule (map codec).
 //! * `recordings`: `read_recording` (crate `recording`: a run's MCAP file as numpy arrays).
@@ -17,6 +18,7 @@
 
 mod arrays;
 mod codec;
+mod direct_tracking;
 mod errors;
 mod evaluation;
 mod features;
@@ -32,6 +34,7 @@ fn _native(m: &Bound<'_, PyModule>) -> PyResult<()> {
     sequence::register(m)?;
     evaluation::register(m)?;
     tracking::register(m)?;
+    direct_tracking::register(m)?;
     features::register(m)?;
     codec::register(m)?;
     recordings::register(m)?;

@@ -314,6 +314,18 @@ impl SyntheticSequence {
         Ok(arrays::pose_array(slf.py(), &pose))
     }
 
+    /// The renderer's metric depth of frame `index` (z along the optical axis, metres) as a
+    /// float32 (H, W) array, inf where no surface is: the keyframe depth `DirectTracker` takes.
+    fn depth<'py>(slf: &Bound<'py, Self>, index: isize) -> PyResult<Bound<'py, PyArray2<f32>>> {
+        let in_inner = base(slf).resolve(index)?;
+        let synthetic = slf.get().synthetic.clone();
+        let depth = slf.py().detach(|| synthetic.render_depth(in_inner));
+        let (width, height) = depth.dimensions();
+        let values = Array2::from_shape_vec((height as usize, width as usize), depth.into_raw())
+            .map_err(errors::value)?;
+        Ok(PyArray2::from_owned_array(slf.py(), values))
+    }
+
     fn __repr__(slf: &Bound<'_, Self>) -> String {
         let view = base(slf);
         format!(

@@ -1,6 +1,6 @@
 //! Does SIMD in the normal-equation accumulation pay? (issue 27 item 1: "SIMD where it pays")
 //!
-//! `cargo bench -p direct --bench accumulate`: on the rendered pair of `track.rs` (keyframe
+//! `cargo bench --workspace --bench accumulate`: on the rendered pair of `track.rs` (keyframe
 //! frame 0, frame 3, 320×240, finest level, at the true pose), thread CPU time per pass of
 //! 1. `linearise`: the whole streaming pass (projection, bilinear lookup, Huber, Jacobian,
 //!    accumulation) — what one Gauss–Newton iteration costs;

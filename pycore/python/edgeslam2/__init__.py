@@ -8,6 +8,9 @@ The heavy lifting is in Rust (``edgeslam2._native``); this package gives it Pyth
   disk in the TUM RGB-D layout.
 * SLAM: :class:`Tracker` runs tracking plus local mapping on one grey frame at a time and
   returns a :class:`TrackResult` per frame; ``Tracker.finish()`` gives the refined trajectory.
+  :class:`DirectTracker` is the direct (photometric) odometry: ``track(gray, depth)`` returns a
+  :class:`DirectResult` with the pose; keyframes take a metric depth image (e.g.
+  ``SyntheticSequence.depth(i)``).
 * Evaluation: :func:`ate` is the absolute trajectory error with evo's association and Umeyama
   alignment (``evo_ape tum GT EST -as``); :func:`tum_rows` turns pose matrices into TUM rows.
 * :mod:`edgeslam2.features`: ORB extraction and Hamming matching.
@@ -26,10 +29,20 @@ import numpy as _np
 import numpy.typing as _npt
 
 from . import _native
-from ._native import Sequence, SyntheticSequence, TrackResult, Tracker, __version__
+from ._native import (
+    DirectResult,
+    DirectTracker,
+    Sequence,
+    SyntheticSequence,
+    TrackResult,
+    Tracker,
+    __version__,
+)
 
 __all__ = [
     "__version__",
+    "DirectResult",
+    "DirectTracker",
     "Sequence",
     "SyntheticSequence",
     "Tracker",

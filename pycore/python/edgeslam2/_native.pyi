@@ -38,6 +38,7 @@ class SyntheticSequence(Sequence):
     @property
     def revisits(self) -> list[tuple[int, int]]: ...
     def world_from_camera(self, index: int) -> npt.NDArray[np.float64]: ...
+    def depth(self, index: int) -> npt.NDArray[np.float32]: ...
     def truncated(self, start: int, stop: int) -> SyntheticSequence: ...
 
 class SequenceIterator:
@@ -81,6 +82,49 @@ class Tracker:
     def mode(self) -> str: ...
     @property
     def background_init(self) -> bool: ...
+
+class DirectResult:
+    state: str
+    keyframe: bool
+    wants_keyframe: bool
+    valid_fraction: float | None
+    iterations: int
+    @property
+    def pose(self) -> npt.NDArray[np.float64] | None: ...
+    @property
+    def timings(self) -> dict[str, float]: ...
+
+class DirectTracker:
+    def __init__(
+        self,
+        calibration: str | os.PathLike[str] | dict[str, float | int],
+        *,
+        max_keyframe_age: int = 10,
+        min_overlap: float = 0.7,
+    ) -> None: ...
+    def track(
+        self,
+        gray: npt.NDArray[np.uint8],
+        depth: npt.NDArray[np.float32] | npt.NDArray[np.float64] | None = None,
+        *,
+        pose: npt.NDArray[np.float64] | None = None,
+    ) -> DirectResult: ...
+    def promote(
+        self,
+        depth: npt.NDArray[np.float32] | npt.NDArray[np.float64],
+        *,
+        pose: npt.NDArray[np.float64] | None = None,
+    ) -> None: ...
+    @property
+    def pose(self) -> npt.NDArray[np.float64] | None: ...
+    @property
+    def keyframes(self) -> int: ...
+    @property
+    def camera(self) -> dict[str, float | int]: ...
+    @property
+    def max_keyframe_age(self) -> int: ...
+    @property
+    def min_overlap(self) -> float: ...
 
 def load_sequence(
     spec: str,

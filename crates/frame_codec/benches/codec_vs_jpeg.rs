@@ -4,7 +4,7 @@
 //! of ICL-NUIM kt3 (640×480) and KITTI 07 (1226×370). Before the timings, each setting's
 //! size and PSNR are printed so that times can be compared at similar bytes.
 //!
-//! `cargo bench -p frame_codec --bench codec`
+//! `cargo bench --workspace --bench codec_vs_jpeg`
 
 use std::hint::black_box;
 
@@ -30,7 +30,7 @@ fn frames() -> Vec<(String, GrayImage)> {
     let icl = dataset::shared_dataset("icl-nuim-livingroom-kt3-noisy-first200")
         .map(|path| dataset::open_tum(&path));
     let kitti = dataset::shared_dataset("kitti-07-first160")
-        .map(|path| dataset::open_kitti(&path.join("sequences/07"), None));
+        .map(|path| dataset::open_kitti(path.join("sequences/07"), None));
     for (name, opened) in [("icl 640x480", icl), ("kitti 1226x370", kitti)] {
         match opened.map(|sequence| sequence.and_then(|s| s.frame(0))) {
             Some(Ok(frame)) => frames.push((name.to_string(), frame.image)),
