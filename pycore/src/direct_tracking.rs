@@ -305,11 +305,13 @@ impl DirectTracker {
         sequence::camera_dict(py, &self.camera)
     }
 
+    /// A new keyframe is due after this many tracked frames.
     #[getter]
     fn max_keyframe_age(&self) -> usize {
         self.max_keyframe_age
     }
 
+    /// …or when fewer than this fraction of its points are in view.
     #[getter]
     fn min_overlap(&self) -> f64 {
         self.min_overlap
@@ -331,14 +333,20 @@ impl DirectTracker {
 /// (Gauss–Newton iterations over all levels), `timings` (ms: pyramid, alignment, keyframe).
 #[pyclass(module = "edgeslam2", name = "DirectResult", frozen)]
 pub struct DirectResult {
+    /// "NOT_INITIALISED" (no keyframe yet), "OK" or "LOST" (alignment failed).
     #[pyo3(get)]
     state: &'static str,
+    /// A keyframe was made from this frame.
     #[pyo3(get)]
     keyframe: bool,
+    /// A keyframe is due and no depth was given: call `DirectTracker.promote(depth)`.
     #[pyo3(get)]
     wants_keyframe: bool,
+    /// Fraction of the keyframe's finest points that projected into this frame; None when
+    /// the frame was not aligned.
     #[pyo3(get)]
     valid_fraction: Option<f64>,
+    /// Gauss–Newton iterations over all pyramid levels.
     #[pyo3(get)]
     iterations: usize,
     world_from_camera: Option<Isometry3<f64>>,

@@ -9,8 +9,9 @@ import edgeslam2
 FRAMES = 60
 # Measured while this test was written (2026-12-25, the same frames through the same Rust
 # odometry as `mobile run synthetic:warehouse-loop --frames 0..60 --tracking direct`): every
-# frame OK, 6 keyframes, ATE without alignment 0.45 mm (anchored at the true first pose, metric
-# renderer depth). Ten times that: a wrong depth scale or a drifting pose gives centimetres.
+# frame OK, 6 keyframes, ATE without alignment 0.73 mm (anchored at the true first pose, metric
+# renderer depth; after Sim(3) 0.48 mm, the mobile run's figure to the last digit). About seven
+# times that: a wrong depth scale or a drifting pose gives centimetres.
 MAX_ATE_M = 0.005
 
 
