@@ -135,7 +135,7 @@ fn main() -> anyhow::Result<()> {
         100.0 * scalar / pass
     );
     println!(
-        "  accumulation, full 6x6 lanes  {:.1} us = {:.2}x the scalar's time (results equal: {same})",
+        "  accumulation, full 6x6 rows   {:.1} us = {:.2}x the scalar's time (results equal: {same})",
         full * 1e6,
         full / scalar
     );

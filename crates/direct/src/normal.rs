@@ -36,6 +36,13 @@ impl Default for NormalEquations {
 
 impl NormalEquations {
     /// Adds one row: 21 + 6 multiply-adds.
+    ///
+    /// Scalar on purpose: SIMD here does not pay. `cargo bench --workspace --bench accumulate`
+    /// (2026-12-25, thread CPU, 5 244 rows at 320×240): the accumulation is 3.5 µs of a
+    /// 203.7 µs `linearise` pass (1.7 %; projection, bilinear lookup and Jacobian are the
+    /// rest), and a variant laid out for the vector units (full 6×6, 6-wide rows) ran 0.99×
+    /// its time (the 27 sums are independent chains, presumably bound by add latency rather
+    /// than by arithmetic width).
     #[inline(always)]
     pub fn add(&mut self, jacobian: &[f64; 6], residual: f64, weight: f64) {
         let mut k = 0;
