@@ -30,6 +30,7 @@ use geometry::PinholeCamera;
 use nalgebra::{Isometry3, Point3};
 use serde_json::json;
 
+use crate::offload::Offload;
 use crate::record::RunRecorder;
 
 /// Where keyframe depth comes from.
@@ -160,13 +161,15 @@ fn ms_since(start: Instant) -> f64 {
 
 /// Runs the direct tracker over `sequence` (already truncated to `first..`); `spec` is what
 /// the user gave (a `synthetic:` spec selects renderer depth). `recorder`: the run's MCAP
-/// recording (frames, per-frame statistics, keyframe poses).
+/// recording (frames, per-frame statistics, keyframe poses). `offload`: the frames' codec and
+/// link costs when `sequence` is wrapped by `--offload-frames` (report.json's `offload`).
 pub fn run(
     spec: &str,
     first: usize,
     sequence: &Sequence,
     out: &Path,
     mut recorder: Option<RunRecorder>,
+    offload: Option<&Offload>,
 ) -> Result<()> {
     let camera = sequence.camera;
     let config = OdometryConfig::default();
@@ -292,7 +295,7 @@ pub fn run(
         frames.push(record);
     }
 
-    let evaluation = evaluate(
+    let mut evaluation = evaluate(
         sequence,
         &frames,
         &estimate,
@@ -300,6 +303,12 @@ pub fn run(
         &depth,
         &keyframe_poses,
     );
+    if let Some(offload) = offload {
+        evaluation
+            .report
+            .extra
+            .insert("offload".into(), offload.report());
+    }
     write_outputs(out, sequence, &frames, &estimate, &evaluation)?;
     let recorded = match recorder {
         Some(recorder) => {
@@ -316,6 +325,9 @@ pub fn run(
         eprintln!("frame {i}: {e}");
     }
     println!("{}", summary(&evaluation.report));
+    if let Some(offload) = offload {
+        println!("{}", offload.summary());
+    }
     if let Some(r) = recorded {
         println!("{}", crate::record::summary_line(&r));
     }

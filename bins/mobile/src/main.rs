@@ -279,6 +279,21 @@ fn run(args: RunArgs) -> Result<()> {
             .truncated(range)
             .context("selecting the frame range")?;
     }
+    let mut offload = None;
+    if let Some(codec) = args.offload_frames {
+        if args.sync.edge.is_some() {
+            bail!("--offload-frames with --edge: the offload baseline runs without the edge");
+        }
+        if args.tracking == "direct" && !spec.starts_with("synthetic:") {
+            bail!(
+                "--tracking direct with --offload-frames: synthetic specs only (the feature pre-pass that gives other specs their depth would send every frame twice)"
+            );
+        }
+        let link = net::LinkProfile::parse(&args.sync.link).context("--link")?;
+        let (wrapped, costs) = offload::wrap(sequence, codec, Some(link))?;
+        sequence = wrapped;
+        offload = Some(costs);
+    }
     if args.tracking == "direct" {
         if args.sync.edge.is_some() {
             bail!("--tracking direct has no map to sync: drop --edge");
@@ -287,18 +302,15 @@ fn run(args: RunArgs) -> Result<()> {
         let recorder = record::path(args.record.as_deref(), &args.out)
             .map(|path| record::RunRecorder::create(&path, &sequence, args.record_images_every))
             .transpose()?;
-        direct_tracking::run(spec, first, &sequence, &args.out, recorder)?;
+        direct_tracking::run(
+            spec,
+            first,
+            &sequence,
+            &args.out,
+            recorder,
+            offload.as_ref(),
+        )?;
         return record_budget(&args.out, budget_group.as_ref());
-    }
-    let mut offload = None;
-    if let Some(codec) = args.offload_frames {
-        if args.sync.edge.is_some() {
-            bail!("--offload-frames with --edge: the offload baseline runs without the edge");
-        }
-        let link = net::LinkProfile::parse(&args.sync.link).context("--link")?;
-        let (wrapped, costs) = offload::wrap(sequence, codec, Some(link))?;
-        sequence = wrapped;
-        offload = Some(costs);
     }
     let mode: slam::MappingMode = args.mode.parse().map_err(anyhow::Error::msg)?;
     let frame_rate = sequence.frame_rate_hz.unwrap_or(30.0);

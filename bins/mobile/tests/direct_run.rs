@@ -18,14 +18,31 @@ const MIN_TRACKED_FRACTION: f64 = (FRAMES - 1) as f64 / FRAMES as f64;
 /// Ten times the measured 60-frame ATE: a wrong scale or a drifting pose gives centimetres.
 const MAX_ATE_M: f64 = 0.005;
 
-fn mobile(out: &Path) -> std::process::Output {
+fn mobile(out: &Path, extra: &[&str]) -> std::process::Output {
     Command::new(env!("CARGO_BIN_EXE_mobile"))
         .args(["run", SPEC, "--tracking", "direct", "--quiet"])
         .args(["--frames", &format!("0..{FRAMES}")])
+        .args(extra)
         .arg("--out")
         .arg(out)
         .output()
         .expect("mobile starts")
+}
+
+fn succeeded(run: &std::process::Output) -> String {
+    let stdout = String::from_utf8_lossy(&run.stdout).into_owned();
+    assert!(
+        run.status.success(),
+        "mobile failed: {}\n{stdout}\n{}",
+        run.status,
+        String::from_utf8_lossy(&run.stderr)
+    );
+    stdout
+}
+
+fn report(out: &Path) -> serde_json::Value {
+    let text = std::fs::read_to_string(out.join("report.json")).expect("report.json");
+    serde_json::from_str(&text).expect("report.json is JSON")
 }
 
 fn stats(value: &serde_json::Value, what: &str) -> [f64; 5] {
@@ -47,17 +64,8 @@ fn stats(value: &serde_json::Value, what: &str) -> [f64; 5] {
 fn direct_run_writes_the_feature_runs_outputs() {
     let dir = tempfile::tempdir().expect("temp dir");
     let out = dir.path().join("direct");
-    let run = mobile(&out);
-    let stdout = String::from_utf8_lossy(&run.stdout);
-    assert!(
-        run.status.success(),
-        "mobile failed: {}\n{stdout}\n{}",
-        run.status,
-        String::from_utf8_lossy(&run.stderr)
-    );
-
-    let text = std::fs::read_to_string(out.join("report.json")).expect("report.json");
-    let report: serde_json::Value = serde_json::from_str(&text).expect("report.json is JSON");
+    let stdout = succeeded(&mobile(&out, &[]));
+    let report = report(&out);
     assert_eq!(report["frames"], FRAMES);
     assert_eq!(report["tracking"], "direct");
     assert_eq!(report["depth_source"], "renderer");
@@ -138,4 +146,46 @@ fn direct_run_writes_the_feature_runs_outputs() {
         report["keyframes"].as_u64().expect("keyframes")
     );
     assert!(stdout.contains("ATE RMSE (Sim3)"), "{stdout}");
+}
+
+/// Measured (2026-12-25, `--offload-frames dct:50 --link wifi`): 60/60 frames, ATE 0.0006 m
+/// (0.0005 m from raw frames), 18 396 bytes per frame; dct:300 (2.1 kB) still 60/60, 0.0045 m.
+#[test]
+fn direct_run_tracks_offloaded_frames_and_reports_the_link() {
+    let dir = tempfile::tempdir().expect("temp dir");
+    let out = dir.path().join("offload");
+    let stdout = succeeded(&mobile(
+        &out,
+        &[
+            "--offload-frames",
+            "dct:50",
+            "--link",
+            "unlimited",
+            "--record",
+            "off",
+        ],
+    ));
+    let report = report(&out);
+    let tracked = report["tracked_fraction"]
+        .as_f64()
+        .expect("tracked_fraction");
+    assert!(tracked >= MIN_TRACKED_FRACTION, "tracked {tracked}");
+    let ate = report["ate_rmse_m"].as_f64().expect("ATE");
+    assert!(ate < MAX_ATE_M, "ATE {ate} m");
+    let offload = &report["offload"];
+    assert_eq!(offload["codec"], "dct:50");
+    assert_eq!(offload["frames"], FRAMES);
+    let total = offload["bytes_per_frame"]["total"]
+        .as_u64()
+        .expect("total bytes");
+    let link = &offload["link"];
+    assert_eq!(link["profile"], "unlimited");
+    // Every frame crossed the link with its 4-byte length.
+    assert_eq!(
+        link["bytes_up"].as_u64(),
+        Some(total + 4 * FRAMES as u64),
+        "{link}"
+    );
+    assert_eq!(link["frame_ms_list"].as_array().map(Vec::len), Some(FRAMES));
+    assert!(stdout.contains("offload link"), "{stdout}");
 }
