@@ -123,6 +123,8 @@ impl Instance {
             collect_prefixed(&dir, &prefix, &mut found);
         }
         found.sort();
+        // The root directory is under /dev/shm ([`ROOT_DIR`]): its files are found twice.
+        found.dedup();
         found
     }
 
