@@ -57,12 +57,6 @@ fn main() {
         }
         _ => {}
     }
-    if ipc::services::check_shared_memory().is_err() {
-        println!("skipping: no usable /dev/shm on this machine");
-        println!("0 passed, 0 failed");
-        return;
-    }
-    let filter = args.iter().skip(1).find(|a| !a.starts_with('-')).cloned();
     let tests: [(&str, fn()); 5] = [
         ("kill_local_ba_mid_run", kill_local_ba_mid_run),
         ("every_role_killed", every_role_killed),
@@ -73,28 +67,7 @@ fn main() {
         ),
         ("no_shared_memory_left_behind", no_shared_memory_left_behind),
     ];
-    let (mut passed, mut failed) = (0, 0);
-    for (name, test) in tests {
-        if filter.as_ref().is_some_and(|f| !name.contains(f.as_str())) {
-            continue;
-        }
-        let start = Instant::now();
-        let ok = std::panic::catch_unwind(test).is_ok();
-        println!(
-            "test {name} ... {} ({:.1} s)",
-            if ok { "ok" } else { "FAILED" },
-            start.elapsed().as_secs_f64()
-        );
-        if ok {
-            passed += 1;
-        } else {
-            failed += 1;
-        }
-    }
-    println!("{passed} passed, {failed} failed");
-    if failed > 0 {
-        std::process::exit(1);
-    }
+    system_tests::run_named_tests(&args, &tests);
 }
 
 fn options(name: &str) -> RunOptions {

@@ -12,7 +12,6 @@
 use std::net::TcpListener;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
-use std::time::Instant;
 
 use edge_server::{EdgeConfig, EdgeServer};
 use runtime::{ChildCommand, Instance, Role, RunOptions, RunSummary, SyncOptions, supervise};
@@ -36,38 +35,11 @@ fn main() {
         }
         return;
     }
-    if ipc::services::check_shared_memory().is_err() {
-        println!("skipping: no usable /dev/shm on this machine");
-        println!("0 passed, 0 failed");
-        return;
-    }
-    let filter = args.iter().skip(1).find(|a| !a.starts_with('-')).cloned();
     let tests: [(&str, fn()); 2] = [
         ("sync_role_uploads_the_map", sync_role_uploads_the_map),
         ("sync_role_killed_mid_run", sync_role_killed_mid_run),
     ];
-    let (mut passed, mut failed) = (0, 0);
-    for (name, test) in tests {
-        if filter.as_ref().is_some_and(|f| !name.contains(f.as_str())) {
-            continue;
-        }
-        let start = Instant::now();
-        let ok = std::panic::catch_unwind(test).is_ok();
-        println!(
-            "test {name} ... {} ({:.1} s)",
-            if ok { "ok" } else { "FAILED" },
-            start.elapsed().as_secs_f64()
-        );
-        if ok {
-            passed += 1;
-        } else {
-            failed += 1;
-        }
-    }
-    println!("{passed} passed, {failed} failed");
-    if failed > 0 {
-        std::process::exit(1);
-    }
+    system_tests::run_named_tests(&args, &tests);
 }
 
 fn free_port() -> u16 {
